@@ -1,0 +1,44 @@
+r"""jaxsnake: a differentiable simulator of planar snake robots in JAX.
+
+The complex model of Liljebäck, Pettersen, Stavdahl and Gravdahl, *Snake Robots:
+Modelling, Mechatronics, and Control* (Springer 2013), chapter 2, as pure functions that
+`jax.jit`, `jax.vmap` and `jax.grad` transform.
+
+| name | book |
+| --- | --- |
+| `SnakeRobot` | Sect. 2.3, Table 2.1 |
+| `ViscousFriction` | (2.20)–(2.25) |
+| `CoulombFriction` | (2.17)–(2.19) |
+| `link_positions`, `link_velocities` | (2.11), (2.12)–(2.14) |
+| `heading`, `forward_velocity` | (2.2), (2.5) |
+| `friction_forces` | (2.16) |
+| `dynamics`, `constraint_forces` | (2.33)–(2.35), (2.32) |
+| `to_joint_coordinates`, `joint_space_model` | (2.36)–(2.41) |
+| `linearising_torque`, `control_affine` | (2.44), (2.45)–(2.48) |
+"""
+
+import importlib.metadata
+
+from .dynamics import constraint_forces as constraint_forces
+from .dynamics import dynamics as dynamics
+from .friction import AbstractFriction as AbstractFriction
+from .friction import CoulombFriction as CoulombFriction
+from .friction import DirectionalCoulombFriction as DirectionalCoulombFriction
+from .friction import ViscousFriction as ViscousFriction
+from .joint_space import control_affine as control_affine
+from .joint_space import from_joint_coordinates as from_joint_coordinates
+from .joint_space import joint_space_model as joint_space_model
+from .joint_space import linearised_dynamics as linearised_dynamics
+from .joint_space import linearising_torque as linearising_torque
+from .joint_space import to_joint_coordinates as to_joint_coordinates
+from .kinematics import forward_velocity as forward_velocity
+from .kinematics import friction_forces as friction_forces
+from .kinematics import heading as heading
+from .kinematics import link_positions as link_positions
+from .kinematics import link_velocities as link_velocities
+from .robot import SnakeRobot as SnakeRobot
+
+try:
+    __version__ = importlib.metadata.version("jaxsnake")
+except importlib.metadata.PackageNotFoundError:  # running from a source tree
+    __version__ = "0.0.0+unknown"

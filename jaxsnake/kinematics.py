@@ -1,0 +1,242 @@
+r"""Kinematics of the snake robot, Sect. 2.3–2.4.
+
+The constant matrices of Sect. 2.3 ($\mathbf A$, $\mathbf D$, $\mathbf T$, $\mathbf K$,
+$\mathbf V$, $\mathbf H$) depend only on the link count N, so they are built once per N
+in NumPy and enter traced code as constants. Everything that depends on the state is a
+pure JAX function of `(robot, x)`, with `x` the state of (2.35):
+
+$$\mathbf x = [\theta^T, \mathbf p^T, \dot\theta^T, \dot{\mathbf p}^T]^T \in \mathbb R^{2N+4}.$$
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float
+
+from ._checks import check_shape
+from .robot import SnakeRobot
+
+__all__ = [
+    "addition_matrix",
+    "difference_matrix",
+    "T_matrix",
+    "T_inverse",
+    "K_matrix",
+    "V_matrix",
+    "H_matrix",
+    "sigma",
+    "split_state",
+    "link_positions",
+    "link_velocities",
+    "link_velocities_sigma",
+    "heading",
+    "forward_velocity",
+    "friction_forces",
+]
+
+
+# ---------------------------------------------------------------------------------------
+# Constant matrices (NumPy, cached per N)
+# ---------------------------------------------------------------------------------------
+
+
+@functools.lru_cache(maxsize=None)
+def _addition(n: int) -> np.ndarray:
+    return np.eye(n - 1, n) + np.eye(n - 1, n, k=1)
+
+
+@functools.lru_cache(maxsize=None)
+def _difference(n: int) -> np.ndarray:
+    return np.eye(n - 1, n) - np.eye(n - 1, n, k=1)
+
+
+@functools.lru_cache(maxsize=None)
+def _t_matrix(n: int) -> np.ndarray:
+    return np.vstack([_difference(n), np.full((1, n), 1.0 / n)])
+
+
+@functools.lru_cache(maxsize=None)
+def _t_inverse(n: int) -> np.ndarray:
+    d = _difference(n)
+    return np.hstack([d.T @ np.linalg.inv(d @ d.T), np.ones((n, 1))])
+
+
+@functools.lru_cache(maxsize=None)
+def _k_matrix(n: int) -> np.ndarray:
+    d = _difference(n)
+    return _addition(n).T @ np.linalg.solve(d @ d.T, d)
+
+
+@functools.lru_cache(maxsize=None)
+def _v_matrix(n: int) -> np.ndarray:
+    d, a = _difference(n), _addition(n)
+    v = a.T @ np.linalg.solve(d @ d.T, a)
+    return 0.5 * (v + v.T)  # symmetric by construction; remove rounding asymmetry
+
+
+@functools.lru_cache(maxsize=None)
+def _h_matrix(n: int) -> np.ndarray:
+    return np.triu(np.ones((n, n)))
+
+
+@functools.lru_cache(maxsize=None)
+def _sigma_unit(n: int) -> np.ndarray:
+    # sigma_i of (2.14) for l = 1; row i (0-based) holds a_j for j < i, (a_i + b_i)/2 on
+    # the diagonal and b_j for j > i, with a_j = (2j - 1)/N and b_j = (2j - 1 - 2N)/N.
+    j = np.arange(1, n + 1)
+    a = (2 * j - 1) / n
+    b = (2 * j - 1 - 2 * n) / n
+    rows = np.where(j[None, :] < j[:, None], a[None, :], b[None, :])
+    np.fill_diagonal(rows, 0.5 * (a + b))
+    return rows
+
+
+def addition_matrix(n: int) -> Float[Array, "n-1 n"]:
+    r"""The addition matrix $\mathbf A \in \mathbb R^{(N-1)\times N}$ of Sect. 2.3."""
+    return jnp.asarray(_addition(n))
+
+
+def difference_matrix(n: int) -> Float[Array, "n-1 n"]:
+    r"""The difference matrix $\mathbf D \in \mathbb R^{(N-1)\times N}$ of Sect. 2.3."""
+    return jnp.asarray(_difference(n))
+
+
+def T_matrix(n: int) -> Float[Array, "n n"]:
+    r"""$\mathbf T = [\mathbf D;\ \mathbf e^T/N]$, eq. (2.9)."""
+    return jnp.asarray(_t_matrix(n))
+
+
+def T_inverse(n: int) -> Float[Array, "n n"]:
+    r"""$\mathbf T^{-1} = [\mathbf D^T(\mathbf D\mathbf D^T)^{-1}\ \ \mathbf e]$, eq. (2.10)."""
+    return jnp.asarray(_t_inverse(n))
+
+
+def K_matrix(n: int) -> Float[Array, "n n"]:
+    r"""$\mathbf K = \mathbf A^T(\mathbf D\mathbf D^T)^{-1}\mathbf D$, eq. (2.34d)."""
+    return jnp.asarray(_k_matrix(n))
+
+
+def V_matrix(n: int) -> Float[Array, "n n"]:
+    r"""$\mathbf V = \mathbf A^T(\mathbf D\mathbf D^T)^{-1}\mathbf A$, eq. (2.34c)."""
+    return jnp.asarray(_v_matrix(n))
+
+
+def H_matrix(n: int) -> Float[Array, "n n"]:
+    r"""The upper-triangular matrix of ones $\mathbf H$ with $\theta = \mathbf H\bar\phi$, (2.37)."""
+    return jnp.asarray(_h_matrix(n))
+
+
+def sigma(robot: SnakeRobot) -> Float[Array, "n n"]:
+    r"""The row vectors $\sigma_i$ of (2.14), stacked: row i is $\sigma_i$."""
+    return robot.half_length * jnp.asarray(_sigma_unit(robot.n_links))
+
+
+def constant(matrix: np.ndarray, like: Array) -> Array:
+    """A constant matrix in the floating dtype of `like`."""
+    return jnp.asarray(matrix, dtype=like.dtype)
+
+
+# ---------------------------------------------------------------------------------------
+# State-dependent kinematics
+# ---------------------------------------------------------------------------------------
+
+
+def check_state(robot: SnakeRobot, x) -> Array:
+    """`x` as an array, after checking it has the shape (2N + 4,) of (2.35)."""
+    n = robot.n_links
+    return check_shape("x", x, (2 * n + 4,), f"the state [theta, p, theta_dot, p_dot] of N={n}")
+
+
+def split_state(
+    robot: SnakeRobot, x: Float[Array, " 2*n+4"]
+) -> tuple[Float[Array, " n"], Float[Array, " 2"], Float[Array, " n"], Float[Array, " 2"]]:
+    r"""Split the state of (2.35) into $(\theta, \mathbf p, \dot\theta, \dot{\mathbf p})$."""
+    n = robot.n_links
+    return x[:n], x[n : n + 2], x[n + 2 : 2 * n + 2], x[2 * n + 2 :]
+
+
+def link_positions(
+    robot: SnakeRobot, x: Float[Array, " 2*n+4"]
+) -> tuple[Float[Array, " n"], Float[Array, " n"]]:
+    r"""Global positions of the link CMs, eqs. (2.11a)–(2.11b).
+
+    $\mathbf X = -l\mathbf K^T\cos\theta + \mathbf e p_x$,
+    $\mathbf Y = -l\mathbf K^T\sin\theta + \mathbf e p_y$.
+
+    **Arguments:** `robot`, and the state `x` of (2.35), shape `(2N+4,)`.
+
+    **Returns:** `(X, Y)`, each of shape `(N,)`.
+    """
+    x = check_state(robot, x)
+    theta, p, _, _ = split_state(robot, x)
+    k_t = constant(_k_matrix(robot.n_links).T, x)
+    l = robot.half_length
+    return -l * (k_t @ jnp.cos(theta)) + p[0], -l * (k_t @ jnp.sin(theta)) + p[1]
+
+
+def link_velocities(
+    robot: SnakeRobot, x: Float[Array, " 2*n+4"]
+) -> tuple[Float[Array, " n"], Float[Array, " n"]]:
+    r"""Global velocities of the link CMs, eqs. (2.12a)–(2.12b).
+
+    $\dot{\mathbf X} = l\mathbf K^T\mathbf S_\theta\dot\theta + \mathbf e\dot p_x$,
+    $\dot{\mathbf Y} = -l\mathbf K^T\mathbf C_\theta\dot\theta + \mathbf e\dot p_y$.
+
+    **Returns:** `(X_dot, Y_dot)`, each of shape `(N,)`.
+    """
+    x = check_state(robot, x)
+    theta, _, theta_dot, p_dot = split_state(robot, x)
+    k_t = constant(_k_matrix(robot.n_links).T, x)
+    l = robot.half_length
+    return (
+        l * (k_t @ (jnp.sin(theta) * theta_dot)) + p_dot[0],
+        -l * (k_t @ (jnp.cos(theta) * theta_dot)) + p_dot[1],
+    )
+
+
+def link_velocities_sigma(
+    robot: SnakeRobot, x: Float[Array, " 2*n+4"]
+) -> tuple[Float[Array, " n"], Float[Array, " n"]]:
+    r"""Link CM velocities row by row, eqs. (2.13a)–(2.13b) with $\sigma_i$ of (2.14).
+
+    $\dot x_i = \dot p_x - \sigma_i\mathbf S_\theta\dot\theta$,
+    $\dot y_i = \dot p_y + \sigma_i\mathbf C_\theta\dot\theta$. Equal to `link_velocities`.
+    """
+    x = check_state(robot, x)
+    theta, _, theta_dot, p_dot = split_state(robot, x)
+    s = sigma(robot).astype(x.dtype)
+    return (
+        p_dot[0] - s @ (jnp.sin(theta) * theta_dot),
+        p_dot[1] + s @ (jnp.cos(theta) * theta_dot),
+    )
+
+
+def heading(robot: SnakeRobot, x: Float[Array, " 2*n+4"]) -> Float[Array, ""]:
+    r"""The heading $\bar\theta = \frac1N\sum_i\theta_i$, eq. (2.2)."""
+    x = check_state(robot, x)
+    return jnp.mean(split_state(robot, x)[0])
+
+
+def forward_velocity(robot: SnakeRobot, x: Float[Array, " 2*n+4"]) -> Float[Array, ""]:
+    r"""The forward velocity $\bar v_t = \dot p_x\cos\bar\theta + \dot p_y\sin\bar\theta$, (2.5)."""
+    x = check_state(robot, x)
+    _, _, _, p_dot = split_state(robot, x)
+    theta_bar = heading(robot, x)
+    return p_dot[0] * jnp.cos(theta_bar) + p_dot[1] * jnp.sin(theta_bar)
+
+
+def friction_forces(
+    robot: SnakeRobot, x: Float[Array, " 2*n+4"]
+) -> tuple[Float[Array, " n"], Float[Array, " n"]]:
+    r"""Global-frame ground friction forces on the links, $(\mathbf f_{R,x}, \mathbf f_{R,y})$ (2.16).
+
+    The law is `robot.friction`: (2.19) for Coulomb, (2.25) for viscous friction.
+
+    **Returns:** `(f_x, f_y)`, each of shape `(N,)`.
+    """
+    x = check_state(robot, x)
+    x_dot, y_dot = link_velocities(robot, x)
+    return robot.friction(robot.mass, split_state(robot, x)[0], x_dot, y_dot)
