@@ -54,9 +54,7 @@ def _check_u_bar(robot: SnakeRobot, u_bar) -> Array:
     return check_shape("u_bar", u_bar, (n - 1,), f"one joint acceleration per joint of N={n}")
 
 
-def to_joint_coordinates(
-    robot: SnakeRobot, x: Float[Array, " 2*n+4"]
-) -> Float[Array, " 2*n+4"]:
+def to_joint_coordinates(robot: SnakeRobot, x: Float[Array, " 2*n+4"]) -> Float[Array, " 2*n+4"]:
     r"""Map the link-angle state of (2.35) to the joint-space state of (2.47).
 
     $\phi = \mathbf D\theta$ (2.1), $\mathbf q_u = [\theta_N, p_x, p_y]$.
@@ -67,14 +65,10 @@ def to_joint_coordinates(
     x = check_state(robot, x)
     theta, p, theta_dot, p_dot = split_state(robot, x)
     d = constant(_difference(robot.n_links), x)
-    return jnp.concatenate(
-        [d @ theta, theta[-1:], p, d @ theta_dot, theta_dot[-1:], p_dot]
-    )
+    return jnp.concatenate([d @ theta, theta[-1:], p, d @ theta_dot, theta_dot[-1:], p_dot])
 
 
-def from_joint_coordinates(
-    robot: SnakeRobot, z: Float[Array, " 2*n+4"]
-) -> Float[Array, " 2*n+4"]:
+def from_joint_coordinates(robot: SnakeRobot, z: Float[Array, " 2*n+4"]) -> Float[Array, " 2*n+4"]:
     r"""Map the joint-space state of (2.47) back to the link-angle state of (2.35),
     with $\theta = \mathbf H\bar\phi$ (2.37)."""
     z = _check_joint_state(robot, z)

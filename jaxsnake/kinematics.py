@@ -43,46 +43,46 @@ __all__ = [
 # ---------------------------------------------------------------------------------------
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _addition(n: int) -> np.ndarray:
     return np.eye(n - 1, n) + np.eye(n - 1, n, k=1)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _difference(n: int) -> np.ndarray:
     return np.eye(n - 1, n) - np.eye(n - 1, n, k=1)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _t_matrix(n: int) -> np.ndarray:
     return np.vstack([_difference(n), np.full((1, n), 1.0 / n)])
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _t_inverse(n: int) -> np.ndarray:
     d = _difference(n)
     return np.hstack([d.T @ np.linalg.inv(d @ d.T), np.ones((n, 1))])
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _k_matrix(n: int) -> np.ndarray:
     d = _difference(n)
     return _addition(n).T @ np.linalg.solve(d @ d.T, d)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _v_matrix(n: int) -> np.ndarray:
     d, a = _difference(n), _addition(n)
     v = a.T @ np.linalg.solve(d @ d.T, a)
     return 0.5 * (v + v.T)  # symmetric by construction; remove rounding asymmetry
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _h_matrix(n: int) -> np.ndarray:
     return np.triu(np.ones((n, n)))
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _sigma_unit(n: int) -> np.ndarray:
     # sigma_i of (2.14) for l = 1; row i (0-based) holds a_j for j < i, (a_i + b_i)/2 on
     # the diagonal and b_j for j > i, with a_j = (2j - 1)/N and b_j = (2j - 1 - 2N)/N.
