@@ -19,12 +19,22 @@ Modelling, Mechatronics, and Control* (Springer 2013), chapter 2, as pure functi
 
 import importlib.metadata
 
+from .control import AbstractController as AbstractController
+from .control import AbstractTorqueController as AbstractTorqueController
+from .control import LinearisingPD as LinearisingPD
+from .control import TorquePD as TorquePD
 from .dynamics import constraint_forces as constraint_forces
 from .dynamics import dynamics as dynamics
 from .friction import AbstractFriction as AbstractFriction
 from .friction import CoulombFriction as CoulombFriction
 from .friction import DirectionalCoulombFriction as DirectionalCoulombFriction
 from .friction import ViscousFriction as ViscousFriction
+from .gaits import AbstractGait as AbstractGait
+from .gaits import CallableGait as CallableGait
+from .gaits import EelLike as EelLike
+from .gaits import HeadingControl as HeadingControl
+from .gaits import JointGait as JointGait
+from .gaits import LateralUndulation as LateralUndulation
 from .joint_space import control_affine as control_affine
 from .joint_space import from_joint_coordinates as from_joint_coordinates
 from .joint_space import joint_space_model as joint_space_model
@@ -37,6 +47,9 @@ from .kinematics import heading as heading
 from .kinematics import link_positions as link_positions
 from .kinematics import link_velocities as link_velocities
 from .robot import SnakeRobot as SnakeRobot
+from .simulate import Trajectory as Trajectory
+from .simulate import default_solver as default_solver
+from .simulate import simulate as simulate
 
 try:
     __version__ = importlib.metadata.version("jaxsnake")

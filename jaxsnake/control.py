@@ -1,0 +1,140 @@
+r"""Joint controllers: the closed loop $\dot{\mathbf x} = \mathbf F(\mathbf x, \mathbf u)$ for a
+reference gait.
+
+A controller maps the state and the gait's references to the joint torques and the state
+derivative. `LinearisingPD` sets the new input $\bar{\mathbf u}$ of the partially linearised
+model (2.45), so that $\ddot\phi = \bar{\mathbf u}$ exactly; `TorquePD` sets the torques
+directly and goes through the link-angle model (2.35).
+"""
+
+from __future__ import annotations
+
+import abc
+
+import equinox as eqx
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from ._checks import as_float_array, check_nonnegative, check_positive
+from .dynamics import dynamics
+from .gaits import Reference
+from .joint_space import linearised_dynamics
+from .kinematics import _difference, constant, split_state
+from .robot import SnakeRobot
+
+__all__ = [
+    "AbstractController",
+    "AbstractTorqueController",
+    "LinearisingPD",
+    "TorquePD",
+    "joint_state",
+]
+
+
+def joint_state(robot: SnakeRobot, x: Float[Array, " 2*n+4"]) -> tuple[Array, Array]:
+    r"""The joint angles and rates $(\phi, \dot\phi) = (\mathbf D\theta, \mathbf D\dot\theta)$ (2.1)."""
+    theta, _, theta_dot, _ = split_state(robot, x)
+    d = constant(_difference(robot.n_links), x)
+    return d @ theta, d @ theta_dot
+
+
+class AbstractController(eqx.Module):
+    """A joint controller closing the loop around the model of chapter 2."""
+
+    @abc.abstractmethod
+    def closed_loop(
+        self, robot: SnakeRobot, x: Float[Array, " 2*n+4"], reference: Reference
+    ) -> tuple[Float[Array, " 2*n+4"], Float[Array, " n-1"]]:
+        """The state derivative and the joint torques at state `x` for the references.
+
+        **Returns:** `(x_dot, u)`, shapes `(2N+4,)` and `(N-1,)`.
+        """
+
+    @property
+    def is_stiff(self) -> bool:
+        """Whether the closed loop is typically stiff, so an implicit solver is the default."""
+        return False
+
+
+class AbstractTorqueController(AbstractController):
+    """A controller that sets the joint torques $\\mathbf u$ of (2.35) directly."""
+
+    @abc.abstractmethod
+    def torque(
+        self, robot: SnakeRobot, x: Float[Array, " 2*n+4"], reference: Reference
+    ) -> Float[Array, " n-1"]:
+        """The joint torques, shape `(N-1,)`."""
+
+    def closed_loop(self, robot, x, reference):
+        u = self.torque(robot, x, reference)
+        return dynamics(robot, x, u), u
+
+
+class LinearisingPD(AbstractController):
+    r"""PD tracking through the linearising controller (2.44).
+
+    $\bar{\mathbf u} = \ddot\phi_{ref} + k_d(\dot\phi_{ref} - \dot\phi) + k_p(\phi_{ref} - \phi)$,
+    and the torques of (2.44) make $\ddot\phi = \bar{\mathbf u}$ (2.45a), so the tracking
+    error obeys $\ddot e + k_d\dot e + k_p e = 0$ and decays for any $k_p, k_d > 0$.
+    Evaluated without a linear solve (`jaxsnake.linearised_dynamics`).
+
+    **Arguments:** `kp` (1/s²) and `kd` (1/s), positive.
+    """
+
+    kp: Float[Array, "*batch"]
+    kd: Float[Array, "*batch"]
+
+    def __init__(self, kp, kd):
+        self.kp = as_float_array("kp", kp)
+        self.kd = as_float_array("kd", kd)
+
+    def __check_init__(self):
+        check_positive("kp", self.kp)
+        check_nonnegative("kd", self.kd)
+
+    def joint_acceleration(self, robot, x, reference) -> Float[Array, " n-1"]:
+        r"""The new input $\bar{\mathbf u}$ of (2.45)."""
+        phi, phi_dot = joint_state(robot, x)
+        phi_ref, phi_ref_dot, phi_ref_ddot = reference
+        return phi_ref_ddot + self.kd * (phi_ref_dot - phi_dot) + self.kp * (phi_ref - phi)
+
+    def closed_loop(self, robot, x, reference):
+        return linearised_dynamics(robot, x, self.joint_acceleration(robot, x, reference))
+
+
+class TorquePD(AbstractTorqueController):
+    r"""PD control of the joint torques: $\mathbf u = k_p(\phi_{ref} - \phi) + k_d(\dot\phi_{ref} - \dot\phi)$,
+    saturated at $\pm$ `max_torque` when given.
+
+    Realistic gains against the small link inertia $J = ml^2/3$ make the closed loop
+    stiff; `jaxsnake.simulate` then picks an implicit solver.
+
+    **Arguments:** `kp` (N m/rad) and `kd` (N m s/rad), positive; `max_torque` (N m) or None.
+    """
+
+    kp: Float[Array, "*batch"]
+    kd: Float[Array, "*batch"]
+    max_torque: Float[Array, "*batch"] | None
+
+    def __init__(self, kp, kd, max_torque=None):
+        self.kp = as_float_array("kp", kp)
+        self.kd = as_float_array("kd", kd)
+        self.max_torque = None if max_torque is None else as_float_array("max_torque", max_torque)
+
+    def __check_init__(self):
+        check_positive("kp", self.kp)
+        check_nonnegative("kd", self.kd)
+        if self.max_torque is not None:
+            check_positive("max_torque", self.max_torque)
+
+    def torque(self, robot, x, reference):
+        phi, phi_dot = joint_state(robot, x)
+        phi_ref, phi_ref_dot, _ = reference
+        u = self.kp * (phi_ref - phi) + self.kd * (phi_ref_dot - phi_dot)
+        if self.max_torque is not None:
+            u = jnp.clip(u, -self.max_torque, self.max_torque)
+        return u
+
+    @property
+    def is_stiff(self) -> bool:
+        return True

@@ -1,0 +1,255 @@
+r"""Joint-angle reference gaits.
+
+A gait gives, at time t, the joint-angle references $\phi_{\mathrm{ref}}(t)$ and their
+exact first and second time derivatives, each of shape `(N-1,)`. Every number is an array
+leaf, so a gait can be differentiated (gait optimisation), mapped and swept.
+
+A leaf that is naturally a vector (one value per joint) declares it with
+`eqx.field(metadata={"ndim": 1})`; `jaxsnake.sweep` reads this to tell a swept leaf (one
+more leading axis) from an unswept one.
+"""
+
+from __future__ import annotations
+
+import abc
+from collections.abc import Callable
+
+import equinox as eqx
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from ._checks import as_float_array, check_nonnegative, check_positive
+from .kinematics import heading
+from .robot import SnakeRobot
+
+__all__ = [
+    "AbstractGait",
+    "LateralUndulation",
+    "EelLike",
+    "JointGait",
+    "CallableGait",
+    "HeadingControl",
+    "as_gait",
+]
+
+Reference = tuple[Float[Array, " n-1"], Float[Array, " n-1"], Float[Array, " n-1"]]
+
+
+class AbstractGait(eqx.Module):
+    """A joint-angle reference $(\\phi_{ref}, \\dot\\phi_{ref}, \\ddot\\phi_{ref})$ as a function of time."""
+
+    @abc.abstractmethod
+    def __call__(self, t: Float[Array, ""], n_joints: int) -> Reference:
+        """The references at time `t` for `n_joints` = N − 1 joints, each of shape `(N-1,)`."""
+
+    def reference(
+        self, t: Float[Array, ""], robot: SnakeRobot, x: Float[Array, " 2*n+4"]
+    ) -> Reference:
+        """The references the controller tracks at time `t` and state `x`.
+
+        Open-loop gaits ignore the state; `HeadingControl` uses it.
+        """
+        del x
+        return self(t, robot.n_links - 1)
+
+    @property
+    def period(self) -> Float[Array, "*batch"] | None:
+        """The gait period $2\\pi/\\omega$ (s), or None for a gait without one."""
+        return None
+
+
+def _sinusoid(amplitude, omega, phase, offset, t) -> Reference:
+    angle = omega * t + phase
+    s, c = jnp.sin(angle), jnp.cos(angle)
+    return amplitude * s + offset, amplitude * omega * c, -amplitude * omega**2 * s
+
+
+class LateralUndulation(AbstractGait):
+    r"""Lateral undulation, the serpentine gait of biological snakes (Liljebäck et al. 2013).
+
+    $\phi_{i,\mathrm{ref}}(t) = \alpha\sin(\omega t + (i-1)\delta) + \phi_0$,
+    $i = 1, \dots, N-1$: a wave of amplitude $\alpha$ travelling along the body with phase
+    shift $\delta$ between neighbouring joints.
+
+    **Arguments:**
+
+    - `amplitude`: $\alpha$ (rad), non-negative.
+    - `angular_frequency`: $\omega$ (rad/s), positive.
+    - `phase_shift`: $\delta$ (rad) between consecutive joints.
+    - `offset`: $\phi_0$ (rad), added to every joint; a non-zero offset turns the robot.
+    """
+
+    amplitude: Float[Array, "*batch"]
+    angular_frequency: Float[Array, "*batch"]
+    phase_shift: Float[Array, "*batch"]
+    offset: Float[Array, "*batch"]
+
+    def __init__(self, amplitude, angular_frequency, phase_shift, offset=0.0):
+        self.amplitude = as_float_array("amplitude", amplitude)
+        self.angular_frequency = as_float_array("angular_frequency", angular_frequency)
+        self.phase_shift = as_float_array("phase_shift", phase_shift)
+        self.offset = as_float_array("offset", offset)
+
+    def __check_init__(self):
+        check_nonnegative("amplitude", self.amplitude)
+        check_positive("angular_frequency", self.angular_frequency)
+
+    def _amplitudes(self, n_joints: int) -> Array:
+        return self.amplitude * jnp.ones(n_joints, jnp.result_type(self.amplitude))
+
+    def __call__(self, t, n_joints):
+        i = jnp.arange(n_joints, dtype=jnp.result_type(self.phase_shift))
+        return _sinusoid(
+            self._amplitudes(n_joints), self.angular_frequency, i * self.phase_shift, self.offset, t
+        )
+
+    @property
+    def period(self):
+        return 2 * jnp.pi / self.angular_frequency
+
+
+class EelLike(LateralUndulation):
+    r"""Eel-like motion: lateral undulation whose amplitude grows towards the tail.
+
+    $\phi_{i,\mathrm{ref}}(t) = \alpha\frac{N-i}{N+1}\sin(\omega t + (i-1)\delta) + \phi_0$,
+    $i = 1, \dots, N-1$ (joint 1 is nearest the tail link 1). Arguments as
+    `LateralUndulation`.
+    """
+
+    def _amplitudes(self, n_joints: int) -> Array:
+        n = n_joints + 1
+        i = jnp.arange(1, n, dtype=jnp.result_type(self.amplitude))
+        return self.amplitude * (n - i) / (n + 1)
+
+
+class JointGait(AbstractGait):
+    r"""An independent sinusoid per joint: $\phi_{i,\mathrm{ref}}(t) = a_i\sin(\omega t + \psi_i) + o_i$.
+
+    The many-parameter gait for optimisation: lateral undulation is the special case
+    $a_i = \alpha$, $\psi_i = (i-1)\delta$, $o_i = \phi_0$.
+
+    **Arguments:**
+
+    - `amplitudes`: $a_i$ (rad), shape `(N-1,)`, non-negative.
+    - `phases`: $\psi_i$ (rad), shape `(N-1,)`.
+    - `angular_frequency`: the common $\omega$ (rad/s), positive.
+    - `offsets`: $o_i$ (rad), shape `(N-1,)`; defaults to zeros.
+    """
+
+    amplitudes: Float[Array, "*batch n-1"] = eqx.field(metadata={"ndim": 1})
+    phases: Float[Array, "*batch n-1"] = eqx.field(metadata={"ndim": 1})
+    angular_frequency: Float[Array, "*batch"]
+    offsets: Float[Array, "*batch n-1"] = eqx.field(metadata={"ndim": 1})
+
+    def __init__(self, amplitudes, phases, angular_frequency, offsets=None):
+        self.amplitudes = as_float_array("amplitudes", amplitudes)
+        self.phases = as_float_array("phases", phases)
+        self.angular_frequency = as_float_array("angular_frequency", angular_frequency)
+        if offsets is None:
+            offsets = jnp.zeros_like(self.amplitudes)
+        self.offsets = as_float_array("offsets", offsets)
+        if self.amplitudes.ndim == 0 or self.amplitudes.shape != self.phases.shape:
+            raise ValueError(
+                "amplitudes and phases must be arrays of the same shape (N-1,), got shapes "
+                f"{self.amplitudes.shape} and {self.phases.shape}"
+            )
+        if self.offsets.shape != self.amplitudes.shape:
+            raise ValueError(
+                f"offsets must have the shape {self.amplitudes.shape} of amplitudes, "
+                f"got {self.offsets.shape}"
+            )
+
+    def __check_init__(self):
+        check_nonnegative("amplitudes", self.amplitudes)
+        check_positive("angular_frequency", self.angular_frequency)
+
+    def __call__(self, t, n_joints):
+        if self.amplitudes.shape[-1] != n_joints:
+            raise ValueError(
+                f"amplitudes has {self.amplitudes.shape[-1]} entries but the robot has "
+                f"{n_joints} joints"
+            )
+        return _sinusoid(self.amplitudes, self.angular_frequency, self.phases, self.offsets, t)
+
+    @property
+    def period(self):
+        return 2 * jnp.pi / self.angular_frequency
+
+    @classmethod
+    def from_lateral_undulation(cls, gait: LateralUndulation, n_joints: int) -> JointGait:
+        """The `JointGait` equal to `gait` on a robot with `n_joints` joints."""
+        i = jnp.arange(n_joints, dtype=jnp.result_type(gait.phase_shift))
+        return cls(
+            gait._amplitudes(n_joints),
+            i * gait.phase_shift,
+            gait.angular_frequency,
+            gait.offset * jnp.ones(n_joints, jnp.result_type(gait.offset)),
+        )
+
+
+class CallableGait(AbstractGait):
+    """A user's gait: any callable `fn(t) -> (phi_ref, phi_ref_dot, phi_ref_ddot)`."""
+
+    fn: Callable
+
+    def __call__(self, t, n_joints):
+        phi, phi_dot, phi_ddot = self.fn(t)
+        return phi, phi_dot, phi_ddot
+
+
+class HeadingControl(AbstractGait):
+    r"""Steer any gait to a heading with the joint offset $\phi_0 = -k_\theta(\bar\theta -
+    \theta_{\mathrm{ref}})$, added to every joint reference, with $\bar\theta$ the heading (2.2).
+
+    The offset's time derivatives are left out of $\dot\phi_{ref}$ and $\ddot\phi_{ref}$
+    (they would depend on the accelerations being computed); the offset changes slowly
+    against the gait, and the closed loop still converges to the heading.
+
+    **Arguments:**
+
+    - `gait`: the gait to steer (its own offset is kept and added to).
+    - `gain`: $k_\theta \ge 0$.
+    - `heading`: the reference heading $\theta_{ref}$ (rad).
+    - `max_offset`: bound on $|\phi_0|$ (rad), or None for none.
+    """
+
+    gait: AbstractGait
+    gain: Float[Array, "*batch"]
+    heading: Float[Array, "*batch"]
+    max_offset: Float[Array, "*batch"] | None
+
+    def __init__(self, gait, gain, heading, max_offset=None):
+        self.gait = as_gait(gait)
+        self.gain = as_float_array("gain", gain)
+        self.heading = as_float_array("heading", heading)
+        self.max_offset = None if max_offset is None else as_float_array("max_offset", max_offset)
+
+    def __check_init__(self):
+        check_nonnegative("gain", self.gain)
+        if self.max_offset is not None:
+            check_positive("max_offset", self.max_offset)
+
+    def __call__(self, t, n_joints):
+        return self.gait(t, n_joints)
+
+    def reference(self, t, robot, x):
+        phi, phi_dot, phi_ddot = self.gait.reference(t, robot, x)
+        offset = -self.gain * (heading(robot, x) - self.heading)
+        if self.max_offset is not None:
+            offset = jnp.clip(offset, -self.max_offset, self.max_offset)
+        return phi + offset, phi_dot, phi_ddot
+
+    @property
+    def period(self):
+        return self.gait.period
+
+
+def as_gait(gait) -> AbstractGait:
+    """`gait` itself if it is an `AbstractGait`, else a `CallableGait` wrapping it."""
+    if isinstance(gait, AbstractGait):
+        return gait
+    if callable(gait):
+        return CallableGait(gait)
+    raise TypeError(
+        f"gait must be a jaxsnake gait or a callable of time, got {type(gait).__name__}"
+    )

@@ -1,0 +1,412 @@
+r"""Rollouts of the closed loop, stepped with Diffrax.
+
+One engine serves `simulate` (one rollout) and `jaxsnake.sweep` (many): the rollouts of a
+batch are integrated together as one system whose adaptive step is accepted only when every
+rollout's own error norm is within tolerance. Each rollout is then integrated at least as
+accurately as it would be alone, and the batch runs as dense array arithmetic instead of
+the masked while loop that `jax.vmap` of an adaptive solver becomes.
+
+Alongside the state of (2.35) the engine integrates two actuator-energy quadratures,
+$\int \mathbf u^T\dot\phi\,dt$ and $\int \sum_i |u_i\dot\phi_i|\,dt$, so energies and mean
+powers over any window come out at solver accuracy.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Bool, Float
+
+from ._checks import as_float_array, check_shape
+from .control import AbstractController, joint_state
+from .dynamics import constraint_forces as _constraint_forces
+from .friction import CoulombFriction, DirectionalCoulombFriction
+from .gaits import AbstractGait, as_gait
+from .kinematics import forward_velocity as _forward_velocity
+from .kinematics import heading as _heading
+from .kinematics import link_positions as _link_positions
+from .robot import SnakeRobot
+
+__all__ = ["Trajectory", "simulate", "default_solver", "SimulationError", "STANDARD_GRAVITY"]
+
+STANDARD_GRAVITY = 9.81
+DEFAULT_MAX_STEPS = 65536
+
+
+class SimulationError(RuntimeError):
+    """A rollout that could not be completed (step budget exhausted, non-finite state)."""
+
+
+def _batchable(method):
+    """Let a per-rollout `Trajectory` method run on a batch by mapping over its leading axis."""
+
+    @functools.wraps(method)
+    def wrapper(self, *args, **kwargs):
+        if self.x.ndim == 3:
+            return jax.vmap(lambda trajectory: method(trajectory, *args, **kwargs))(self)
+        return method(self, *args, **kwargs)
+
+    return wrapper
+
+
+class Trajectory(eqx.Module):
+    r"""A rollout: the state of (2.35) and the joint torques at the save times.
+
+    From `jaxsnake.sweep`, every array leads with the batch axis B (and `robot`'s leaves do
+    too); every method then returns one value per rollout.
+
+    **Fields:**
+
+    - `ts`: save times, shape `(T,)`.
+    - `x`: states $[\theta, \mathbf p, \dot\theta, \dot{\mathbf p}]$, shape `(T, 2N+4)`.
+    - `u`: joint torques, shape `(T, N-1)`.
+    - `work`: actuator work $\int_{t_0}^{t}\mathbf u^T\dot\phi\,ds$ (J), shape `(T,)`.
+    - `absolute_work`: $\int_{t_0}^{t}\sum_i|u_i\dot\phi_i|\,ds$ (J), shape `(T,)`, the energy
+      drawn by actuators that cannot regenerate.
+    - `period`: the gait period $2\pi/\omega$ (s), NaN for a gait without one.
+    - `success`: whether the solver reached `t1` with a finite state.
+    - `robot`: the robot simulated.
+    """
+
+    ts: Float[Array, "*batch T"]
+    x: Float[Array, "*batch T 2*n+4"]
+    u: Float[Array, "*batch T n-1"]
+    work: Float[Array, "*batch T"]
+    absolute_work: Float[Array, "*batch T"]
+    period: Float[Array, "*batch"]
+    success: Bool[Array, "*batch"]
+    robot: SnakeRobot
+    num_steps: Array
+
+    @property
+    def n_links(self) -> int:
+        return self.robot.n_links
+
+    @property
+    def theta(self) -> Array:
+        """Link angles, shape `(T, N)`."""
+        return self.x[..., : self.n_links]
+
+    @property
+    def position(self) -> Array:
+        """CM position $\\mathbf p$, shape `(T, 2)`."""
+        return self.x[..., self.n_links : self.n_links + 2]
+
+    @property
+    def velocity(self) -> Array:
+        """CM velocity $\\dot{\\mathbf p}$, shape `(T, 2)`."""
+        return self.x[..., -2:]
+
+    @_batchable
+    def joint_angles(self) -> tuple[Array, Array]:
+        r"""Joint angles and rates $(\phi, \dot\phi)$ (2.1), each of shape `(T, N-1)`."""
+        return jax.vmap(lambda x: joint_state(self.robot, x))(self.x)
+
+    @_batchable
+    def link_positions(self) -> tuple[Array, Array]:
+        """Link CM positions (2.11), `(X, Y)`, each of shape `(T, N)`."""
+        return jax.vmap(lambda x: _link_positions(self.robot, x))(self.x)
+
+    @_batchable
+    def heading(self) -> Array:
+        """Heading $\\bar\\theta$ (2.2), shape `(T,)`."""
+        return jax.vmap(lambda x: _heading(self.robot, x))(self.x)
+
+    @_batchable
+    def forward_velocity(self) -> Array:
+        """Forward velocity $\\bar v_t$ (2.5), shape `(T,)`."""
+        return jax.vmap(lambda x: _forward_velocity(self.robot, x))(self.x)
+
+    @_batchable
+    def constraint_forces(self) -> tuple[Array, Array]:
+        """Joint constraint forces (2.32), `(h_x, h_y)`, each of shape `(T, N-1)`."""
+        return jax.vmap(lambda x, u: _constraint_forces(self.robot, x, u))(self.x, self.u)
+
+    def _at(self, values: Array, t) -> Array:
+        # Linear interpolation between save times; exact when t is a save time.
+        return jnp.interp(t, self.ts, values)
+
+    def _window(self, t_start, t_end, periods):
+        t_end = self.ts[-1] if t_end is None else t_end
+        if t_start is None:
+            t_start = self.ts[0] if periods is None else t_end - periods * self.period
+        return t_start, t_end
+
+    @_batchable
+    def displacement(self, t_start=None, t_end=None, *, periods=None) -> Array:
+        r"""CM displacement $\mathbf p(t_{end}) - \mathbf p(t_{start})$, shape `(2,)`.
+
+        The window defaults to the whole rollout, or to the last `periods` gait periods.
+        Window ends that are not save times are interpolated linearly between save times.
+        """
+        t_start, t_end = self._window(t_start, t_end, periods)
+        p = self.position
+        return jnp.stack([self._at(p[:, k], t_end) - self._at(p[:, k], t_start) for k in (0, 1)])
+
+    @_batchable
+    def average_speed(self, t_start=None, t_end=None, *, periods=None) -> Array:
+        r"""Mean CM speed over a window, $|\mathbf p(t_{end}) - \mathbf p(t_{start})| / (t_{end} - t_{start})$."""
+        t_start, t_end = self._window(t_start, t_end, periods)
+        return jnp.linalg.norm(self.displacement(t_start, t_end)) / (t_end - t_start)
+
+    @_batchable
+    def average_forward_velocity(self, periods=1, t_end=None) -> Array:
+        r"""Average forward velocity over the last `periods` gait periods.
+
+        The CM displacement over the window projected on its mean heading, divided by the
+        window's length: the time average of $\bar v_t$ (2.5) when the heading is steady.
+        Save times should include the window's start (or be dense).
+        """
+        t_start, t_end = self._window(None, t_end, periods)
+        theta_bar = self.heading()
+        mean_heading = 0.5 * (self._at(theta_bar, t_start) + self._at(theta_bar, t_end))
+        d = self.displacement(t_start, t_end)
+        return (d[0] * jnp.cos(mean_heading) + d[1] * jnp.sin(mean_heading)) / (t_end - t_start)
+
+    @_batchable
+    def actuator_energy(self, t_start=None, t_end=None, *, absolute=True) -> Array:
+        r"""Actuator energy over a window (J): $\int\sum_i|u_i\dot\phi_i|\,dt$, or the net work
+        $\int\mathbf u^T\dot\phi\,dt$ with `absolute=False`."""
+        t_start, t_end = self._window(t_start, t_end, None)
+        work = self.absolute_work if absolute else self.work
+        return self._at(work, t_end) - self._at(work, t_start)
+
+    @_batchable
+    def mean_power(self, t_start=None, t_end=None, *, absolute=True) -> Array:
+        """Mean actuator power over a window (W), absolute by default (see `actuator_energy`)."""
+        t_start, t_end = self._window(t_start, t_end, None)
+        return self.actuator_energy(t_start, t_end, absolute=absolute) / (t_end - t_start)
+
+    @_batchable
+    def cost_of_transport(self, t_start=None, t_end=None, *, gravity=STANDARD_GRAVITY) -> Array:
+        r"""Dimensionless cost of transport $E / (Nmg\,d)$ over a window: absolute actuator
+        energy per weight and CM distance travelled."""
+        t_start, t_end = self._window(t_start, t_end, None)
+        distance = jnp.linalg.norm(self.displacement(t_start, t_end))
+        return self.actuator_energy(t_start, t_end) / (self.robot.total_mass * gravity * distance)
+
+
+def _uses_smoothed_coulomb(robot: SnakeRobot) -> bool:
+    friction = robot.friction
+    return isinstance(friction, (CoulombFriction, DirectionalCoulombFriction)) and (
+        friction.smoothing is not None
+    )
+
+
+def default_solver(robot: SnakeRobot, controller: AbstractController) -> diffrax.AbstractSolver:
+    r"""The solver `simulate` uses when none is given.
+
+    The rule: `diffrax.Kvaerno5` (implicit, L-stable, 5th order) when the closed loop is
+    stiff, that is for a torque controller such as `TorquePD` (its gains act on the small
+    link inertia) or for smoothed Coulomb friction (slope $mg\mu/\varepsilon$ near zero
+    velocity); otherwise `diffrax.Tsit5` (explicit, 5th order).
+    """
+    if controller.is_stiff or _uses_smoothed_coulomb(robot):
+        return diffrax.Kvaerno5()
+    return diffrax.Tsit5()
+
+
+def _closed_loop(robot, gait, controller, t, x):
+    """(x_dot, power, |power|) of one rollout at time t."""
+    reference = gait.reference(t, robot, x)
+    x_dot, u = controller.closed_loop(robot, x, reference)
+    _, phi_dot = joint_state(robot, x)
+    power = u * phi_dot
+    return x_dot, u, jnp.sum(power), jnp.sum(jnp.abs(power))
+
+
+def _batch_rms_max(error: Array) -> Array:
+    # The largest of the rollouts' own RMS norms: a step is accepted when every rollout
+    # meets the tolerance.
+    return jnp.max(jnp.sqrt(jnp.mean(error**2, axis=-1)))
+
+
+def integrate(
+    robot: SnakeRobot,
+    gait: AbstractGait,
+    controller: AbstractController,
+    x0: Float[Array, "B 2*n+4"],
+    t0,
+    t1,
+    ts: Float[Array, " T"],
+    *,
+    solver: diffrax.AbstractSolver,
+    rtol: float,
+    atol: float,
+    max_steps: int,
+    adjoint: diffrax.AbstractAdjoint,
+    throw: bool,
+    dt0=None,
+) -> Trajectory:
+    """Integrate B rollouts as one system; every leaf of robot, gait, controller leads with B.
+
+    The shared engine of `simulate` and `jaxsnake.sweep`. Returns a batched `Trajectory`.
+    """
+    n = robot.n_links
+    size = 2 * n + 4
+    mapped = eqx.if_array(0)
+    per_rollout = eqx.filter_vmap(_closed_loop, in_axes=(mapped, mapped, mapped, None, 0))
+
+    def vector_field(t, y, args):
+        robot, gait, controller = args
+        x_dot, _, power, absolute_power = per_rollout(robot, gait, controller, t, y[:, :size])
+        return jnp.concatenate([x_dot, power[:, None], absolute_power[:, None]], axis=1)
+
+    dtype = x0.dtype
+    y0 = jnp.concatenate([x0, jnp.zeros((x0.shape[0], 2), dtype)], axis=1)
+    controller_pid = diffrax.PIDController(rtol=rtol, atol=atol, norm=_batch_rms_max)
+    solution = diffrax.diffeqsolve(
+        diffrax.ODETerm(vector_field),
+        solver,
+        t0=t0,
+        t1=t1,
+        dt0=dt0,
+        y0=y0,
+        args=(robot, gait, controller),
+        saveat=diffrax.SaveAt(ts=ts),
+        stepsize_controller=controller_pid,
+        max_steps=max_steps,
+        adjoint=adjoint,
+        throw=throw,
+    )
+    ys = jnp.swapaxes(solution.ys, 0, 1)  # (B, T, size + 2)
+    xs = ys[..., :size]
+    finite = jnp.all(jnp.isfinite(ys), axis=(1, 2))
+    success = finite & (solution.result == diffrax.RESULTS.successful)
+    us = eqx.filter_vmap(
+        lambda r, g, c, x: jax.vmap(lambda t, xt: _closed_loop(r, g, c, t, xt)[1])(ts, x),
+        in_axes=(mapped, mapped, mapped, 0),
+    )(robot, gait, controller, xs)
+    period = gait.period
+    batch = x0.shape[0]
+    period = (
+        jnp.full((batch,), jnp.nan, dtype) if period is None else jnp.broadcast_to(period, (batch,))
+    )
+    return Trajectory(
+        ts=jnp.broadcast_to(ts, (batch, ts.shape[0])),
+        x=xs,
+        u=us,
+        work=ys[..., size],
+        absolute_work=ys[..., size + 1],
+        period=period,
+        success=success,
+        robot=robot,
+        num_steps=jnp.broadcast_to(solution.stats["num_steps"], (batch,)),
+    )
+
+
+def check_times(t0, t1, ts):
+    """Validate the horizon and the save times; returns `(t0, t1, ts)` as arrays."""
+    t1 = as_float_array("t1", t1)
+    t0 = as_float_array("t0", t0)
+    if not isinstance(t1, jax.core.Tracer) and not isinstance(t0, jax.core.Tracer):
+        if not np.all(np.asarray(t1) > np.asarray(t0)):
+            raise ValueError(f"t1 must be greater than t0 = {float(t0)}, got {float(t1)}")
+    ts = jnp.reshape(t1, (1,)) if ts is None else as_float_array("ts", ts)
+    if ts.ndim != 1 or ts.shape[0] == 0:
+        raise ValueError(f"ts must be a non-empty 1-d array of save times, got shape {ts.shape}")
+    if not any(isinstance(a, jax.core.Tracer) for a in (ts, t0, t1)):
+        ts_np = np.asarray(ts)
+        if np.any(np.diff(ts_np) < 0):
+            raise ValueError("ts must be non-decreasing")
+        if ts_np[0] < float(t0) or ts_np[-1] > float(t1):
+            raise ValueError(f"ts must lie in [t0, t1] = [{float(t0)}, {float(t1)}]")
+    return t0, t1, ts
+
+
+def initial_state(robot: SnakeRobot, x0, dtype) -> Array:
+    """`x0` checked, or the robot at rest, straight along the x axis, with its CM at the origin."""
+    n = robot.n_links
+    if x0 is None:
+        return jnp.zeros(2 * n + 4, dtype)
+    return check_shape("x0", x0, (2 * n + 4,), f"the state [theta, p, theta_dot, p_dot] of N={n}")
+
+
+def simulate(
+    robot: SnakeRobot,
+    gait,
+    controller: AbstractController,
+    t1,
+    *,
+    x0=None,
+    ts=None,
+    t0=0.0,
+    solver: diffrax.AbstractSolver | None = None,
+    rtol: float = 1e-6,
+    atol: float = 1e-8,
+    max_steps: int | None = None,
+    adjoint: diffrax.AbstractAdjoint | None = None,
+    dt0=None,
+) -> Trajectory:
+    r"""Simulate the robot under a gait and a joint controller from `t0` to `t1`.
+
+    **Arguments:**
+
+    - `robot`: the `SnakeRobot`.
+    - `gait`: an `AbstractGait` (`LateralUndulation`, `JointGait`, `HeadingControl`, ...)
+      or any callable `fn(t) -> (phi_ref, phi_ref_dot, phi_ref_ddot)`.
+    - `controller`: `LinearisingPD`, `TorquePD` or another `AbstractController`.
+    - `t1`: the final time (s).
+    - `x0`: initial state of (2.35); defaults to the robot at rest, straight, at the origin.
+    - `ts`: save times in `[t0, t1]`; defaults to `(t1,)`.
+    - `solver`: a Diffrax solver; defaults to `default_solver(robot, controller)`
+      (Tsit5, or Kvaerno5 when the problem is stiff).
+    - `rtol`, `atol`: tolerances of the adaptive step-size controller.
+    - `max_steps`: the solver's step budget (default 65536).
+    - `adjoint`: how gradients pass through the solve. The default
+      `diffrax.RecursiveCheckpointAdjoint()` is reverse mode with checkpointing, bounded
+      memory and exact gradients of the discretised solve, suited to many parameters;
+      pass `diffrax.ForwardMode()` for `jax.jacfwd` with few parameters.
+    - `dt0`: initial step; chosen automatically when None.
+
+    **Returns:** a `Trajectory`.
+
+    **Raises:** `SimulationError`-like runtime errors (from `equinox.error_if`) when the step
+    budget is exhausted or the state becomes non-finite; works under `jax.jit`,
+    `jax.vmap` and `jax.grad`.
+    """
+    gait = as_gait(gait)
+    if not isinstance(controller, AbstractController):
+        raise TypeError(
+            f"controller must be a jaxsnake controller such as LinearisingPD, got {type(controller).__name__}"
+        )
+    t0, t1, ts = check_times(t0, t1, ts)
+    x0 = initial_state(robot, x0, ts.dtype)
+    solver = default_solver(robot, controller) if solver is None else solver
+    adjoint = diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint
+    max_steps = DEFAULT_MAX_STEPS if max_steps is None else int(max_steps)
+    if max_steps < 1:
+        raise ValueError(f"max_steps must be a positive integer, got {max_steps}")
+
+    add_batch = lambda tree: jax.tree_util.tree_map(
+        lambda a: a[None] if eqx.is_array(a) else a, tree
+    )
+    batched = integrate(
+        add_batch(robot),
+        add_batch(gait),
+        add_batch(controller),
+        x0[None],
+        t0,
+        t1,
+        ts,
+        solver=solver,
+        rtol=rtol,
+        atol=atol,
+        max_steps=max_steps,
+        adjoint=adjoint,
+        throw=True,
+        dt0=dt0,
+    )
+    trajectory = jax.tree_util.tree_map(lambda a: a[0] if eqx.is_array(a) else a, batched)
+    x = eqx.error_if(
+        trajectory.x,
+        ~trajectory.success,
+        "simulate: the state became non-finite (NaN or inf) during the rollout; "
+        "check the robot's parameters, the gains and the initial state, or tighten rtol/atol",
+    )
+    return eqx.tree_at(lambda tr: tr.x, trajectory, x)
