@@ -198,12 +198,18 @@ class CallableGait(AbstractGait):
 
 
 class HeadingControl(AbstractGait):
-    r"""Steer any gait to a heading with the joint offset $\phi_0 = -k_\theta(\bar\theta -
-    \theta_{\mathrm{ref}})$, added to every joint reference, with $\bar\theta$ the heading (2.2).
+    r"""Steer any gait to a heading with a joint offset proportional to the heading error,
+    $\phi_0 = k_\theta(\bar\theta - \theta_{\mathrm{ref}})$, added to every joint reference,
+    with $\bar\theta$ the heading (2.2).
 
-    The offset's time derivatives are left out of $\dot\phi_{ref}$ and $\ddot\phi_{ref}$
-    (they would depend on the accelerations being computed); the offset changes slowly
-    against the gait, and the closed loop still converges to the heading.
+    The sign follows the chapter's conventions: with $\phi_i = \theta_i - \theta_{i+1}$ (2.1)
+    and the robot travelling towards link N under `LateralUndulation` with a positive phase
+    shift, a positive offset bends the body so that the heading decreases (the robot turns
+    clockwise). An offset of the same sign as the heading error therefore turns the robot
+    back towards $\theta_{\mathrm{ref}}$; the opposite sign makes the heading run away. The
+    offset's time derivatives are left out of $\dot\phi_{ref}$ and $\ddot\phi_{ref}$ (they
+    would depend on the accelerations being computed); the offset changes slowly against
+    the gait, and the closed loop still converges to the heading.
 
     **Arguments:**
 
@@ -234,7 +240,7 @@ class HeadingControl(AbstractGait):
 
     def reference(self, t, robot, x):
         phi, phi_dot, phi_ddot = self.gait.reference(t, robot, x)
-        offset = -self.gain * (heading(robot, x) - self.heading)
+        offset = self.gain * (heading(robot, x) - self.heading)
         if self.max_offset is not None:
             offset = jnp.clip(offset, -self.max_offset, self.max_offset)
         return phi + offset, phi_dot, phi_ddot

@@ -230,5 +230,5 @@ def test_friction_float32(name):
     x = random_states(21, n, count=1, min_link_speed=0.1)[0]
     check_float32(
         lambda: jaxsnake.friction_forces(robot32, x.astype(np.float32)),
-        lambda: jaxsnake.friction_forces(robot64, x),
+        lambda: jaxsnake.friction_forces(robot64, x.astype(np.float32).astype(np.float64)),
     )

@@ -259,7 +259,7 @@ def test_kinematics_transforms(fname):
     check_grad_wrt_array(fn, (robot, states[0]), argnum=1, rtol=1e-6)
     check_float32(
         lambda: fn(make_robot_float32(n, "viscous_aniso"), states[0].astype(np.float32)),
-        lambda: fn(robot, states[0]),
+        lambda: fn(robot, states[0].astype(np.float32).astype(np.float64)),
     )
 
 

@@ -1,0 +1,843 @@
+r"""TOML configurations of simulations and sweeps, for the command line.
+
+A configuration is a dict of tables whose keys are the parameter names of the Python API:
+
+```toml
+[robot]            # SnakeRobot
+n_links = 10
+half_length = 0.07 # m
+mass = 1.0         # kg; inertia (kg m^2) is optional, m l^2 / 3 by default
+
+[friction]         # model = "viscous" | "coulomb" | "directional_coulomb"
+model = "viscous"
+ct = 1.0
+cn = 10.0
+
+[gait]             # type = "lateral_undulation" | "eel_like" | "joint_gait"
+type = "lateral_undulation"
+amplitude = 0.5235987755982988
+angular_frequency = 3.141592653589793
+phase_shift = 0.5235987755982988
+offset = 0.0       # heading_gain (and heading) wrap the gait in HeadingControl
+
+[controller]       # type = "linearising_pd" | "torque_pd"
+type = "linearising_pd"
+kp = 20.0
+kd = 5.0
+
+[simulation]
+t1 = 20.0
+t0 = 0.0
+n_save = 201       # evenly spaced save times in [t0, t1]
+rtol = 1e-6
+atol = 1e-8
+max_steps = 65536
+solver = "auto"    # or a Diffrax solver's name: "Tsit5", "Dopri5", "Kvaerno5", ...
+
+[sweep]            # sweep configurations only
+amplitude = [0.3, 0.5, 0.7]                       # a list of values...
+phase_shift = { start = 0.2, stop = 0.8, num = 4 } # ...or an evenly spaced range
+```
+
+`load_config` merges a file over `default_config()` (a table whose `model` or `type`
+differs from the default's is merged over that model's own defaults) and validates it;
+`validate` raises `ConfigError` naming the offending key as `section.key`; `build` turns a
+configuration into the robot, gait, controller and the keyword arguments of
+`jaxsnake.simulate`.
+"""
+
+from __future__ import annotations
+
+import copy
+import difflib
+import math
+import os
+import re
+import tempfile
+import tomllib
+from collections.abc import Mapping
+from typing import Any
+
+__all__ = [
+    "ConfigError",
+    "default_config",
+    "example_sweep_config",
+    "load_config",
+    "validate",
+    "build",
+    "sweep_grid",
+    "sweep_options",
+    "dump_config",
+    "save_config",
+]
+
+
+class ConfigError(ValueError):
+    """A configuration that cannot be used; the message names the key as `section.key`.
+
+    `key` holds that name (or the section's name, or None for the file as a whole).
+    """
+
+    def __init__(self, message: str, key: str | None = None):
+        super().__init__(message)
+        self.key = key
+
+
+# ----------------------------------------------------------------------------------------
+# The schema: the keys of each table, their kinds, and the defaults of each model
+# ----------------------------------------------------------------------------------------
+
+FLOAT, INT, STR, FLOATS = "number", "integer", "string", "list of numbers"
+
+_ROBOT_KEYS = {"n_links": INT, "half_length": FLOAT, "mass": FLOAT, "inertia": FLOAT}
+_SIMULATION_KEYS = {
+    "t1": FLOAT,
+    "t0": FLOAT,
+    "n_save": INT,
+    "rtol": FLOAT,
+    "atol": FLOAT,
+    "max_steps": INT,
+    "solver": STR,
+}
+_UNDULATION_KEYS = {
+    "amplitude": FLOAT,
+    "angular_frequency": FLOAT,
+    "phase_shift": FLOAT,
+    "offset": FLOAT,
+}
+_HEADING_KEYS = {"heading_gain": FLOAT, "heading": FLOAT}
+
+# table -> (the key naming the model, {model: {key: kind}})
+_TYPED_TABLES: dict[str, tuple[str, dict[str, dict[str, str]]]] = {
+    "friction": (
+        "model",
+        {
+            "viscous": {"ct": FLOAT, "cn": FLOAT},
+            "coulomb": {"mu_t": FLOAT, "mu_n": FLOAT, "g": FLOAT, "smoothing": FLOAT},
+            "directional_coulomb": {
+                "mu_forward": FLOAT,
+                "mu_backward": FLOAT,
+                "mu_normal": FLOAT,
+                "g": FLOAT,
+                "smoothing": FLOAT,
+            },
+        },
+    ),
+    "gait": (
+        "type",
+        {
+            "lateral_undulation": {**_UNDULATION_KEYS, **_HEADING_KEYS},
+            "eel_like": {**_UNDULATION_KEYS, **_HEADING_KEYS},
+            "joint_gait": {
+                "amplitudes": FLOATS,
+                "phases": FLOATS,
+                "angular_frequency": FLOAT,
+                "offsets": FLOATS,
+                **_HEADING_KEYS,
+            },
+        },
+    ),
+    "controller": (
+        "type",
+        {
+            "linearising_pd": {"kp": FLOAT, "kd": FLOAT},
+            "torque_pd": {"kp": FLOAT, "kd": FLOAT, "max_torque": FLOAT},
+        },
+    ),
+}
+_PLAIN_TABLES = {"robot": _ROBOT_KEYS, "simulation": _SIMULATION_KEYS}
+SECTIONS = ("robot", "friction", "gait", "controller", "simulation", "sweep")
+_REQUIRED = {("gait", "joint_gait"): ("amplitudes", "phases")}
+
+# The defaults of each model, used when a file picks a model other than the default's.
+_MODEL_DEFAULTS: dict[str, dict[str, dict[str, Any]]] = {
+    "friction": {
+        "viscous": {"ct": 1.0, "cn": 10.0},
+        "coulomb": {"mu_t": 0.1, "mu_n": 0.5, "g": 9.81},
+        "directional_coulomb": {
+            "mu_forward": 0.1,
+            "mu_backward": 0.2,
+            "mu_normal": 0.5,
+            "g": 9.81,
+        },
+    },
+    "gait": {
+        "lateral_undulation": {
+            "amplitude": math.radians(30.0),
+            "angular_frequency": math.pi,
+            "phase_shift": math.radians(30.0),
+            "offset": 0.0,
+        },
+        "eel_like": {
+            "amplitude": math.radians(30.0),
+            "angular_frequency": math.pi,
+            "phase_shift": math.radians(30.0),
+            "offset": 0.0,
+        },
+        "joint_gait": {"angular_frequency": math.pi},
+    },
+    "controller": {
+        "linearising_pd": {"kp": 20.0, "kd": 5.0},
+        "torque_pd": {"kp": 2.0, "kd": 0.2},
+    },
+}
+
+# Parameters whose name in a configuration differs from their constructor's.
+_PARAMETER_NAMES = {("gait", "heading_gain"): "gain"}
+
+# Diffrax ODE solvers with an error estimate (the step size is adaptive).
+SOLVERS = (
+    "Tsit5",
+    "Dopri5",
+    "Dopri8",
+    "Bosh3",
+    "Heun",
+    "Midpoint",
+    "Ralston",
+    "Kvaerno3",
+    "Kvaerno4",
+    "Kvaerno5",
+    "ImplicitEuler",
+)
+
+_SWEEP_OPTIONS = {"window": FLOAT, "chunk_size": INT}
+
+_UNITS = {
+    ("robot", "n_links"): "number of links N",
+    ("robot", "half_length"): "m, half the length of a link",
+    ("robot", "mass"): "kg, mass of a link",
+    ("robot", "inertia"): "kg m^2, moment of inertia of a link",
+    ("friction", "model"): '"viscous", "coulomb" or "directional_coulomb"',
+    ("friction", "ct"): "N s/m, tangential viscous coefficient",
+    ("friction", "cn"): "N s/m, normal viscous coefficient",
+    ("friction", "g"): "m/s^2",
+    ("friction", "smoothing"): "m/s, tanh smoothing of sgn(v); omit for the exact sign",
+    ("gait", "type"): '"lateral_undulation", "eel_like" or "joint_gait"',
+    ("gait", "amplitude"): "rad",
+    ("gait", "amplitudes"): "rad, one per joint",
+    ("gait", "phases"): "rad, one per joint",
+    ("gait", "offsets"): "rad, one per joint",
+    ("gait", "angular_frequency"): "rad/s",
+    ("gait", "phase_shift"): "rad, between neighbouring joints",
+    ("gait", "offset"): "rad; heading_gain (and heading, rad) add heading control",
+    ("controller", "type"): '"linearising_pd" or "torque_pd"',
+    ("controller", "kp"): "1/s^2 (linearising_pd) or N m/rad (torque_pd)",
+    ("controller", "kd"): "1/s (linearising_pd) or N m s/rad (torque_pd)",
+    ("controller", "max_torque"): "N m",
+    ("simulation", "t1"): "s, final time",
+    ("simulation", "t0"): "s, initial time",
+    ("simulation", "n_save"): "evenly spaced save times in [t0, t1]",
+    ("simulation", "solver"): '"auto" or a Diffrax solver: "Tsit5", "Dopri5", "Kvaerno5", ...',
+    ("sweep", "window"): "gait periods at the end over which averages are taken",
+    ("sweep", "chunk_size"): "rollouts integrated together",
+}
+
+
+def default_config() -> dict:
+    """The configuration of `jaxsnake demo`: a 10-link robot on viscous ground in lateral
+    undulation (30° amplitude, 0.5 Hz, 30° phase shift) under linearising PD control, 20 s."""
+    return {
+        "robot": {"n_links": 10, "half_length": 0.07, "mass": 1.0},
+        "friction": {"model": "viscous", **_MODEL_DEFAULTS["friction"]["viscous"]},
+        "gait": {"type": "lateral_undulation", **_MODEL_DEFAULTS["gait"]["lateral_undulation"]},
+        "controller": {"type": "linearising_pd", **_MODEL_DEFAULTS["controller"]["linearising_pd"]},
+        "simulation": {
+            "t1": 20.0,
+            "t0": 0.0,
+            "n_save": 201,
+            "rtol": 1e-6,
+            "atol": 1e-8,
+            "max_steps": 65536,
+            "solver": "auto",
+        },
+    }
+
+
+def example_sweep_config() -> dict:
+    """A small sweep: amplitude × phase shift of lateral undulation on a 6-link robot."""
+    config = default_config()
+    config["robot"]["n_links"] = 6
+    config["simulation"].update(t1=8.0, n_save=81)
+    config["sweep"] = {
+        "amplitude": {"start": 0.2, "stop": 0.8, "num": 4},
+        "phase_shift": [0.3, 0.6, 0.9],
+        "window": 2.0,
+    }
+    return config
+
+
+# ----------------------------------------------------------------------------------------
+# Loading and merging
+# ----------------------------------------------------------------------------------------
+
+
+def load_config(path: str | os.PathLike, *, defaults: Mapping | None = None) -> dict:
+    """Read a TOML configuration, merge it over `defaults` (`default_config()` unless given)
+    and validate it.
+
+    **Returns:** the merged configuration.
+
+    **Raises:** `ConfigError` for an unreadable or malformed file or an invalid configuration,
+    the message beginning with the file's name.
+    """
+    path = os.fspath(path)
+    try:
+        with open(path, "rb") as file:
+            raw = tomllib.load(file)
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such configuration file") from None
+    except OSError as error:
+        raise ConfigError(f"{path}: cannot read the configuration: {error.strerror}") from None
+    except tomllib.TOMLDecodeError as error:
+        raise ConfigError(f"{path}: not valid TOML: {error}") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not valid TOML: the file is not UTF-8 text") from None
+    try:
+        return validate(merge(default_config() if defaults is None else defaults, raw))
+    except ConfigError as error:
+        raise ConfigError(f"{path}: {error}", error.key) from None
+
+
+def merge(defaults: Mapping, overrides: Mapping) -> dict:
+    """`overrides` merged table by table over `defaults`.
+
+    A table whose `model` (friction) or `type` (gait, controller) differs from the default's
+    is merged over that model's own defaults instead, so that keys of the default model do
+    not leak into it.
+    """
+    merged = copy.deepcopy(dict(defaults))
+    for section, table in overrides.items():
+        if not isinstance(table, Mapping) or not isinstance(merged.get(section), Mapping):
+            merged[section] = copy.deepcopy(table)
+            continue
+        base = merged[section]
+        if section in _TYPED_TABLES:
+            tag = _TYPED_TABLES[section][0]
+            kind = table.get(tag, base.get(tag))
+            if kind != base.get(tag):
+                base = {tag: kind, **copy.deepcopy(_MODEL_DEFAULTS[section].get(kind, {}))}
+        merged[section] = {**base, **copy.deepcopy(dict(table))}
+    return merged
+
+
+# ----------------------------------------------------------------------------------------
+# Validation
+# ----------------------------------------------------------------------------------------
+
+
+def _suggest(word: str, choices) -> str:
+    close = difflib.get_close_matches(str(word), list(choices), n=1, cutoff=0.6)
+    return f"; did you mean {close[0]!r}?" if close else ""
+
+
+def _describe(value) -> str:
+    kind = {
+        bool: "a boolean",
+        str: "a string",
+        list: "a list",
+        dict: "a table",
+        int: "an integer",
+        float: "a number",
+    }.get(type(value), type(value).__name__)
+    return f"{value!r} ({kind})"
+
+
+def _check_value(name: str, value, kind: str):
+    """`value` converted to its kind (int → float for numbers), or ConfigError naming `name`."""
+    is_number = isinstance(value, (int, float)) and not isinstance(value, bool)
+    if kind == FLOAT:
+        if not is_number:
+            raise ConfigError(f"{name} must be a number, got {_describe(value)}", name)
+        if not math.isfinite(value):
+            raise ConfigError(f"{name} must be finite, got {value!r}", name)
+        return float(value)
+    if kind == INT:
+        if not isinstance(value, int) or isinstance(value, bool):
+            raise ConfigError(f"{name} must be an integer, got {_describe(value)}", name)
+        return value
+    if kind == STR:
+        if not isinstance(value, str):
+            raise ConfigError(f"{name} must be a string, got {_describe(value)}", name)
+        return value
+    if kind == FLOATS:
+        if not isinstance(value, list) or not value:
+            raise ConfigError(
+                f"{name} must be a non-empty list of numbers, got {_describe(value)}", name
+            )
+        return [_check_value(f"{name}[{k}]", v, FLOAT) for k, v in enumerate(value)]
+    raise AssertionError(kind)
+
+
+def _keys_of(section: str, table: Mapping) -> dict[str, str]:
+    """The allowed keys of a table (for typed tables, of its model), checking the model."""
+    if section in _PLAIN_TABLES:
+        return _PLAIN_TABLES[section]
+    tag, models = _TYPED_TABLES[section]
+    name = f"{section}.{tag}"
+    if tag not in table:
+        raise ConfigError(f"{name} is missing; one of {', '.join(map(repr, models))}", name)
+    kind = table[tag]
+    if not isinstance(kind, str):
+        raise ConfigError(f"{name} must be a string, got {_describe(kind)}", name)
+    if kind not in models:
+        raise ConfigError(
+            f"{name} must be one of {', '.join(map(repr, models))}, got {kind!r}"
+            + _suggest(kind, models),
+            name,
+        )
+    return {tag: STR, **models[kind]}
+
+
+def _check_table(section: str, table) -> dict:
+    if not isinstance(table, Mapping):
+        raise ConfigError(f"[{section}] must be a table, got {_describe(table)}", section)
+    keys = _keys_of(section, table)
+    checked = {}
+    for key, value in table.items():
+        name = f"{section}.{key}"
+        if key not in keys:
+            where = section
+            if section in _TYPED_TABLES:
+                tag = _TYPED_TABLES[section][0]
+                where = f"{section} {tag} {table[tag]!r}"
+                others = [m for m, ks in _TYPED_TABLES[section][1].items() if key in ks]
+                if others:
+                    raise ConfigError(
+                        f"{name} is not a parameter of {where} (it belongs to "
+                        f"{' or '.join(map(repr, others))}); its keys are {', '.join(keys)}",
+                        name,
+                    )
+            raise ConfigError(
+                f"{name}: unknown key{_suggest(key, keys)} (the keys of [{where}] are "
+                f"{', '.join(keys)})",
+                name,
+            )
+        checked[key] = _check_value(name, value, keys[key])
+    if section in _TYPED_TABLES:
+        tag = _TYPED_TABLES[section][0]
+        for key in _REQUIRED.get((section, checked[tag]), ()):
+            if key not in checked:
+                name = f"{section}.{key}"
+                raise ConfigError(f"{name} is required by {section} {tag} {checked[tag]!r}", name)
+    return checked
+
+
+class _Constructing:
+    """Re-raise a model constructor's ValueError/TypeError as ConfigError naming the key."""
+
+    def __init__(self, section: str, table: Mapping):
+        self.section = section
+        self.keys = {_PARAMETER_NAMES.get((section, k), k): k for k in table}
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, kind, error, traceback):
+        if kind is None or not issubclass(kind, (ValueError, TypeError)):
+            return False
+        if isinstance(error, ConfigError):
+            return False
+        message = str(error)
+        match = re.match(r"(\w+)", message)
+        parameter = match.group(1) if match else None
+        if parameter in self.keys:
+            name = f"{self.section}.{self.keys[parameter]}"
+            message = name + message[len(parameter) :]
+        else:
+            name = self.section
+            message = f"[{self.section}]: {message}"
+        raise ConfigError(message, name) from None
+
+
+def _with_parameters(table: Mapping, tag: str | None) -> dict:
+    return {k: v for k, v in table.items() if k != tag}
+
+
+def _make_friction(table: Mapping):
+    from .friction import CoulombFriction, DirectionalCoulombFriction, ViscousFriction
+
+    cls = {
+        "viscous": ViscousFriction,
+        "coulomb": CoulombFriction,
+        "directional_coulomb": DirectionalCoulombFriction,
+    }[table["model"]]
+    with _Constructing("friction", table):
+        return cls(**_with_parameters(table, "model"))
+
+
+def _make_robot(table: Mapping, friction):
+    from .robot import SnakeRobot
+
+    with _Constructing("robot", table):
+        return SnakeRobot(friction=friction, **table)
+
+
+def _make_gait(table: Mapping, n_links: int):
+    from .gaits import EelLike, HeadingControl, JointGait, LateralUndulation
+
+    parameters = _with_parameters(table, "type")
+    heading = {k: parameters.pop(k) for k in _HEADING_KEYS if k in parameters}
+    if "heading" in heading and "heading_gain" not in heading:
+        raise ConfigError(
+            "gait.heading needs gait.heading_gain, the gain of the heading controller",
+            "gait.heading",
+        )
+    kind = table["type"]
+    if kind == "joint_gait":
+        for key in ("amplitudes", "phases", "offsets"):
+            if key in parameters and len(parameters[key]) != n_links - 1:
+                name = f"gait.{key}"
+                raise ConfigError(
+                    f"{name} must have n_links - 1 = {n_links - 1} entries (one per joint), "
+                    f"got {len(parameters[key])}",
+                    name,
+                )
+    cls = {"lateral_undulation": LateralUndulation, "eel_like": EelLike, "joint_gait": JointGait}[
+        kind
+    ]
+    with _Constructing("gait", table):
+        gait = cls(**parameters)
+        if heading:
+            gait = HeadingControl(
+                gait, gain=heading["heading_gain"], heading=heading.get("heading", 0.0)
+            )
+    return gait
+
+
+def _make_controller(table: Mapping):
+    from .control import LinearisingPD, TorquePD
+
+    cls = {"linearising_pd": LinearisingPD, "torque_pd": TorquePD}[table["type"]]
+    with _Constructing("controller", table):
+        return cls(**_with_parameters(table, "type"))
+
+
+def _check_simulation(table: Mapping) -> None:
+    if table["t1"] <= table["t0"]:
+        raise ConfigError(
+            f"simulation.t1 must be greater than simulation.t0 = {table['t0']!r}, got {table['t1']!r}",
+            "simulation.t1",
+        )
+    if table["n_save"] < 2:
+        raise ConfigError(
+            f"simulation.n_save must be at least 2 (save times include t0 and t1), got {table['n_save']}",
+            "simulation.n_save",
+        )
+    for key in ("rtol", "atol"):
+        if table[key] <= 0:
+            raise ConfigError(
+                f"simulation.{key} must be positive, got {table[key]!r}", f"simulation.{key}"
+            )
+    if table["max_steps"] < 1:
+        raise ConfigError(
+            f"simulation.max_steps must be a positive integer, got {table['max_steps']}",
+            "simulation.max_steps",
+        )
+    solver = table["solver"]
+    if solver != "auto" and solver not in SOLVERS:
+        raise ConfigError(
+            f"simulation.solver must be 'auto' or one of {', '.join(SOLVERS)}, got {solver!r}"
+            + _suggest(solver, ("auto", *SOLVERS)),
+            "simulation.solver",
+        )
+
+
+def _sweepable(config: Mapping) -> dict[str, tuple[str, str]]:
+    """Scalar parameters that a sweep may vary: grid name -> (table, key in the table).
+
+    Those the configuration sets (an unset option such as `smoothing` has no value to
+    vary), and the robot's `inertia`, which is always a parameter of the robot.
+    """
+    names = {}
+    for section in ("robot", "friction", "gait", "controller"):
+        table = config[section]
+        for key, kind in _keys_of(section, table).items():
+            if kind == FLOAT and (key in table or (section, key) == ("robot", "inertia")):
+                names[_PARAMETER_NAMES.get((section, key), key)] = (section, key)
+    return names
+
+
+def _check_sweep(config: Mapping, table) -> dict:
+    if not isinstance(table, Mapping):
+        raise ConfigError(f"[sweep] must be a table, got {_describe(table)}", "sweep")
+    sweepable = _sweepable(config)
+    aliases = {key: parameter for (_, key), parameter in _PARAMETER_NAMES.items()}
+    checked, swept = {}, set()
+    for key, value in table.items():
+        name = f"sweep.{key}"
+        if key in _SWEEP_OPTIONS:
+            checked[key] = _check_value(name, value, _SWEEP_OPTIONS[key])
+            if checked[key] <= 0:
+                raise ConfigError(f"{name} must be positive, got {value!r}", name)
+            continue
+        parameter = aliases.get(key, key)  # heading_gain is HeadingControl's gain
+        if parameter not in sweepable:
+            choices = list(sweepable) + list(_SWEEP_OPTIONS)
+            raise ConfigError(
+                f"{name}: not a parameter that can be swept{_suggest(key, choices)} (with this "
+                f"configuration: {', '.join(sweepable)}; options: {', '.join(_SWEEP_OPTIONS)})",
+                name,
+            )
+        if parameter in swept:
+            raise ConfigError(f"{name}: {parameter} is swept twice", name)
+        swept.add(parameter)
+        values = _check_sweep_values(name, value)
+        section, config_key = sweepable[parameter]
+        for v in _grid_values(values):
+            trial = copy.deepcopy(dict(config))
+            trial[section] = {**trial[section], config_key: float(v)}
+            try:
+                _build_checked(trial)
+            except ConfigError as error:
+                raise ConfigError(
+                    f"{name}: the value {float(v)!r} is impossible: {error}", name
+                ) from None
+        checked[key] = values
+    if not swept:
+        raise ConfigError(
+            "[sweep] names no parameter to sweep; add e.g. amplitude = [0.3, 0.5, 0.7]", "sweep"
+        )
+    return checked
+
+
+def _check_sweep_values(name: str, value):
+    if isinstance(value, list):
+        if not value:
+            raise ConfigError(f"{name} must list at least one value", name)
+        return [_check_value(f"{name}[{k}]", v, FLOAT) for k, v in enumerate(value)]
+    if isinstance(value, Mapping):
+        keys = {"start": FLOAT, "stop": FLOAT, "num": INT}
+        for key in value:
+            if key not in keys:
+                raise ConfigError(
+                    f"{name}.{key}: unknown key{_suggest(key, keys)} (a range has start, stop, num)",
+                    f"{name}.{key}",
+                )
+        for key in keys:
+            if key not in value:
+                raise ConfigError(
+                    f"{name}.{key} is missing (a range has start, stop, num)", f"{name}.{key}"
+                )
+        checked = {k: _check_value(f"{name}.{k}", value[k], keys[k]) for k in keys}
+        if checked["num"] < 1:
+            raise ConfigError(f"{name}.num must be at least 1, got {checked['num']}", f"{name}.num")
+        return checked
+    raise ConfigError(
+        f"{name} must be a list of values or a table {{start, stop, num}}, got {_describe(value)}",
+        name,
+    )
+
+
+def _grid_values(values) -> list[float]:
+    import numpy as np
+
+    if isinstance(values, Mapping):
+        return list(np.linspace(values["start"], values["stop"], values["num"]))
+    return list(values)
+
+
+def validate(config: Mapping) -> dict:
+    """Check a full configuration (every table present, as `default_config()` has them).
+
+    **Returns:** the configuration with integers given for numbers converted to floats.
+
+    **Raises:** `ConfigError` naming the first offending key as `section.key`: an unknown
+    table or key (with the closest known name), a value of the wrong type, or a value the
+    model rejects (a negative mass, `t1 <= t0`, a joint gait of the wrong length, ...).
+    """
+    if not isinstance(config, Mapping):
+        raise ConfigError(f"a configuration must be a table, got {_describe(config)}")
+    for section in config:
+        if section not in SECTIONS:
+            raise ConfigError(
+                f"[{section}]: unknown table{_suggest(section, SECTIONS)} (the tables are "
+                f"{', '.join(SECTIONS)})",
+                section,
+            )
+    for section in SECTIONS[:-1]:
+        if section not in config:
+            raise ConfigError(f"[{section}] is missing", section)
+    checked = {section: _check_table(section, config[section]) for section in SECTIONS[:-1]}
+    for key in _SIMULATION_KEYS:
+        if key not in checked["simulation"]:
+            raise ConfigError(f"simulation.{key} is missing", f"simulation.{key}")
+    if "n_links" not in checked["robot"]:
+        raise ConfigError("robot.n_links is missing", "robot.n_links")
+    _build_checked(checked)
+    if "sweep" in config:
+        checked["sweep"] = _check_sweep(checked, config["sweep"])
+    return checked
+
+
+def _build_checked(config: Mapping):
+    friction = _make_friction(config["friction"])
+    robot = _make_robot(config["robot"], friction)
+    gait = _make_gait(config["gait"], robot.n_links)
+    controller = _make_controller(config["controller"])
+    _check_simulation(config["simulation"])
+    return robot, gait, controller
+
+
+# ----------------------------------------------------------------------------------------
+# Building
+# ----------------------------------------------------------------------------------------
+
+
+def build(config: Mapping):
+    """The objects a configuration describes.
+
+    **Returns:** `(robot, gait, controller, sim_kwargs)`, where `sim_kwargs` holds `t1`,
+    `t0`, `ts` (the `n_save` evenly spaced save times), `rtol`, `atol`, `max_steps` and
+    `solver` (None for `"auto"`), so that
+    `jaxsnake.simulate(robot, gait, controller, **sim_kwargs)` runs it.
+
+    **Raises:** `ConfigError` as `validate`.
+    """
+    import diffrax
+    import numpy as np
+
+    config = validate(config)
+    robot, gait, controller = _build_checked(config)
+    sim = config["simulation"]
+    solver = None if sim["solver"] == "auto" else getattr(diffrax, sim["solver"])()
+    sim_kwargs = {
+        "t1": sim["t1"],
+        "t0": sim["t0"],
+        "ts": np.linspace(sim["t0"], sim["t1"], sim["n_save"]),
+        "rtol": sim["rtol"],
+        "atol": sim["atol"],
+        "max_steps": sim["max_steps"],
+        "solver": solver,
+    }
+    return robot, gait, controller, sim_kwargs
+
+
+def sweep_grid(config: Mapping) -> dict:
+    """The grid of a sweep configuration: parameter name -> 1-d NumPy array of values, in
+    the order of the `[sweep]` table. Names are the models' parameter names (the
+    `heading_gain` of a configuration is the `gain` of `HeadingControl`)."""
+    import numpy as np
+
+    config = validate(config)
+    if "sweep" not in config:
+        raise ConfigError("[sweep] is missing: a sweep needs a table of values to sweep", "sweep")
+    aliases = {key: parameter for (_, key), parameter in _PARAMETER_NAMES.items()}
+    return {
+        aliases.get(key, key): np.asarray(_grid_values(values), dtype=float)
+        for key, values in config["sweep"].items()
+        if key not in _SWEEP_OPTIONS
+    }
+
+
+def sweep_options(config: Mapping) -> dict:
+    """The options of a sweep configuration (`window`, `chunk_size`) that it sets."""
+    sweep = validate(config).get("sweep", {})
+    return {key: sweep[key] for key in _SWEEP_OPTIONS if key in sweep}
+
+
+# ----------------------------------------------------------------------------------------
+# Writing
+# ----------------------------------------------------------------------------------------
+
+_BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
+
+
+def _toml_string(text: str) -> str:
+    out = ['"']
+    for char in text:
+        if char == '"':
+            out.append('\\"')
+        elif char == "\\":
+            out.append("\\\\")
+        elif char in "\b\t\n\f\r":
+            out.append({"\b": "\\b", "\t": "\\t", "\n": "\\n", "\f": "\\f", "\r": "\\r"}[char])
+        elif ord(char) < 0x20 or ord(char) == 0x7F:
+            out.append(f"\\u{ord(char):04X}")
+        else:
+            out.append(char)
+    out.append('"')
+    return "".join(out)
+
+
+def _toml_key(key) -> str:
+    key = str(key)
+    return key if _BARE_KEY.fullmatch(key) else _toml_string(key)
+
+
+def _toml_value(value, name: str) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        if math.isnan(value):
+            return "nan"
+        if math.isinf(value):
+            return "inf" if value > 0 else "-inf"
+        return repr(value)
+    if isinstance(value, str):
+        return _toml_string(value)
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_toml_value(v, name) for v in value) + "]"
+    if isinstance(value, Mapping):
+        items = ", ".join(
+            f"{_toml_key(k)} = {_toml_value(v, name)}" for k, v in value.items() if v is not None
+        )
+        return "{ " + items + " }" if items else "{}"
+    try:  # NumPy scalars and 0-d arrays
+        import numpy as np
+
+        if isinstance(value, np.generic) or (isinstance(value, np.ndarray) and value.ndim == 0):
+            return _toml_value(value.item(), name)
+        if isinstance(value, np.ndarray):
+            return _toml_value(value.tolist(), name)
+    except ImportError:  # pragma: no cover
+        pass
+    raise TypeError(f"{name}: cannot write {type(value).__name__} {value!r} as TOML")
+
+
+def dump_config(config: Mapping, *, comments: bool = True) -> str:
+    """A configuration as TOML text; `tomllib.loads` of it gives the configuration back.
+
+    Tables are written in the order robot, friction, gait, controller, simulation, sweep;
+    None values (unset options) are left out. With `comments`, each known key carries its
+    unit as a trailing comment.
+    """
+    lines: list[str] = []
+    tables = {k: v for k, v in config.items() if isinstance(v, Mapping)}
+    for key, value in config.items():
+        if key not in tables and value is not None:
+            lines.append(f"{_toml_key(key)} = {_toml_value(value, str(key))}")
+    if lines:
+        lines.append("")
+    order = [s for s in SECTIONS if s in tables] + [s for s in tables if s not in SECTIONS]
+    for section in order:
+        lines.append(f"[{_toml_key(section)}]")
+        for key, value in tables[section].items():
+            if value is None:
+                continue
+            line = f"{_toml_key(key)} = {_toml_value(value, f'{section}.{key}')}"
+            note = _UNITS.get((section, key)) if comments else None
+            lines.append(f"{line}  # {note}" if note else line)
+        lines.append("")
+    return "\n".join(lines)
+
+
+def write_text_atomic(path: str | os.PathLike, text: str) -> None:
+    """Write `text` to `path` through a temporary file in the same directory and `os.replace`."""
+    path = os.fspath(path)
+    directory = os.path.dirname(os.path.abspath(path))
+    fd, tmp = tempfile.mkstemp(prefix=f".{os.path.basename(path)}.", suffix=".tmp", dir=directory)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as file:
+            file.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def save_config(config: Mapping, path: str | os.PathLike) -> None:
+    """Write a configuration to `path` as TOML, atomically."""
+    write_text_atomic(path, dump_config(config))
