@@ -17,7 +17,6 @@ from jaxtyping import Array, Float
 from ._checks import check_shape
 from .dynamics import (
     coriolis_matrix,
-    friction_torques,
     mass_matrix,
 )
 from .kinematics import (
@@ -214,24 +213,36 @@ def linearised_dynamics(
     """
     x = check_state(robot, x)
     u_bar = _check_u_bar(robot, u_bar)
+    n = robot.n_links
     theta, _, theta_dot, p_dot = split_state(robot, x)
-    v = constant(_v_matrix(robot.n_links), x)
     s, c = jnp.sin(theta), jnp.cos(theta)
-    ml2 = robot.mass * robot.half_length**2
-    f_x, f_y = friction_forces(robot, x)
+    l = robot.half_length
+    ml2 = robot.mass * l**2
+    k = constant(_k_matrix(n), x)
+    v = constant(_v_matrix(n), x)
 
-    # M_theta w = J w + m l^2 (S V S w + C V C w), for any w: two products with V.
-    def apply_mass(w):
-        return robot.inertia * w + ml2 * (s * (v @ (s * w)) + c * (v @ (c * w)))
+    # Link velocities (2.12) and friction (2.16): one product with K^T for both axes.
+    k_t_terms = k.T @ jnp.stack([s * theta_dot, c * theta_dot], axis=1)
+    x_dot_links = l * k_t_terms[:, 0] + p_dot[0]
+    y_dot_links = -l * k_t_terms[:, 1] + p_dot[1]
+    f_x, f_y = robot.friction(robot.mass, theta, x_dot_links, y_dot_links)
+    k_f = k @ jnp.stack([f_x, f_y], axis=1)
 
-    bias = coriolis_matrix(robot, theta) @ theta_dot**2 - friction_torques(robot, theta, f_x, f_y)
     # theta_ddot = H [u_bar; 0] + e theta_N_ddot; H [u_bar; 0] is a reversed cumulative sum.
     actuated = jnp.concatenate([jnp.cumsum(u_bar[::-1])[::-1], jnp.zeros((1,), x.dtype)])
-    ones = jnp.ones_like(theta)
-    theta_n_ddot = -(jnp.sum(apply_mass(actuated)) + jnp.sum(bias)) / jnp.sum(apply_mass(ones))
+    # Every product with V at once: W theta_dot^2 (2.34b) needs V C theta_dot^2 and
+    # V S theta_dot^2; M_theta w = J w + m l^2 (S V S w + C V C w) (2.34a) is needed for
+    # w = H [u_bar; 0] and w = e, and is linear in w.
+    v_terms = v @ jnp.stack(
+        [c * theta_dot**2, s * theta_dot**2, s * actuated, c * actuated, s, c], axis=1
+    )
+    bias = ml2 * (s * v_terms[:, 0] - c * v_terms[:, 1]) - l * (s * k_f[:, 0] - c * k_f[:, 1])
+    mass_actuated = robot.inertia * actuated + ml2 * (s * v_terms[:, 2] + c * v_terms[:, 3])
+    mass_ones = robot.inertia + ml2 * (s * v_terms[:, 4] + c * v_terms[:, 5])
+    theta_n_ddot = -(jnp.sum(mass_actuated) + jnp.sum(bias)) / jnp.sum(mass_ones)
     theta_ddot = actuated + theta_n_ddot
     p_ddot = jnp.stack([jnp.sum(f_x), jnp.sum(f_y)]) / robot.total_mass
     # (2.33a): D^T u = M_theta theta_ddot + W theta_dot^2 - friction torques.
-    u = jnp.cumsum(apply_mass(theta_ddot) + bias)[:-1]
+    u = jnp.cumsum(mass_actuated + theta_n_ddot * mass_ones + bias)[:-1]
     x_dot = jnp.concatenate([theta_dot, p_dot, theta_ddot, p_ddot])
     return x_dot, u
