@@ -50,6 +50,8 @@ from .robot import SnakeRobot as SnakeRobot
 from .simulate import Trajectory as Trajectory
 from .simulate import default_solver as default_solver
 from .simulate import simulate as simulate
+from .sweep import grid_sweep as grid_sweep
+from .sweep import sweep as sweep
 
 try:
     __version__ = importlib.metadata.version("jaxsnake")

@@ -32,14 +32,11 @@ from .kinematics import heading as _heading
 from .kinematics import link_positions as _link_positions
 from .robot import SnakeRobot
 
-__all__ = ["Trajectory", "simulate", "default_solver", "SimulationError", "STANDARD_GRAVITY"]
+__all__ = ["Trajectory", "simulate", "default_solver", "integrate", "STANDARD_GRAVITY"]
 
 STANDARD_GRAVITY = 9.81
 DEFAULT_MAX_STEPS = 65536
-
-
-class SimulationError(RuntimeError):
-    """A rollout that could not be completed (step budget exhausted, non-finite state)."""
+MIN_STEP_FRACTION = 1e-12
 
 
 def _batchable(method):
@@ -220,6 +217,18 @@ def _closed_loop(robot, gait, controller, t, x):
     return x_dot, u, jnp.sum(power), jnp.sum(jnp.abs(power))
 
 
+_MAPPED = eqx.if_array(0)
+_per_rollout = eqx.filter_vmap(_closed_loop, in_axes=(_MAPPED, _MAPPED, _MAPPED, None, 0))
+
+
+def _vector_field(t, y, args):
+    # Module level, so that diffeqsolve's compilation cache recognises it across calls.
+    robot, gait, controller = args
+    size = 2 * robot.n_links + 4
+    x_dot, _, power, absolute_power = _per_rollout(robot, gait, controller, t, y[:, :size])
+    return jnp.concatenate([x_dot, power[:, None], absolute_power[:, None]], axis=1)
+
+
 def _batch_rms_max(error: Array) -> Array:
     # The largest of the rollouts' own RMS norms: a step is accepted when every rollout
     # meets the tolerance.
@@ -247,21 +256,21 @@ def integrate(
 
     The shared engine of `simulate` and `jaxsnake.sweep`. Returns a batched `Trajectory`.
     """
-    n = robot.n_links
-    size = 2 * n + 4
-    mapped = eqx.if_array(0)
-    per_rollout = eqx.filter_vmap(_closed_loop, in_axes=(mapped, mapped, mapped, None, 0))
-
-    def vector_field(t, y, args):
-        robot, gait, controller = args
-        x_dot, _, power, absolute_power = per_rollout(robot, gait, controller, t, y[:, :size])
-        return jnp.concatenate([x_dot, power[:, None], absolute_power[:, None]], axis=1)
-
+    size = 2 * robot.n_links + 4
     dtype = x0.dtype
     y0 = jnp.concatenate([x0, jnp.zeros((x0.shape[0], 2), dtype)], axis=1)
-    controller_pid = diffrax.PIDController(rtol=rtol, atol=atol, norm=_batch_rms_max)
+    # dtmin: a step rejected down to a negligible fraction of the horizon means the vector
+    # field is not finite or the problem is singular; fail then instead of spinning
+    # through the whole step budget.
+    controller_pid = diffrax.PIDController(
+        rtol=rtol,
+        atol=atol,
+        norm=_batch_rms_max,
+        dtmin=MIN_STEP_FRACTION * (t1 - t0),
+        force_dtmin=False,
+    )
     solution = diffrax.diffeqsolve(
-        diffrax.ODETerm(vector_field),
+        diffrax.ODETerm(_vector_field),
         solver,
         t0=t0,
         t1=t1,
@@ -280,7 +289,7 @@ def integrate(
     success = finite & (solution.result == diffrax.RESULTS.successful)
     us = eqx.filter_vmap(
         lambda r, g, c, x: jax.vmap(lambda t, xt: _closed_loop(r, g, c, t, xt)[1])(ts, x),
-        in_axes=(mapped, mapped, mapped, 0),
+        in_axes=(_MAPPED, _MAPPED, _MAPPED, 0),
     )(robot, gait, controller, xs)
     period = gait.period
     batch = x0.shape[0]
@@ -366,9 +375,11 @@ def simulate(
 
     **Returns:** a `Trajectory`.
 
-    **Raises:** `SimulationError`-like runtime errors (from `equinox.error_if`) when the step
-    budget is exhausted or the state becomes non-finite; works under `jax.jit`,
-    `jax.vmap` and `jax.grad`.
+    **Raises:** `equinox.EquinoxRuntimeError` naming the reason when the rollout cannot be
+    completed: the step budget `max_steps` is exhausted, the step size falls below
+    `1e-12 * (t1 - t0)` (what a non-finite vector field leads to), or the state becomes
+    non-finite. Never returns silent NaNs. Works under `jax.jit`, `jax.vmap` and `jax.grad`;
+    `jaxsnake.sweep` reports failures per rollout instead.
     """
     gait = as_gait(gait)
     if not isinstance(controller, AbstractController):
@@ -383,14 +394,11 @@ def simulate(
     if max_steps < 1:
         raise ValueError(f"max_steps must be a positive integer, got {max_steps}")
 
-    add_batch = lambda tree: jax.tree_util.tree_map(
-        lambda a: a[None] if eqx.is_array(a) else a, tree
-    )
-    batched = integrate(
-        add_batch(robot),
-        add_batch(gait),
-        add_batch(controller),
-        x0[None],
+    return _simulate_one(
+        robot,
+        gait,
+        controller,
+        x0,
         t0,
         t1,
         ts,
@@ -399,8 +407,25 @@ def simulate(
         atol=atol,
         max_steps=max_steps,
         adjoint=adjoint,
-        throw=True,
         dt0=dt0,
+    )
+
+
+@eqx.filter_jit
+def _simulate_one(robot, gait, controller, x0, t0, t1, ts, **options) -> Trajectory:
+    def add_batch(tree):
+        return jax.tree_util.tree_map(lambda a: a[None] if eqx.is_array(a) else a, tree)
+
+    batched = integrate(
+        add_batch(robot),
+        add_batch(gait),
+        add_batch(controller),
+        x0[None],
+        t0,
+        t1,
+        ts,
+        throw=True,
+        **options,
     )
     trajectory = jax.tree_util.tree_map(lambda a: a[0] if eqx.is_array(a) else a, batched)
     x = eqx.error_if(
