@@ -28,7 +28,7 @@ kd = 5.0
 [simulation]
 t1 = 20.0
 t0 = 0.0
-n_save = 201       # evenly spaced save times in [t0, t1]
+n_save = 401       # evenly spaced save times in [t0, t1]
 rtol = 1e-6
 atol = 1e-8
 max_steps = 65536
@@ -37,6 +37,8 @@ solver = "auto"    # or a Diffrax solver's name: "Tsit5", "Dopri5", "Kvaerno5", 
 [sweep]            # sweep configurations only
 amplitude = [0.3, 0.5, 0.7]                       # a list of values...
 phase_shift = { start = 0.2, stop = 0.8, num = 4 } # ...or an evenly spaced range
+window = 4.0                                      # s, averages over [t1 - window, t1]
+chunk_size = 256                                  # rollouts integrated together
 ```
 
 `load_config` merges a file over `default_config()` (a table whose `model` or `type`
@@ -53,10 +55,11 @@ import difflib
 import math
 import os
 import re
-import tempfile
 import tomllib
 from collections.abc import Mapping
 from typing import Any
+
+from ._files import write_text_atomic
 
 __all__ = [
     "ConfigError",
@@ -228,7 +231,7 @@ _UNITS = {
     ("simulation", "t0"): "s, initial time",
     ("simulation", "n_save"): "evenly spaced save times in [t0, t1]",
     ("simulation", "solver"): '"auto" or a Diffrax solver: "Tsit5", "Dopri5", "Kvaerno5", ...',
-    ("sweep", "window"): "gait periods at the end over which averages are taken",
+    ("sweep", "window"): "s, averaging window at the end of the rollout (default: last half)",
     ("sweep", "chunk_size"): "rollouts integrated together",
 }
 
@@ -244,7 +247,7 @@ def default_config() -> dict:
         "simulation": {
             "t1": 20.0,
             "t0": 0.0,
-            "n_save": 201,
+            "n_save": 401,
             "rtol": 1e-6,
             "atol": 1e-8,
             "max_steps": 65536,
@@ -257,11 +260,11 @@ def example_sweep_config() -> dict:
     """A small sweep: amplitude × phase shift of lateral undulation on a 6-link robot."""
     config = default_config()
     config["robot"]["n_links"] = 6
-    config["simulation"].update(t1=8.0, n_save=81)
+    config["simulation"].update(t1=8.0, n_save=161)
     config["sweep"] = {
         "amplitude": {"start": 0.2, "stop": 0.8, "num": 4},
         "phase_shift": [0.3, 0.6, 0.9],
-        "window": 2.0,
+        "window": 4.0,
     }
     return config
 
@@ -569,6 +572,12 @@ def _check_sweep(config: Mapping, table) -> dict:
             checked[key] = _check_value(name, value, _SWEEP_OPTIONS[key])
             if checked[key] <= 0:
                 raise ConfigError(f"{name} must be positive, got {value!r}", name)
+            span = config["simulation"]["t1"] - config["simulation"]["t0"]
+            if key == "window" and checked[key] > span:
+                raise ConfigError(
+                    f"{name} must be at most simulation.t1 - simulation.t0 = {span!r}, got {value!r}",
+                    name,
+                )
             continue
         parameter = aliases.get(key, key)  # heading_gain is HeadingControl's gain
         if parameter not in sweepable:
@@ -821,21 +830,6 @@ def dump_config(config: Mapping, *, comments: bool = True) -> str:
             lines.append(f"{line}  # {note}" if note else line)
         lines.append("")
     return "\n".join(lines)
-
-
-def write_text_atomic(path: str | os.PathLike, text: str) -> None:
-    """Write `text` to `path` through a temporary file in the same directory and `os.replace`."""
-    path = os.fspath(path)
-    directory = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix=f".{os.path.basename(path)}.", suffix=".tmp", dir=directory)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as file:
-            file.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def save_config(config: Mapping, path: str | os.PathLike) -> None:
