@@ -76,7 +76,6 @@ import json
 import math
 import os
 import re
-import tempfile
 import warnings
 
 import diffrax
@@ -86,6 +85,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from ._files import atomic_path
 from .control import AbstractController
 from .gaits import as_gait
 from .robot import SnakeRobot
@@ -344,16 +344,8 @@ def _chunk_path(directory: str, index: int) -> str:
 
 def _write_chunk(path: str, arrays: dict[str, np.ndarray]) -> None:
     """Write one finished chunk atomically: a temporary file in the same folder, then rename."""
-    directory = os.path.dirname(path)
-    fd, tmp = tempfile.mkstemp(dir=directory, prefix=".chunk-", suffix=".npz.tmp")
-    try:
-        with os.fdopen(fd, "wb") as file:
-            np.savez(file, **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
+    with atomic_path(path) as tmp, open(tmp, "wb") as file:
+        np.savez(file, **arrays)
 
 
 def _read_chunk(path: str, shapes: dict[str, tuple]) -> dict[str, np.ndarray] | None:
@@ -802,13 +794,5 @@ def grid_sweep(
 
 
 def _write_netcdf(dataset, path: str) -> None:
-    directory = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(dir=directory, prefix=f".{os.path.basename(path)}.", suffix=".nc")
-    os.close(fd)
-    try:
+    with atomic_path(path) as tmp:
         dataset.to_netcdf(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise

@@ -14,7 +14,6 @@ import jax
 jax.config.update("jax_enable_x64", True)
 
 import numpy as np  # noqa: E402
-import pytest  # noqa: E402
 
 # The reference lives beside this file; make it importable whatever pytest's import mode.
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
@@ -142,17 +141,6 @@ def random_torque(rng, n, scale=0.5):
     return scale * rng.normal(size=n - 1)
 
 
-def random_joint_state(rng, n, **kwargs):
-    """A random joint-coordinate state z (through a random x, so it is generic)."""
-    x = random_state(rng, n, **kwargs)
-    return ref.to_joint_coordinates(ref.RefRobot(n, HALF_LENGTH, 1.0, None), x)
-
-
-@pytest.fixture(scope="module")
-def rng():
-    return np.random.default_rng(20130101)
-
-
 # ----------------------------------------------------------------------------------------
 # Comparison helpers
 # ----------------------------------------------------------------------------------------
@@ -194,12 +182,6 @@ def assert_tree_allclose(actual, expected, rtol=1e-9, atol=1e-12, err_msg=""):
         assert_close(a, e, rtol=rtol, atol=atol, err_msg=f"leaf {k}. {err_msg}")
 
 
-def tree_equal_exactly(a, b):
-    import equinox as eqx
-
-    return bool(eqx.tree_equal(a, b))
-
-
 # ----------------------------------------------------------------------------------------
 # Transform checks
 # ----------------------------------------------------------------------------------------
@@ -213,12 +195,16 @@ def check_jit_matches_eager(fn, *args, rtol=1e-12, atol=1e-13):
 
 
 def check_vmap_matches_loop(fn, fixed, batched, rtol=1e-12, atol=1e-13):
-    """fn(*fixed, *batched_i) for a list of batched argument tuples, vmapped vs looped."""
+    """fn(*fixed, *batched_i) for a list of batched argument tuples, vmapped vs looped.
+
+    Both sides are jitted (jit == eager is checked separately), to keep compile time low.
+    """
     stacked = [np.stack([b[k] for b in batched]) for k in range(len(batched[0]))]
     in_axes = (None,) * len(fixed) + (0,) * len(stacked)
-    vm = jax.vmap(fn, in_axes=in_axes)(*fixed, *stacked)
+    vm = jax.jit(jax.vmap(fn, in_axes=in_axes))(*fixed, *stacked)
+    single_fn = jax.jit(fn)
     for i, b in enumerate(batched):
-        single = fn(*fixed, *b)
+        single = single_fn(*fixed, *b)
         sl = jax.tree_util.tree_map(lambda a, i=i: a[i], vm)
         assert_tree_allclose(sl, single, rtol=rtol, atol=atol, err_msg=f"vmap != loop at {i}")
 
@@ -232,6 +218,40 @@ def scalarise(out, seed=0):
     return total
 
 
+def check_grad_wrt_arrays(fn, args, argnums, h=1e-6, rtol=1e-6, seed=0):
+    """jax.grad of a random linear functional of fn wrt args[k], k in argnums, against
+    central finite differences. One compile: value_and_grad serves both."""
+    args = list(args)
+    argnums = tuple(argnums)
+
+    def scalar(*diff_args):
+        a = list(args)
+        for k, v in zip(argnums, diff_args, strict=True):
+            a[k] = v
+        return scalarise(fn(*a), seed=seed)
+
+    vg = jax.jit(jax.value_and_grad(scalar, argnums=tuple(range(len(argnums)))))
+    v0 = [jax.numpy.asarray(np.asarray(args[k], dtype=np.float64)) for k in argnums]
+    value, grads = vg(*v0)
+    f_scale = max(abs(float(value)), 1.0)
+    for j, k in enumerate(argnums):
+
+        def f_of(v, j=j):
+            vs = list(v0)
+            vs[j] = jax.numpy.asarray(v)
+            return vg(*vs)[0]
+
+        fd = central_difference_grad(f_of, np.asarray(v0[j]), h=h)
+        # atol: the rounding error of the central difference, ~ eps |f| / h.
+        assert_close(
+            grads[j],
+            fd,
+            rtol=rtol,
+            atol=1e3 * np.finfo(float).eps * f_scale / h,
+            err_msg=f"grad wrt argument {k} vs finite differences",
+        )
+
+
 def central_difference_grad(f, v, h=1e-6):
     """Central finite-difference gradient of scalar f at the vector v."""
     v = _as_np(v)
@@ -243,29 +263,14 @@ def central_difference_grad(f, v, h=1e-6):
     return g
 
 
-def check_grad_wrt_array(fn, args, argnum, h=1e-6, rtol=1e-6, seed=0):
-    """jax.grad of a random functional of fn wrt args[argnum] vs central differences."""
-    args = list(args)
-
-    def scalar(v):
-        a = list(args)
-        a[argnum] = v
-        return scalarise(fn(*a), seed=seed)
-
-    v0 = np.asarray(args[argnum], dtype=np.float64)
-    g = jax.grad(scalar)(jax.numpy.asarray(v0))
-    jscalar = jax.jit(scalar)
-    fd = central_difference_grad(lambda v: jscalar(jax.numpy.asarray(v)), v0, h=h)
-    assert_close(g, fd, rtol=rtol, atol=1e-8, err_msg="grad vs finite differences")
-
-
 def make_robot_float32(n, friction_name, inertia=None, **fr_over):
     """A robot whose every physical number is an explicit float32 scalar."""
     import jaxsnake
 
     f32 = np.float32
     kwargs = {
-        k: (None if v is None else f32(v)) for k, v in friction_kwargs(friction_name, **fr_over).items()
+        k: (None if v is None else f32(v))
+        for k, v in friction_kwargs(friction_name, **fr_over).items()
     }
     # g is given explicitly too, so that no float64 default sneaks in via a strong type.
     if friction_kind(friction_name) != "viscous":
@@ -281,7 +286,10 @@ def make_robot_float32(n, friction_name, inertia=None, **fr_over):
 
 
 def check_float32(fn32, fn64, rtol=1e-4):
-    """fn32() returns float32 leaves that agree with fn64() to a loose tolerance."""
+    """fn32() returns float32 leaves that agree with fn64() to a loose tolerance.
+
+    fn64 should evaluate at the float32-rounded inputs, so that only the arithmetic differs.
+    """
     out32 = fn32()
     out64 = fn64()
     for a in jax.tree_util.tree_leaves(out32):

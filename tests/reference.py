@@ -351,9 +351,7 @@ def constraint_forces(robot: RefRobot, x, u):
 def kinetic_energy(robot: RefRobot, x):
     theta, _, theta_dot, p_dot = split_state(x, robot.n_links)
     Xd, Yd = link_velocities_chain(theta, theta_dot, p_dot, robot.half_length)
-    return float(
-        np.sum(0.5 * robot.mass * (Xd**2 + Yd**2)) + np.sum(0.5 * robot.J * theta_dot**2)
-    )
+    return float(np.sum(0.5 * robot.mass * (Xd**2 + Yd**2)) + np.sum(0.5 * robot.J * theta_dot**2))
 
 
 def linear_momentum(robot: RefRobot, x):
@@ -402,7 +400,9 @@ def energy_rate(robot: RefRobot, x, x_dot):
     l = robot.half_length
     Xd, Yd = link_velocities_chain(theta, theta_dot, p_dot, l)
     Xdd, Ydd = link_accelerations_chain(theta, theta_dot, theta_ddot, p_ddot, l)
-    return float(np.sum(robot.mass * (Xd * Xdd + Yd * Ydd)) + np.sum(robot.J * theta_dot * theta_ddot))
+    return float(
+        np.sum(robot.mass * (Xd * Xdd + Yd * Ydd)) + np.sum(robot.J * theta_dot * theta_ddot)
+    )
 
 
 # ----------------------------------------------------------------------------------------

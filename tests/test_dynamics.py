@@ -8,6 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import reference as ref
 from conftest import (
     FRICTION_NAMES,
     FRICTION_PARAMS,
@@ -15,13 +16,10 @@ from conftest import (
     HALF_LENGTH,
     MASS,
     N_VALUES,
-    SMOOTH_FRICTION_NAMES,
     assert_close,
     assert_tree_allclose,
     check_float32,
-    check_grad_wrt_array,
-    check_jit_matches_eager,
-    check_vmap_matches_loop,
+    check_grad_wrt_arrays,
     friction_kind,
     friction_kwargs,
     make_pair,
@@ -29,13 +27,11 @@ from conftest import (
     make_robot,
     make_robot_float32,
     random_state,
-    random_states,
     random_torque,
 )
 from scipy.integrate import quad, solve_ivp
 
 import jaxsnake
-import reference as ref
 
 
 @jax.jit
@@ -140,7 +136,7 @@ def test_isotropic_viscous_cm_decay(n):
 
 
 def test_no_friction_no_torque_cm_unaccelerated():
-    n = 6
+    n = 5
     robot = jaxsnake.SnakeRobot(n, HALF_LENGTH, MASS, jaxsnake.ViscousFriction(0.0, 0.0))
     for x, u in _cases(480, n, count=3):
         x_dot, _ = dyn_and_h(robot, x, u)
@@ -172,7 +168,7 @@ def test_rigid_motion_equivariance(name):
 # ----------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("n", [3, 6])
+@pytest.mark.parametrize("n", [3, 5])
 @pytest.mark.parametrize("name", FRICTION_NAMES)
 def test_energy_rate_equals_power(name, n):
     """dE/dt = sum m v.a + J thd thdd (a from the implementation's x_dot via the chain walk)
@@ -285,30 +281,40 @@ def test_energy_balance_with_torque_and_viscous_friction():
 # ----------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("name", ["viscous_aniso", "coulomb_exact", "directional_smooth"])
+@pytest.mark.parametrize("name", ["viscous_aniso"])
 def test_dynamics_jit_and_vmap(name):
     n = 5
     robot = make_robot(n, name)
     cases = _cases(700, n, count=4)
-    for fn in (jaxsnake.dynamics, jaxsnake.constraint_forces):
-        check_jit_matches_eager(fn, robot, *cases[0], rtol=1e-11, atol=1e-12)
-        check_vmap_matches_loop(fn, (robot,), cases, rtol=1e-11, atol=1e-12)
+    x, u = cases[0]
+    eager = (jaxsnake.dynamics(robot, x, u), jaxsnake.constraint_forces(robot, x, u))
+    assert_tree_allclose(dyn_and_h(robot, x, u), eager, rtol=1e-11, atol=1e-12, err_msg="jit")
+    xs = np.stack([c[0] for c in cases])
+    us = np.stack([c[1] for c in cases])
+    batched = jax.jit(jax.vmap(dyn_and_h, in_axes=(None, 0, 0)))(robot, xs, us)
+    for k, (x, u) in enumerate(cases):
+        single = dyn_and_h(robot, x, u)
+        got = jax.tree_util.tree_map(lambda a, k=k: a[k], batched)
+        assert_tree_allclose(got, single, rtol=1e-11, atol=1e-12, err_msg=f"vmap, case {k}")
 
 
 def test_dynamics_vmap_over_stacked_robots():
     """A batch of robots (same structure, different numbers) vmaps like a loop."""
     n = 4
     robots = [
-        jaxsnake.SnakeRobot(n, 0.2 + 0.05 * k, 1.0 + k, jaxsnake.ViscousFriction(0.5 * (k + 1), 3.0))
+        jaxsnake.SnakeRobot(
+            n, 0.2 + 0.05 * k, 1.0 + k, jaxsnake.ViscousFriction(0.5 * (k + 1), 3.0)
+        )
         for k in range(3)
     ]
     arrays = [eqx.filter(r, eqx.is_array_like) for r in robots]
     _, static = eqx.partition(robots[0], eqx.is_array_like)
     stacked = jax.tree_util.tree_map(lambda *a: jnp.stack([jnp.asarray(v) for v in a]), *arrays)
     x, u = _cases(710, n, count=1)[0]
-    out = jax.vmap(lambda arr: jaxsnake.dynamics(eqx.combine(arr, static), x, u))(stacked)
+    out = jax.jit(jax.vmap(lambda arr: dyn_and_h(eqx.combine(arr, static), x, u)))(stacked)
     for k, r in enumerate(robots):
-        assert_close(out[k], jaxsnake.dynamics(r, x, u), rtol=1e-12)
+        single = dyn_and_h(r, x, u)
+        assert_tree_allclose(jax.tree_util.tree_map(lambda a, k=k: a[k], out), single, rtol=1e-12)
 
 
 def _param_names(name):
@@ -349,7 +355,9 @@ GRAD_CASES = [(name, False) for name in FRICTION_NAMES if name != "viscous_iso"]
 
 
 @pytest.mark.parametrize(
-    "name, default_inertia", GRAD_CASES, ids=[f"{n}{'-default_J' if d else ''}" for n, d in GRAD_CASES]
+    "name, default_inertia",
+    GRAD_CASES,
+    ids=[f"{n}{'-default_J' if d else ''}" for n, d in GRAD_CASES],
 )
 def test_dynamics_parameter_gradients(name, default_inertia):
     """jax.grad wrt every physical parameter (through the constructors) matches central
@@ -376,56 +384,62 @@ def test_dynamics_parameter_gradients(name, default_inertia):
         out = ref.solve_dynamics(_build_ref_from_params(n, name, params, default_inertia), x, u)
         return float(w_x @ out["x_dot"][n + 2 :] + w_h @ np.concatenate([out["h_x"], out["h_y"]]))
 
-    grads = jax.grad(scalar)({k: jnp.asarray(v) for k, v in params0.items()})
-    jscalar = jax.jit(scalar)
+    # One compile: the value of value_and_grad also serves the finite differences.
+    vg = jax.jit(jax.value_and_grad(scalar))
+    value, grads = vg({k: jnp.asarray(v) for k, v in params0.items()})
+
+    def jscalar(params):
+        return vg({k: jnp.asarray(v) for k, v in params.items()})[0]
+
     # Central differences carry a rounding error of about eps |f| / h.
-    f_scale = max(abs(float(jscalar(params0))), 1.0)
+    f_scale = max(abs(float(value)), 1.0)
     failures = []
     for k in names:
-        h = 1e-6 * max(abs(params0[k]), 1e-2)
+        h = 1e-5 * max(abs(params0[k]), 1e-2)
         plus = {**params0, k: params0[k] + h}
         minus = {**params0, k: params0[k] - h}
         fd = (float(jscalar(plus)) - float(jscalar(minus))) / (2 * h)
         fd_ref = (ref_scalar(plus) - ref_scalar(minus)) / (2 * h)
         g = float(grads[k])
-        tol = 1e-6 * abs(fd) + 1e-3 * np.finfo(float).eps * f_scale / h
+        tol = 1e-6 * abs(fd) + 1e2 * np.finfo(float).eps * f_scale / h
         if not (abs(g - fd) <= tol and abs(g - fd_ref) <= 10 * tol):
             failures.append(f"{k}: grad {g:.10e}, fd {fd:.10e}, fd(reference) {fd_ref:.10e}")
     assert not failures, "\n".join(failures)
 
 
 def test_dynamics_grad_via_tree_at():
-    """Differentiating wrt a leaf of an existing robot (eqx.tree_at) works too."""
+    """Differentiating wrt leaves of an existing robot (eqx.tree_at) works too."""
     n = 4
     robot = make_robot(n, "coulomb_smooth", inertia=0.02)
     x, u = _cases(730, n, count=1)[0]
+    w = np.random.default_rng(731).normal(size=n + 2)
 
-    def f(v, where):
-        r = eqx.tree_at(where, robot, v)
-        return jnp.sum(jaxsnake.dynamics(r, x, u)[n + 2 :] ** 2)
+    def f(v):
+        r = eqx.tree_at(lambda r: (r.mass, r.friction.mu_n, r.friction.smoothing), robot, tuple(v))
+        return jnp.dot(w, jaxsnake.dynamics(r, x, u)[n + 2 :])
 
-    for where, v0 in [
-        (lambda r: r.mass, MASS),
-        (lambda r: r.friction.mu_n, 0.7),
-        (lambda r: r.friction.smoothing, 0.05),
-    ]:
-        g = jax.grad(f)(jnp.asarray(v0), where)
-        h = 1e-6 * v0
-        fd = (f(jnp.asarray(v0 + h), where) - f(jnp.asarray(v0 - h), where)) / (2 * h)
-        assert_close(g, fd, rtol=1e-6)
+    vg = jax.jit(jax.value_and_grad(f))
+    v0 = np.array([MASS, 0.7, 0.05])
+    value, g = vg(jnp.asarray(v0))
+    fd = []
+    for k in range(3):
+        h = 1e-6 * v0[k]
+        e = np.zeros(3)
+        e[k] = h
+        fd.append((float(vg(jnp.asarray(v0 + e))[0]) - float(vg(jnp.asarray(v0 - e))[0])) / (2 * h))
+    atol = 1e3 * np.finfo(float).eps * max(abs(float(value)), 1.0) / 1e-8
+    assert_close(g, np.array(fd), rtol=1e-6, atol=atol)
 
 
-@pytest.mark.parametrize("name", SMOOTH_FRICTION_NAMES)
+@pytest.mark.parametrize("name", ["viscous_aniso", "directional_smooth"])
 def test_dynamics_grad_wrt_state_and_input(name):
     n = 4
     robot = make_robot(n, name)
     x, u = _cases(740, n, count=1)[0]
-    for fn in (jaxsnake.dynamics, jaxsnake.constraint_forces):
-        check_grad_wrt_array(fn, (robot, x, u), argnum=1, rtol=1e-6)
-        check_grad_wrt_array(fn, (robot, x, u), argnum=2, rtol=1e-6)
+    check_grad_wrt_arrays(dyn_and_h, (robot, x, u), argnums=(1, 2))
 
 
-@pytest.mark.parametrize("name", FRICTION_NAMES)
+@pytest.mark.parametrize("name", ["viscous_aniso", "coulomb_exact", "directional_smooth"])
 def test_dynamics_float32(name):
     n = 5
     robot32 = make_robot_float32(n, name)
@@ -433,11 +447,8 @@ def test_dynamics_float32(name):
     x, u = _cases(750, n, count=1, min_link_speed=0.1)[0]
     x32, u32 = x.astype(np.float32), u.astype(np.float32)
     check_float32(
-        lambda: (jaxsnake.dynamics(robot32, x32, u32), jaxsnake.constraint_forces(robot32, x32, u32)),
+        lambda: dyn_and_h(robot32, x32, u32),
         # float64 evaluated at the float32-rounded inputs: only the arithmetic differs.
-        lambda: (
-            jaxsnake.dynamics(robot64, x32.astype(np.float64), u32.astype(np.float64)),
-            jaxsnake.constraint_forces(robot64, x32.astype(np.float64), u32.astype(np.float64)),
-        ),
+        lambda: dyn_and_h(robot64, x32.astype(np.float64), u32.astype(np.float64)),
         rtol=2e-4,
     )

@@ -5,6 +5,7 @@ from __future__ import annotations
 import jax
 import numpy as np
 import pytest
+import reference as ref
 from conftest import (
     FRICTION_NAMES,
     FRICTION_SPECS,
@@ -13,7 +14,7 @@ from conftest import (
     assert_close,
     assert_tree_allclose,
     check_float32,
-    check_grad_wrt_array,
+    check_grad_wrt_arrays,
     check_jit_matches_eager,
     check_vmap_matches_loop,
     make_pair,
@@ -23,7 +24,6 @@ from conftest import (
 )
 
 import jaxsnake
-import reference as ref
 
 friction_forces = jax.jit(jaxsnake.friction_forces)
 
@@ -137,7 +137,9 @@ def test_smoothed_coulomb_converges_to_exact(name):
             err = max(err, np.max(np.abs(fs - fe)) / np.max(np.abs(fe)))
         errors.append(err)
     assert errors[0] > 1e-3, f"smoothing 0.1 should visibly differ from sgn: {errors}"
-    assert all(b <= a for a, b in zip(errors, errors[1:])), f"not monotone: {errors}"
+    assert all(b <= a for a, b in zip(errors[:-1], errors[1:], strict=True)), (
+        f"not monotone: {errors}"
+    )
     assert errors[-1] < 1e-6, errors
 
 
@@ -145,7 +147,9 @@ def test_smoothed_coulomb_converges_to_exact(name):
 def test_directional_symmetric_equals_coulomb(smoothing):
     n = 5
     mu, mu_n = 0.35, 0.9
-    coul = jaxsnake.SnakeRobot(n, 0.25, MASS, jaxsnake.CoulombFriction(mu, mu_n, smoothing=smoothing))
+    coul = jaxsnake.SnakeRobot(
+        n, 0.25, MASS, jaxsnake.CoulombFriction(mu, mu_n, smoothing=smoothing)
+    )
     dire = jaxsnake.SnakeRobot(
         n, 0.25, MASS, jaxsnake.DirectionalCoulombFriction(mu, mu, mu_n, smoothing=smoothing)
     )
@@ -153,18 +157,19 @@ def test_directional_symmetric_equals_coulomb(smoothing):
         assert_tree_allclose(friction_forces(dire, x), friction_forces(coul, x), rtol=1e-13)
 
 
-@pytest.mark.parametrize("smoothing", [None, 1e-3])
-@pytest.mark.parametrize("alpha", [0.0, 0.7, -2.4])
+# With the exact sign, a rounding-level normal velocity would switch the normal force, so
+# the exact law is checked along the x axis only, where the normal velocity is exactly 0.
+@pytest.mark.parametrize("smoothing, alpha", [(None, 0.0), (1e-3, 0.0), (1e-3, 0.7), (1e-3, -2.4)])
 def test_directional_forward_backward(smoothing, alpha):
     """A straight snake sliding along its axis: forward (towards the head, the links' +x
     axis) is resisted by mu_forward, backward by mu_backward; the normal law is Coulomb."""
-    if smoothing is None and alpha != 0.0:
-        # With the exact sign a rounding-level normal velocity would switch the normal force.
-        pytest.skip("exact sign needs an exactly zero normal velocity")
     n = 4
     mu_f, mu_b, mu_n, g = 0.2, 0.45, 0.8, 7.5
     robot = jaxsnake.SnakeRobot(
-        n, 0.25, MASS, jaxsnake.DirectionalCoulombFriction(mu_f, mu_b, mu_n, g=g, smoothing=smoothing)
+        n,
+        0.25,
+        MASS,
+        jaxsnake.DirectionalCoulombFriction(mu_f, mu_b, mu_n, g=g, smoothing=smoothing),
     )
     t_hat = np.array([np.cos(alpha), np.sin(alpha)])
     n_hat = np.array([-np.sin(alpha), np.cos(alpha)])
@@ -175,8 +180,12 @@ def test_directional_forward_backward(smoothing, alpha):
         expected = -np.sign(v) * MASS * g * mu_expected * t_hat
         for i in range(n):
             assert_close(f[i], expected, rtol=1e-9, atol=1e-12, err_msg=f"v={v}, link {i}")
-    fwd = np.asarray(friction_forces(robot, np.concatenate([np.full(n, alpha), [0, 0], np.zeros(n), t_hat]))[0])
-    bwd = np.asarray(friction_forces(robot, np.concatenate([np.full(n, alpha), [0, 0], np.zeros(n), -t_hat]))[0])
+    fwd = np.asarray(
+        friction_forces(robot, np.concatenate([np.full(n, alpha), [0, 0], np.zeros(n), t_hat]))[0]
+    )
+    bwd = np.asarray(
+        friction_forces(robot, np.concatenate([np.full(n, alpha), [0, 0], np.zeros(n), -t_hat]))[0]
+    )
     assert np.all(np.abs(fwd) <= np.abs(bwd))
     # Add a sideways velocity: the normal force is -m g mu_n sgn(v_n) on top.
     x = np.concatenate([np.full(n, alpha), [0, 0], np.zeros(n), 1.5 * t_hat + 0.8 * n_hat])
@@ -219,7 +228,7 @@ def test_friction_grad_wrt_state(name):
     n = 4
     robot = make_robot(n, name)
     x = random_states(20, n, count=1)[0]
-    check_grad_wrt_array(jaxsnake.friction_forces, (robot, x), argnum=1, rtol=1e-6)
+    check_grad_wrt_arrays(jaxsnake.friction_forces, (robot, x), argnums=(1,))
 
 
 @pytest.mark.parametrize("name", FRICTION_NAMES)

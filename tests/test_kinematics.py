@@ -6,13 +6,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import reference as ref
 from conftest import (
     HALF_LENGTH,
     N_VALUES,
     assert_close,
     assert_tree_allclose,
     check_float32,
-    check_grad_wrt_array,
+    check_grad_wrt_arrays,
     check_jit_matches_eager,
     check_vmap_matches_loop,
     make_pair,
@@ -22,7 +23,6 @@ from conftest import (
 )
 
 import jaxsnake
-import reference as ref
 from jaxsnake import kinematics as kin
 
 link_positions = jax.jit(jaxsnake.link_positions)
@@ -200,7 +200,9 @@ def test_link_velocities_finite_difference_along_motion(n):
         rate = np.concatenate([x[n + 2 :], np.zeros(n + 2)])
         plus = link_positions(robot, x + h * rate)
         minus = link_positions(robot, x - h * rate)
-        fd = tuple((np.asarray(a) - np.asarray(b)) / (2 * h) for a, b in zip(plus, minus, strict=True))
+        fd = tuple(
+            (np.asarray(a) - np.asarray(b)) / (2 * h) for a, b in zip(plus, minus, strict=True)
+        )
         assert_tree_allclose(link_velocities(robot, x), fd, rtol=1e-7)
 
 
@@ -212,7 +214,9 @@ def test_heading_and_forward_velocity(n):
         th_bar = np.mean(x[:n])
         pd = x[2 * n + 2 :]
         assert_close(heading(robot, x), th_bar, rtol=1e-14)
-        assert_close(forward_velocity(robot, x), pd[0] * np.cos(th_bar) + pd[1] * np.sin(th_bar), rtol=1e-13)
+        assert_close(
+            forward_velocity(robot, x), pd[0] * np.cos(th_bar) + pd[1] * np.sin(th_bar), rtol=1e-13
+        )
         assert_close(heading(robot, x), ref.heading(rrobot, x), rtol=1e-14)
         assert_close(forward_velocity(robot, x), ref.forward_velocity(rrobot, x), rtol=1e-13)
         assert np.shape(heading(robot, x)) == ()
@@ -256,7 +260,7 @@ def test_kinematics_transforms(fname):
     states = random_states(90, n, count=3)
     check_jit_matches_eager(fn, robot, states[0])
     check_vmap_matches_loop(fn, (robot,), [(x,) for x in states])
-    check_grad_wrt_array(fn, (robot, states[0]), argnum=1, rtol=1e-6)
+    check_grad_wrt_arrays(fn, (robot, states[0]), argnums=(1,))
     check_float32(
         lambda: fn(make_robot_float32(n, "viscous_aniso"), states[0].astype(np.float32)),
         lambda: fn(robot, states[0].astype(np.float32).astype(np.float64)),

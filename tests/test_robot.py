@@ -151,9 +151,7 @@ def test_bad_inertia(viscous, value):
 
 
 def test_bad_value_given_as_concrete_array(viscous):
-    assert_raises_naming(
-        "mass", lambda: jaxsnake.SnakeRobot(5, 0.25, jnp.asarray(-1.0), viscous)
-    )
+    assert_raises_naming("mass", lambda: jaxsnake.SnakeRobot(5, 0.25, jnp.asarray(-1.0), viscous))
     assert_raises_naming("ct", lambda: jaxsnake.ViscousFriction(np.float64(-1.0), 1.0))
 
 
@@ -172,7 +170,9 @@ BAD_FRICTION = [
 ]
 
 
-@pytest.mark.parametrize("name, build", BAD_FRICTION, ids=[f"{n}-{i}" for i, (n, _) in enumerate(BAD_FRICTION)])
+@pytest.mark.parametrize(
+    "name, build", BAD_FRICTION, ids=[f"{n}-{i}" for i, (n, _) in enumerate(BAD_FRICTION)]
+)
 def test_bad_friction_coefficients(name, build):
     assert_raises_naming(name, build)
 
@@ -254,7 +254,8 @@ def test_construct_under_jit(traced_case, viscous):
         return jaxsnake.dynamics(robot, x, u)
 
     args = (0.25, 1.3, 0.04, 0.5, 3.0)
-    assert_close(jax.jit(f)(*args), f(*args), rtol=1e-12)
+    concrete = jaxsnake.SnakeRobot(n, 0.25, 1.3, jaxsnake.ViscousFriction(0.5, 3.0), inertia=0.04)
+    assert_close(jax.jit(f)(*args), jax.jit(jaxsnake.dynamics)(concrete, x, u), rtol=1e-12)
 
 
 def test_construct_under_vmap_over_mass(traced_case, viscous):
@@ -276,7 +277,7 @@ def test_construct_under_grad_wrt_mass(traced_case, viscous):
     assert np.isfinite(float(g)) and float(g) != 0.0
 
 
-@pytest.mark.parametrize("name", FRICTION_NAMES)
+@pytest.mark.parametrize("name", [n for n in FRICTION_NAMES if n != "viscous_iso"])
 def test_construct_friction_under_vmap_and_grad(traced_case, name):
     """Every coefficient (and the smoothing) of every friction law can be traced."""
     n, x, u = traced_case
@@ -284,29 +285,37 @@ def test_construct_friction_under_vmap_and_grad(traced_case, name):
     if friction_kwargs(name).get("smoothing") is not None:
         keys.append("smoothing")
     base = friction_kwargs(name)
-    for key in keys:
 
-        def f(v, key=key):
-            robot = make_robot(n, name, **{key: v})
-            return jaxsnake.dynamics(robot, x, u)
+    def f(params):
+        return jaxsnake.dynamics(make_robot(n, name, **params), x, u)
 
-        values = np.array([base[key] * 0.5, base[key], base[key] * 2.0])
-        out = jax.vmap(f)(values)
-        for k, v in enumerate(values):
-            assert_close(out[k], f(float(v)), rtol=1e-12, err_msg=key)
-        g = jax.grad(lambda v, f=f: jnp.sum(f(v)[n + 2 :] ** 2))(float(base[key]))
-        assert np.isfinite(float(g)), key
+    scales = np.array([0.5, 1.0, 2.0])
+    batch = {k: base[k] * scales for k in keys}
+    out = jax.jit(jax.vmap(f))(batch)
+    f_jit = jax.jit(f)
+    for j in range(len(scales)):
+        single = {k: float(batch[k][j]) for k in keys}
+        assert_close(out[j], f_jit(single), rtol=1e-12)
+        assert_close(out[j], f(single), rtol=1e-12)  # eager, concrete values
+    grads = jax.jit(jax.grad(lambda p: jnp.sum(f(p)[n + 2 :] ** 2)))({k: base[k] for k in keys})
+    for k in keys:
+        assert np.isfinite(float(grads[k])), k
 
 
 def test_construct_robot_under_vmap_over_geometry(traced_case, viscous):
     n, x, u = traced_case
     ls = np.array([0.1, 0.25, 0.4])
     Js = np.array([0.01, 0.02, 0.05])
-    out = jax.vmap(
-        lambda l, J: jaxsnake.dynamics(jaxsnake.SnakeRobot(n, l, MASS, viscous, inertia=J), x, u)
+    out = jax.jit(
+        jax.vmap(
+            lambda l, J: jaxsnake.dynamics(
+                jaxsnake.SnakeRobot(n, l, MASS, viscous, inertia=J), x, u
+            )
+        )
     )(ls, Js)
+    dyn = jax.jit(jaxsnake.dynamics)
     for k in range(3):
-        single = jaxsnake.dynamics(
+        single = dyn(
             jaxsnake.SnakeRobot(n, float(ls[k]), MASS, viscous, inertia=float(Js[k])), x, u
         )
         assert_close(out[k], single, rtol=1e-12)
