@@ -798,6 +798,8 @@ def plot_sweep_heatmap(dataset, variable: str, x: str | None = None, y: str | No
         title += f"\n(at {note})"
     ax.set_xticks(xs if xs.size <= 12 else ax.get_xticks())
     ax.set_yticks(ys if ys.size <= 12 else ax.get_yticks())
+    ax.set_xlim(_edges(xs)[[0, -1]])  # the automatic ticks may reach beyond the grid
+    ax.set_ylim(_edges(ys)[[0, -1]])
     ax.tick_params(axis="x", labelrotation=45 if xs.size > 6 else 0)
     ax.set_xlabel(_label_of_parameter(dataset, x))
     ax.set_ylabel(_label_of_parameter(dataset, y))

@@ -21,15 +21,17 @@ How the batch is run:
 - **Chunks.** The batch is cut into chunks of `chunk_size` rollouts; the last is padded
   (by repeating a rollout) to the same size, so one compiled function serves every chunk
   and memory stays bounded whatever B is.
-- **Engines.** With an explicit solver (`diffrax.Tsit5`, the default for `LinearisingPD`
-  with viscous friction) a chunk is integrated as one system by the engine of
-  `jaxsnake.simulate`, one shared adaptive step for the whole chunk. With an implicit
-  solver (`diffrax.Kvaerno5`, the default for stiff problems such as `TorquePD` or
-  smoothed Coulomb friction) each rollout is integrated on its own under `jax.vmap`, so
-  that the Newton iterations see B small Jacobians rather than one dense $(BD)^2$ one.
+- **Engines.** By default (`engine="per_rollout"`) every rollout of a chunk has its own
+  adaptive steps, integrated side by side under `jax.vmap`; implicit solvers
+  (`diffrax.Kvaerno5`, the default for stiff problems such as `TorquePD` or smoothed
+  Coulomb friction) always work this way, so that the Newton iterations see B small
+  Jacobians rather than one dense $(BD)^2$ one. With `engine="shared"` and an explicit
+  solver, a chunk is integrated as one system by the engine of `jaxsnake.simulate`: one
+  adaptive step for the whole chunk, accepted only when every rollout's own error norm
+  is within tolerance.
 - **Failures.** A rollout that does not reach `t1` with a finite state poisons the
-  shared step of its whole chunk, so a chunk with a failure is integrated again rollout by
-  rollout. Only the rollouts that fail on their own are then flagged: their
+  shared step of its whole chunk, so with the shared engine a chunk with a failure is
+  integrated again rollout by rollout. Only the rollouts that fail on their own are then flagged: their
   `Trajectory.success` is False, their states, torques and energies are NaN, and a
   `RuntimeWarning` says how many failed. No value is silently NaN.
 - **Resuming.** With `checkpoint_dir`, every finished chunk is written to disk
@@ -394,6 +396,7 @@ def sweep(
     checkpoint_dir: str | os.PathLike | None = None,
     devices=None,
     dt0=None,
+    engine: str = "per_rollout",
 ) -> Trajectory:
     r"""Simulate a batch of B rollouts that differ in any parameters and initial states.
 
@@ -427,6 +430,13 @@ def sweep(
       fresh folder.
     - `devices`: the devices to shard each chunk over; defaults to `jax.devices()`.
     - `dt0`: initial step; chosen automatically when None.
+    - `engine`: `"per_rollout"` (the default) gives every rollout its own adaptive steps,
+      integrated side by side under `jax.vmap`; `"shared"` integrates a chunk as one system
+      with one adaptive step that every rollout's error norm must accept, which avoids the
+      masking of a vmapped while loop but takes as many steps as the union of the rollouts'
+      hardest moments. On the benchmark workload (frequencies drawn over a 3:1 range) the
+      per-rollout engine is about 1.5 times faster; for rollouts that need the same steps
+      the two cost the same. Implicit solvers always integrate rollouts separately.
 
     **Returns:** a `Trajectory` whose arrays (and whose `robot`'s leaves) lead with B, in the
     order of the batch. `success[b]` is False for a rollout that failed; its `x`, `u`,
@@ -477,7 +487,9 @@ def sweep(
     n_devices = len(devices)
     chunk = math.ceil(min(int(chunk_size), batch) / n_devices) * n_devices
     n_chunks = math.ceil(batch / chunk)
-    separate = isinstance(solver, diffrax.AbstractImplicitSolver)
+    if engine not in ("per_rollout", "shared"):
+        raise ValueError(f"engine must be 'per_rollout' or 'shared', got {engine!r}")
+    separate = engine == "per_rollout" or isinstance(solver, diffrax.AbstractImplicitSolver)
     sharding = NamedSharding(Mesh(np.asarray(devices), ("batch",)), PartitionSpec("batch"))
 
     directory = None
@@ -498,6 +510,7 @@ def sweep(
                 dt0=dt0,
                 chunk=chunk,
                 batch=batch,
+                separate=separate,
             ),
         )
         directory = os.path.join(os.fspath(checkpoint_dir), f"sweep-{key}")

@@ -65,9 +65,9 @@ def reference(simulate_jit):
     return [simulate_jit(rollout(robot, b), rollout(gait, b), controller, T1, TS) for b in range(6)]
 
 
-@pytest.fixture(scope="module")
-def swept():
-    return js.sweep(*batched_problem(), T1, ts=TS, **TOL)
+@pytest.fixture(scope="module", params=["per_rollout", "shared"])
+def swept(request):
+    return js.sweep(*batched_problem(), T1, ts=TS, engine=request.param, **TOL)
 
 
 @pytest.fixture(scope="module")
@@ -149,16 +149,17 @@ def test_chunks_with_padding_equal_one_chunk(swept, swept_chunked):
     np.testing.assert_array_equal(swept_chunked.robot.friction.cn, CN)
 
 
-def test_failing_rollout_is_flagged_and_others_are_correct(reference):
+@pytest.mark.parametrize("engine", ["per_rollout", "shared"])
+def test_failing_rollout_is_flagged_and_others_are_correct(reference, engine):
     # One rollout with a NaN friction coefficient (set past the constructor's check) cannot
-    # be integrated; it stalls the chunk's shared step, so the chunk is integrated again
-    # rollout by rollout and only that rollout is flagged.
+    # be integrated. With the shared engine it stalls the chunk's shared step, so the chunk
+    # is integrated again rollout by rollout; either way only that rollout is flagged.
     robot, gait, controller = batched_problem()
     cn = CN.copy()
     cn[3] = np.nan
     robot = eqx.tree_at(lambda r: r.friction.cn, robot, jnp.asarray(cn))
     with pytest.warns(RuntimeWarning, match="1 of 6 rollouts failed"):
-        swept = js.sweep(robot, gait, controller, T1, ts=TS, max_steps=1000, **TOL)
+        swept = js.sweep(robot, gait, controller, T1, ts=TS, max_steps=1000, engine=engine, **TOL)
     np.testing.assert_array_equal(swept.success, [True, True, True, False, True, True])
     assert np.all(np.isnan(swept.x[3])) and np.all(np.isnan(swept.work[3]))
     for b in (0, 1, 2, 4, 5):
@@ -174,15 +175,16 @@ def test_failing_rollout_is_flagged_and_others_are_correct(reference):
 
 
 @pytest.mark.parametrize(
-    "controller, solver, separate",
+    "controller, solver, engine, separate",
     [
-        (js.LinearisingPD(20.0, 5.0), None, False),  # Tsit5: the chunk as one system
-        (js.TorquePD(2.0, 0.2), None, True),  # Kvaerno5: each rollout on its own
-        (js.LinearisingPD(20.0, 5.0), diffrax.Kvaerno3(), True),
-        (js.TorquePD(2.0, 0.2), diffrax.Dopri5(), False),
+        (js.LinearisingPD(20.0, 5.0), None, "per_rollout", True),
+        (js.LinearisingPD(20.0, 5.0), None, "shared", False),  # Tsit5: the chunk as one system
+        (js.TorquePD(2.0, 0.2), None, "shared", True),  # Kvaerno5: each rollout on its own
+        (js.LinearisingPD(20.0, 5.0), diffrax.Kvaerno3(), "shared", True),
+        (js.TorquePD(2.0, 0.2), diffrax.Dopri5(), "shared", False),
     ],
 )
-def test_engine_follows_the_solver(monkeypatch, controller, solver, separate):
+def test_engine_follows_the_solver(monkeypatch, controller, solver, engine, separate):
     calls = []
 
     def record(*args):
@@ -192,7 +194,7 @@ def test_engine_follows_the_solver(monkeypatch, controller, solver, separate):
     monkeypatch.setattr(sweep_module, "_solve_chunk", record)
     robot, gait, _ = batched_problem()
     with pytest.raises(RuntimeError, match="recorded"):
-        js.sweep(robot, gait, controller, T1, solver=solver)
+        js.sweep(robot, gait, controller, T1, solver=solver, engine=engine)
     expected = type(js.default_solver(robot, controller) if solver is None else solver).__name__
     assert calls == [(expected, separate)]
 
