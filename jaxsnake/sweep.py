@@ -95,7 +95,9 @@ from .simulate import DEFAULT_MAX_STEPS, Trajectory, check_times, default_solver
 
 __all__ = ["sweep", "grid_sweep", "DEFAULT_CHUNK_SIZE"]
 
-DEFAULT_CHUNK_SIZE = 1024
+# Rollouts per chunk on a CPU device: small enough that a chunk's arrays stay in cache
+# (measured on the benchmark workload: 256 costs 15% less CPU per rollout than 1024).
+DEFAULT_CHUNK_SIZE = 256
 _ROOTS = ("robot", "gait", "controller")
 # The per-rollout arrays an engine returns; the robot and the save times come from the inputs.
 _OUTPUTS = ("x", "u", "work", "absolute_work", "period", "success", "num_steps")
@@ -421,8 +423,9 @@ def sweep(
     - `rtol`, `atol`: tolerances of the adaptive step, met by every rollout.
     - `max_steps`: each integration's step budget (default 65536).
     - `adjoint`: as for `simulate`; it matters only when the sweep is differentiated.
-    - `chunk_size`: rollouts integrated at once (default 1024, and never more than B),
-      rounded up to a multiple of the device count. It bounds memory.
+    - `chunk_size`: rollouts integrated at once (default 256 per device, and never more
+      than B), rounded up to a multiple of the device count. It bounds memory; on a GPU a
+      larger chunk (thousands) keeps the device busy.
     - `progress`: show a `tqdm` progress bar over the chunks.
     - `checkpoint_dir`: a folder to keep finished chunks in, so that an interrupted sweep
       resumes where it stopped when run again with the same arguments. A gait given as a
@@ -471,12 +474,12 @@ def sweep(
     max_steps = DEFAULT_MAX_STEPS if max_steps is None else int(max_steps)
     if max_steps < 1:
         raise ValueError(f"max_steps must be a positive integer, got {max_steps}")
-    chunk_size = DEFAULT_CHUNK_SIZE if chunk_size is None else chunk_size
-    if isinstance(chunk_size, bool) or int(chunk_size) != chunk_size or chunk_size < 1:
-        raise ValueError(f"chunk_size must be a positive integer, got {chunk_size!r}")
     devices = list(jax.devices() if devices is None else devices)
     if not devices:
         raise ValueError("devices must name at least one device")
+    chunk_size = DEFAULT_CHUNK_SIZE * len(devices) if chunk_size is None else chunk_size
+    if isinstance(chunk_size, bool) or int(chunk_size) != chunk_size or chunk_size < 1:
+        raise ValueError(f"chunk_size must be a positive integer, got {chunk_size!r}")
 
     trees = (robot, gait, controller)
     leaves, treedef = _leaves(trees)
