@@ -13,6 +13,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from ._checks import check_shape
+from ._trig import sincos
 from .kinematics import (
     _addition,
     _difference,
@@ -45,7 +46,7 @@ def mass_matrix(robot: SnakeRobot, theta: Float[Array, " n"]) -> Float[Array, "n
     r"""$\mathbf M_\theta = J\mathbf I_N + ml^2\mathbf S_\theta\mathbf V\mathbf S_\theta
     + ml^2\mathbf C_\theta\mathbf V\mathbf C_\theta$, eq. (2.34a)."""
     v = constant(_v_matrix(robot.n_links), theta)
-    s, c = jnp.sin(theta), jnp.cos(theta)
+    s, c = sincos(theta)
     ml2 = robot.mass * robot.half_length**2
     return robot.inertia * jnp.eye(robot.n_links, dtype=theta.dtype) + ml2 * (
         s[:, None] * v * s[None, :] + c[:, None] * v * c[None, :]
@@ -56,7 +57,7 @@ def coriolis_matrix(robot: SnakeRobot, theta: Float[Array, " n"]) -> Float[Array
     r"""$\mathbf W = ml^2\mathbf S_\theta\mathbf V\mathbf C_\theta
     - ml^2\mathbf C_\theta\mathbf V\mathbf S_\theta$, eq. (2.34b)."""
     v = constant(_v_matrix(robot.n_links), theta)
-    s, c = jnp.sin(theta), jnp.cos(theta)
+    s, c = sincos(theta)
     ml2 = robot.mass * robot.half_length**2
     return ml2 * (s[:, None] * v * c[None, :] - c[:, None] * v * s[None, :])
 
@@ -71,7 +72,8 @@ def friction_torques(
     $l\mathbf S_\theta\mathbf K\mathbf f_{R,x} - l\mathbf C_\theta\mathbf K\mathbf f_{R,y}$."""
     k = constant(_k_matrix(robot.n_links), theta)
     l = robot.half_length
-    return l * (jnp.sin(theta) * (k @ f_x) - jnp.cos(theta) * (k @ f_y))
+    s, c = sincos(theta)
+    return l * (s * (k @ f_x) - c * (k @ f_y))
 
 
 def _joint_torque_terms(u: Float[Array, " n-1"]) -> Float[Array, " n"]:
@@ -136,7 +138,7 @@ def constraint_forces(
     f_x, f_y = friction_forces(robot, x)
     a = constant(_addition(robot.n_links), x)
     d = constant(_difference(robot.n_links), x)
-    s, c = jnp.sin(theta), jnp.cos(theta)
+    s, c = sincos(theta)
     ml = robot.mass * robot.half_length
     rhs_x = ml * (a @ (c * theta_dot**2 + s * theta_ddot)) - d @ f_x
     rhs_y = ml * (a @ (s * theta_dot**2 - c * theta_ddot)) - d @ f_y

@@ -17,6 +17,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from ._checks import as_float_array, check_nonnegative, check_positive
+from ._trig import sincos
 
 __all__ = [
     "AbstractFriction",
@@ -61,7 +62,7 @@ class AbstractFriction(eqx.Module):
 
         **Returns:** `(f_x, f_y)`, each of shape `(n,)`.
         """
-        cos, sin = jnp.cos(theta), jnp.sin(theta)
+        sin, cos = sincos(theta)
         # (R_link^global)^T [x_dot, y_dot], with R of (2.3).
         v_t = cos * x_dot + sin * y_dot
         v_n = -sin * x_dot + cos * y_dot
@@ -113,7 +114,7 @@ class CoulombFriction(AbstractFriction):
     `smoothing` is None, and with $\mathrm{sgn}(v)$ replaced by $\tanh(v/\varepsilon)$,
     $\varepsilon$ = `smoothing` (m/s), otherwise. The smoothed law is differentiable
     everywhere and tends to the exact one as $\varepsilon \to 0$ away from $v = 0$; small
-    $\varepsilon$ makes the dynamics stiff, see `jaxsnake.simulate`.
+    $\varepsilon$ makes the dynamics stiff, see `jaxsnake.default_solver`.
 
     **Arguments:**
 

@@ -19,6 +19,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from ._checks import as_float_array, check_nonnegative, check_positive
+from ._trig import sincos
 from .kinematics import heading
 from .robot import SnakeRobot
 
@@ -59,8 +60,7 @@ class AbstractGait(eqx.Module):
 
 
 def _sinusoid(amplitude, omega, phase, offset, t) -> Reference:
-    angle = omega * t + phase
-    s, c = jnp.sin(angle), jnp.cos(angle)
+    s, c = sincos(omega * t + phase)
     return amplitude * s + offset, amplitude * omega * c, -amplitude * omega**2 * s
 
 

@@ -15,6 +15,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from ._checks import check_shape
+from ._trig import sincos
 from .dynamics import (
     coriolis_matrix,
     mass_matrix,
@@ -215,7 +216,7 @@ def linearised_dynamics(
     u_bar = _check_u_bar(robot, u_bar)
     n = robot.n_links
     theta, _, theta_dot, p_dot = split_state(robot, x)
-    s, c = jnp.sin(theta), jnp.cos(theta)
+    s, c = sincos(theta)
     l = robot.half_length
     ml2 = robot.mass * l**2
     k = constant(_k_matrix(n), x)

@@ -17,6 +17,7 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from ._checks import check_shape
+from ._trig import sincos
 from .robot import SnakeRobot
 
 __all__ = [
@@ -174,7 +175,8 @@ def link_positions(
     theta, p, _, _ = split_state(robot, x)
     k_t = constant(_k_matrix(robot.n_links).T, x)
     l = robot.half_length
-    return -l * (k_t @ jnp.cos(theta)) + p[0], -l * (k_t @ jnp.sin(theta)) + p[1]
+    s, c = sincos(theta)
+    return -l * (k_t @ c) + p[0], -l * (k_t @ s) + p[1]
 
 
 def link_velocities(
@@ -191,10 +193,8 @@ def link_velocities(
     theta, _, theta_dot, p_dot = split_state(robot, x)
     k_t = constant(_k_matrix(robot.n_links).T, x)
     l = robot.half_length
-    return (
-        l * (k_t @ (jnp.sin(theta) * theta_dot)) + p_dot[0],
-        -l * (k_t @ (jnp.cos(theta) * theta_dot)) + p_dot[1],
-    )
+    s, c = sincos(theta)
+    return l * (k_t @ (s * theta_dot)) + p_dot[0], -l * (k_t @ (c * theta_dot)) + p_dot[1]
 
 
 def link_velocities_sigma(
