@@ -25,7 +25,6 @@ from jaxtyping import Array, Bool, Float
 from ._checks import as_float_array, check_shape
 from .control import AbstractController, joint_state
 from .dynamics import constraint_forces as _constraint_forces
-from .friction import CoulombFriction, DirectionalCoulombFriction
 from .gaits import AbstractGait, as_gait
 from .kinematics import forward_velocity as _forward_velocity
 from .kinematics import heading as _heading
@@ -188,22 +187,22 @@ class Trajectory(eqx.Module):
         return self.actuator_energy(t_start, t_end) / (self.robot.total_mass * gravity * distance)
 
 
-def _uses_smoothed_coulomb(robot: SnakeRobot) -> bool:
-    friction = robot.friction
-    return isinstance(friction, (CoulombFriction, DirectionalCoulombFriction)) and (
-        friction.smoothing is not None
-    )
-
-
 def default_solver(robot: SnakeRobot, controller: AbstractController) -> diffrax.AbstractSolver:
     r"""The solver `simulate` uses when none is given.
 
-    The rule: `diffrax.Kvaerno5` (implicit, L-stable, 5th order) when the closed loop is
-    stiff, that is for a torque controller such as `TorquePD` (its gains act on the small
-    link inertia) or for smoothed Coulomb friction (slope $mg\mu/\varepsilon$ near zero
-    velocity); otherwise `diffrax.Tsit5` (explicit, 5th order).
+    The rule: `diffrax.Kvaerno5` (implicit, L-stable, 5th order) when the controller sets
+    the torques directly (`TorquePD`, `controller.is_stiff`): its gains act on the small
+    link inertia $J = ml^2/3$, which makes the closed loop stiff. Otherwise `diffrax.Tsit5`
+    (explicit, 5th order).
+
+    Smoothed Coulomb friction is stiff too near zero slip (slope $mg\mu/\varepsilon$), but
+    its stiff region is also where the force bends sharply, so an implicit solver must
+    take small steps there as well: measured on the benchmark workload with
+    $\varepsilon$ = 1e-3 m/s, Kvaerno5 took 2.6 times fewer steps than Tsit5 and cost 11
+    times more. It therefore stays explicit; for much smaller $\varepsilon$ pass
+    `solver=diffrax.Kvaerno5()`.
     """
-    if controller.is_stiff or _uses_smoothed_coulomb(robot):
+    if controller.is_stiff:
         return diffrax.Kvaerno5()
     return diffrax.Tsit5()
 
@@ -364,7 +363,7 @@ def simulate(
     - `x0`: initial state of (2.35); defaults to the robot at rest, straight, at the origin.
     - `ts`: save times in `[t0, t1]`; defaults to `(t1,)`.
     - `solver`: a Diffrax solver; defaults to `default_solver(robot, controller)`
-      (Tsit5, or Kvaerno5 when the problem is stiff).
+      (Tsit5, or Kvaerno5 for torque controllers such as `TorquePD`).
     - `rtol`, `atol`: tolerances of the adaptive step-size controller.
     - `max_steps`: the solver's step budget (default 65536).
     - `adjoint`: how gradients pass through the solve. The default

@@ -23,16 +23,16 @@ How the batch is run:
   and memory stays bounded whatever B is.
 - **Engines.** By default (`engine="per_rollout"`) every rollout of a chunk has its own
   adaptive steps, integrated side by side under `jax.vmap`; implicit solvers
-  (`diffrax.Kvaerno5`, the default for stiff problems such as `TorquePD` or smoothed
-  Coulomb friction) always work this way, so that the Newton iterations see B small
-  Jacobians rather than one dense $(BD)^2$ one. With `engine="shared"` and an explicit
+  (`diffrax.Kvaerno5`, the default for stiff problems such as `TorquePD`) always work
+  this way, so that the Newton iterations see B small Jacobians rather than one dense
+  $(BD)^2$ one. With `engine="shared"` and an explicit
   solver, a chunk is integrated as one system by the engine of `jaxsnake.simulate`: one
   adaptive step for the whole chunk, accepted only when every rollout's own error norm
   is within tolerance.
 - **Failures.** A rollout that does not reach `t1` with a finite state poisons the
   shared step of its whole chunk, so with the shared engine a chunk with a failure is
-  integrated again rollout by rollout. Only the rollouts that fail on their own are then flagged: their
-  `Trajectory.success` is False, their states, torques and energies are NaN, and a
+  integrated again rollout by rollout. Only the rollouts that fail on their own are
+  flagged: their `Trajectory.success` is False, their states, torques and energies are NaN, and a
   `RuntimeWarning` says how many failed. No value is silently NaN.
 - **Resuming.** With `checkpoint_dir`, every finished chunk is written to disk
   atomically under a key hashed from everything that determines the result (the leaves'
