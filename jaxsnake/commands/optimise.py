@@ -1,0 +1,649 @@
+"""Optimise a gait by gradient ascent through the rollout (`jaxsnake.optimise_gait`).
+
+`jaxsnake optimise --config opt.toml --out DIR` maximises the objective of the
+configuration's `[optimise]` table over the gait's parameters, under its power (and
+torque, joint-angle) limits and bounds, and writes to DIR: `history.png` (objective,
+constraint and gradient norm against the step), `history.csv` and `history.json` (every
+step of every start), `best_gait.toml` (the full configuration with the optimised gait,
+which `jaxsnake simulate --config` runs as it is) and `config.toml` (the configuration
+used). It prints the best speed and its mean power.
+
+Without `--config` it solves the benchmark problem G3 (`jaxsnake.optimise.benchmark_problem`);
+`--print-config` prints that configuration to start from. A configuration is merged over
+the problem named by `optimise.problem` ("G3", the default, or "G19"): a file holding only
+`[optimise]` with `steps = 50` solves G3 in 50 steps. The `[optimise]` keys:
+
+```toml
+[optimise]
+problem = "G3"                 # the defaults: "G3" or "G19"
+objective = "average_speed"    # or "average_forward_velocity", "distance_per_energy"
+t_start = 10.0                 # s, the window the objective and the limits average over
+t_end = 20.0                   # s, at most simulation.t1
+max_power = 1.0                # W, mean absolute actuator power over the window
+# max_torque = 2.0             # N m, peak joint torque (optional)
+# max_joint_angle = 1.0        # rad, peak joint angle (optional)
+steps = 200                    # gradient evaluations per start
+starts = 1                     # > 1: starts drawn uniformly inside the bounds
+seed = 0                       # of those draws
+learning_rate = 0.1            # Adam's, in the unconstrained parameters
+penalty = 10.0                 # the augmented Lagrangian's initial weight
+
+[optimise.bounds]              # gait parameter -> [lo, hi], or "fixed"; others are free
+amplitude = [0.0, 1.2]
+angular_frequency = [0.5, 4.0]
+phase_shift = [0.1, 1.5]
+offset = "fixed"
+```
+
+A bad configuration is reported as one message naming the key (exit code 2). A run that
+finds no feasible gait writes its results, says so, and exits with code 1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import csv
+import io
+import json
+import math
+import os
+import sys
+import time
+import tomllib
+from collections.abc import Mapping
+
+from .simulate import _positive_float, _positive_int
+
+HELP = "optimise a gait through the differentiable rollout; write its history and best gait"
+
+SECTION = "optimise"
+OBJECTIVES = ("average_speed", "average_forward_velocity", "distance_per_energy")
+_KEYS = {
+    "problem": "string",
+    "objective": "string",
+    "t_start": "number",
+    "t_end": "number",
+    "max_power": "number",
+    "max_torque": "number",
+    "max_joint_angle": "number",
+    "steps": "integer",
+    "starts": "integer",
+    "seed": "integer",
+    "learning_rate": "number",
+    "penalty": "number",
+    "bounds": "table",
+}
+_STEPS = {"G3": 200, "G19": 300}
+FIXED = "fixed"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--config", metavar="FILE", help="the TOML configuration (default: problem G3)"
+    )
+    parser.add_argument("--out", metavar="DIR", help="the folder to write the results to")
+    parser.add_argument(
+        "--problem",
+        choices=("G3", "G19"),
+        help="the benchmark problem to solve, or to merge the configuration over",
+    )
+    parser.add_argument(
+        "--steps", type=_positive_int, metavar="N", help="gradient steps (overrides the file)"
+    )
+    parser.add_argument(
+        "--starts", type=_positive_int, metavar="K", help="starts (overrides the file)"
+    )
+    parser.add_argument("--seed", type=int, metavar="S", help="seed of the starts' draws")
+    parser.add_argument(
+        "--print-config",
+        action="store_true",
+        help="print the configuration of the problem (G3 unless --problem) and exit",
+    )
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.add_argument(
+        "--dpi",
+        type=_positive_float,
+        default=150.0,
+        help="resolution of history.png in dots per inch (default: 150)",
+    )
+
+
+# ----------------------------------------------------------------------------------------
+# Configurations
+# ----------------------------------------------------------------------------------------
+
+
+def gait_table(gait) -> dict:
+    """The `[gait]` table of a configuration describing `gait`."""
+    import numpy as np
+
+    from ..gaits import EelLike, HeadingControl, JointGait, LateralUndulation
+
+    heading = {}
+    if isinstance(gait, HeadingControl):
+        heading = {"heading_gain": float(gait.gain), "heading": float(gait.heading)}
+        if gait.max_offset is not None:
+            raise ValueError("a HeadingControl gait with max_offset has no configuration table")
+        gait = gait.gait
+    if isinstance(gait, LateralUndulation):
+        kind = "eel_like" if isinstance(gait, EelLike) else "lateral_undulation"
+        names = ("amplitude", "angular_frequency", "phase_shift", "offset")
+        table = {"type": kind, **{n: float(getattr(gait, n)) for n in names}}
+    elif isinstance(gait, JointGait):
+        table = {
+            "type": "joint_gait",
+            "amplitudes": [float(v) for v in np.asarray(gait.amplitudes)],
+            "phases": [float(v) for v in np.asarray(gait.phases)],
+            "angular_frequency": float(gait.angular_frequency),
+            "offsets": [float(v) for v in np.asarray(gait.offsets)],
+        }
+    else:
+        raise ValueError(f"a {type(gait).__name__} gait has no configuration table")
+    return {**table, **heading}
+
+
+def problem_config(name: str = "G3") -> dict:
+    """The full configuration (with `[optimise]`) of a benchmark problem, built from
+    `jaxsnake.optimise.benchmark_problem(name)`."""
+    from ..config import default_config
+    from ..optimise import benchmark_problem
+
+    robot, gait, controller, objective, constraints, bounds = benchmark_problem(name)
+    (power,) = constraints
+    config = default_config()
+    config["robot"] = {
+        "n_links": robot.n_links,
+        "half_length": float(robot.half_length),
+        "mass": float(robot.mass),
+    }
+    config["friction"] = {
+        "model": "viscous",
+        "ct": float(robot.friction.ct),
+        "cn": float(robot.friction.cn),
+    }
+    config["gait"] = gait_table(gait)
+    config["controller"] = {
+        "type": "linearising_pd",
+        "kp": float(controller.kp),
+        "kd": float(controller.kd),
+    }
+    config["simulation"].update(t0=0.0, t1=objective.t_end)
+    config[SECTION] = {
+        "problem": name,
+        "objective": "average_speed",
+        "t_start": objective.t_start,
+        "t_end": objective.t_end,
+        "max_power": float(power.max_power),
+        "steps": _STEPS[name],
+        "starts": 1,
+        "seed": 0,
+        "learning_rate": 0.1,
+        "penalty": 10.0,
+        "bounds": {
+            k: FIXED if v is None else [float(v[0]), float(v[1])] for k, v in bounds.items()
+        },
+    }
+    return config
+
+
+def read_toml(path: str) -> dict:
+    """A TOML file's tables, or `ConfigError` beginning with the file's name."""
+    from ..config import ConfigError
+
+    try:
+        with open(path, "rb") as file:
+            return tomllib.load(file)
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such configuration file") from None
+    except OSError as error:
+        raise ConfigError(f"{path}: cannot read the configuration: {error.strerror}") from None
+    except tomllib.TOMLDecodeError as error:
+        raise ConfigError(f"{path}: not valid TOML: {error}") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not valid TOML: the file is not UTF-8 text") from None
+
+
+def split_section(raw: Mapping, section: str, path: str | None) -> tuple[dict, dict]:
+    """`(the rest, raw[section])`, checking that the section is a table."""
+    from ..config import ConfigError
+
+    rest = {k: v for k, v in raw.items() if k != section}
+    table = raw.get(section, {})
+    if not isinstance(table, Mapping):
+        prefix = f"{path}: " if path else ""
+        raise ConfigError(f"{prefix}[{section}] must be a table", section)
+    return rest, dict(table)
+
+
+def _suggest(word, choices) -> str:
+    import difflib
+
+    close = difflib.get_close_matches(str(word), list(choices), n=1, cutoff=0.6)
+    return f"; did you mean {close[0]!r}?" if close else ""
+
+
+def _check_kind(name: str, value, kind: str):
+    from ..config import ConfigError
+
+    is_number = isinstance(value, (int, float)) and not isinstance(value, bool)
+    if kind == "number":
+        if not is_number or not math.isfinite(value):
+            raise ConfigError(f"{name} must be a finite number, got {value!r}", name)
+        return float(value)
+    if kind == "integer":
+        if not isinstance(value, int) or isinstance(value, bool):
+            raise ConfigError(f"{name} must be an integer, got {value!r}", name)
+        return value
+    if kind == "string":
+        if not isinstance(value, str):
+            raise ConfigError(f"{name} must be a string, got {value!r}", name)
+        return value
+    if not isinstance(value, Mapping):
+        raise ConfigError(f"{name} must be a table, got {value!r}", name)
+    return dict(value)
+
+
+def load_optimise_config(path: str | None, *, problem: str | None = None) -> dict:
+    """The full, checked configuration of `jaxsnake optimise`: the file (if any) merged
+    over the configuration of its problem.
+
+    **Raises:** `ConfigError` naming the key.
+    """
+    from ..config import ConfigError, merge, validate
+
+    raw = {} if path is None else read_toml(path)
+    rest, table = split_section(raw, SECTION, path)
+    prefix = f"{path}: " if path else ""
+    try:
+        name = problem or _check_kind("optimise.problem", table.get("problem", "G3"), "string")
+        if name not in _STEPS:
+            raise ConfigError(
+                f"optimise.problem must be 'G3' or 'G19', got {name!r}", "optimise.problem"
+            )
+        defaults = problem_config(name)
+        config = validate(merge({k: v for k, v in defaults.items() if k != SECTION}, rest))
+        options = copy.deepcopy(defaults[SECTION])
+        if config["gait"]["type"] != defaults["gait"]["type"]:
+            options["bounds"] = {}
+        for key, value in table.items():
+            if key not in _KEYS:
+                raise ConfigError(
+                    f"optimise.{key}: unknown key{_suggest(key, _KEYS)} (the keys are "
+                    f"{', '.join(_KEYS)})",
+                    f"optimise.{key}",
+                )
+            value = _check_kind(f"optimise.{key}", value, _KEYS[key])
+            if key == "bounds":
+                options["bounds"] = {**options["bounds"], **value}
+            else:
+                options[key] = value
+        options["problem"] = name
+        config[SECTION] = options
+        check_options(config)
+    except ConfigError as error:
+        raise ConfigError(f"{prefix}{error}", error.key) from None
+    return config
+
+
+def check_options(config: Mapping) -> None:
+    """Check `[optimise]` against the rest of the configuration; `ConfigError` naming the key."""
+    import numpy as np
+
+    from ..config import ConfigError, build
+    from ..optimise import gait_leaf_names
+
+    options, sim = config[SECTION], config["simulation"]
+    if options["objective"] not in OBJECTIVES:
+        raise ConfigError(
+            f"optimise.objective must be one of {', '.join(OBJECTIVES)}, got "
+            f"{options['objective']!r}{_suggest(options['objective'], OBJECTIVES)}",
+            "optimise.objective",
+        )
+    if sim["t0"] != 0.0:
+        raise ConfigError(
+            f"simulation.t0 must be 0 for optimise (rollouts start at rest at t = 0), got {sim['t0']!r}",
+            "simulation.t0",
+        )
+    if not 0 <= options["t_start"] < options["t_end"]:
+        raise ConfigError(
+            f"optimise.t_start must be in [0, optimise.t_end = {options['t_end']!r}), got "
+            f"{options['t_start']!r}",
+            "optimise.t_start",
+        )
+    if options["t_end"] > sim["t1"]:
+        raise ConfigError(
+            f"optimise.t_end must be at most simulation.t1 = {sim['t1']!r}, got {options['t_end']!r}",
+            "optimise.t_end",
+        )
+    for key in ("max_power", "max_torque", "max_joint_angle", "learning_rate", "penalty"):
+        if key in options and not options[key] > 0:
+            raise ConfigError(
+                f"optimise.{key} must be positive, got {options[key]!r}", f"optimise.{key}"
+            )
+    for key in ("steps", "starts"):
+        if options[key] < 1:
+            raise ConfigError(
+                f"optimise.{key} must be a positive integer, got {options[key]!r}",
+                f"optimise.{key}",
+            )
+    _, gait, _, _ = build({k: v for k, v in config.items() if k != SECTION})
+    names = gait_leaf_names(gait)
+    for key, bound in options["bounds"].items():
+        name = f"optimise.bounds.{key}"
+        if key not in names:
+            raise ConfigError(
+                f"{name}: not a parameter of the {config['gait']['type']} gait{_suggest(key, names)} "
+                f"(its parameters: {', '.join(names)})",
+                name,
+            )
+        if bound == FIXED:
+            continue
+        ok = (
+            isinstance(bound, list)
+            and len(bound) == 2
+            and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in bound)
+            and all(math.isfinite(v) for v in bound)
+        )
+        if not ok:
+            raise ConfigError(
+                f"{name} must be [lo, hi] (two finite numbers) or {FIXED!r}, got {bound!r}", name
+            )
+        if bound[0] > bound[1]:
+            raise ConfigError(f"{name} must have lo <= hi, got {bound!r}", name)
+        value = np.asarray(getattr_path(gait, key))
+        if np.any(value < bound[0]) or np.any(value > bound[1]):
+            raise ConfigError(
+                f"{name}: the gait's {key} = {value.tolist()} lies outside {bound!r}", name
+            )
+    free = sum(options["bounds"].get(n) != FIXED for n in names)
+    if free == 0:
+        raise ConfigError(
+            "optimise.bounds fixes every gait parameter: nothing to optimise", "optimise.bounds"
+        )
+
+
+def getattr_path(obj, dotted: str):
+    for part in dotted.split("."):
+        obj = getattr(obj, part)
+    return obj
+
+
+def make_problem(config: Mapping):
+    """`(robot, gait, controller, objective, constraints, bounds, kwargs)` of a checked
+    configuration, `kwargs` holding the solver settings for `optimise_gait`."""
+    from ..config import build
+    from ..optimise import (
+        AverageForwardVelocity,
+        AverageSpeed,
+        DistancePerEnergy,
+        JointAngleLimit,
+        MeanPowerLimit,
+        TorqueLimit,
+    )
+
+    options = config[SECTION]
+    robot, gait, controller, sim_kwargs = build({k: v for k, v in config.items() if k != SECTION})
+    window = (options["t_start"], options["t_end"])
+    objective = {
+        "average_speed": AverageSpeed,
+        "average_forward_velocity": AverageForwardVelocity,
+        "distance_per_energy": DistancePerEnergy,
+    }[options["objective"]](*window)
+    constraints = []
+    if "max_power" in options:
+        constraints.append(MeanPowerLimit(options["max_power"], *window))
+    if "max_torque" in options:
+        constraints.append(TorqueLimit(options["max_torque"], *window, num=201))
+    if "max_joint_angle" in options:
+        constraints.append(JointAngleLimit(options["max_joint_angle"], *window, num=201))
+    bounds = {
+        k: None if v == FIXED else (float(v[0]), float(v[1])) for k, v in options["bounds"].items()
+    }
+    kwargs = {k: sim_kwargs[k] for k in ("rtol", "atol", "max_steps", "solver")}
+    return robot, gait, controller, objective, tuple(constraints), bounds, kwargs
+
+
+_CONSTRAINT_NAMES = {
+    "MeanPowerLimit": ("mean_power", "W"),
+    "TorqueLimit": ("peak_torque", "N m"),
+    "JointAngleLimit": ("peak_joint_angle", "rad"),
+}
+_OBJECTIVE_UNITS = {
+    "average_speed": "m/s",
+    "average_forward_velocity": "m/s",
+    "distance_per_energy": "m/J",
+}
+
+
+# ----------------------------------------------------------------------------------------
+# Running and writing
+# ----------------------------------------------------------------------------------------
+
+
+def run(args) -> int:
+    from ..cli import CommandLineError
+    from ..config import dump_config
+    from .simulate import enable_float64
+
+    if args.print_config:
+        sys.stdout.write(dump_config(problem_config(args.problem or "G3")))
+        return 0
+    if not args.out:
+        raise CommandLineError("--out DIR is required")
+    enable_float64()
+    config = load_optimise_config(args.config, problem=args.problem)
+    for key in ("steps", "starts", "seed"):
+        if getattr(args, key) is not None:
+            config[SECTION][key] = getattr(args, key)
+    return optimise_and_write(config, args.out, progress=not args.quiet, dpi=args.dpi)
+
+
+def optimise_and_write(
+    config: dict, out: str, *, progress: bool = True, dpi: float = 150.0, stream=None
+) -> int:
+    """Optimise a checked configuration, print the outcome and write the results."""
+    import jax
+
+    from ..optimise import optimise_gait
+    from .simulate import output_directory
+
+    stream = sys.stdout if stream is None else stream
+    say = lambda text="": print(text, file=stream, flush=True)
+    options = config[SECTION]
+    robot, gait, controller, objective, constraints, bounds, kwargs = make_problem(config)
+    free = [k for k, v in options["bounds"].items() if v != FIXED]
+    say(
+        f"optimising {options['objective']} over [{options['t_start']:g}, {options['t_end']:g}] s "
+        f"of a {config['gait']['type']} gait on {robot.n_links} links: {options['steps']} steps, "
+        f"{options['starts']} start(s); bounded: {', '.join(free) or 'none'}"
+    )
+    started = time.perf_counter()
+    result = optimise_gait(
+        robot,
+        gait,
+        controller,
+        objective,
+        constraints=constraints,
+        bounds=bounds,
+        steps=options["steps"],
+        starts=options["starts"],
+        key=jax.random.PRNGKey(options["seed"]),
+        learning_rate=options["learning_rate"],
+        penalty=options["penalty"],
+        progress=progress,
+        **kwargs,
+    )
+    elapsed = time.perf_counter() - started
+    unit = _OBJECTIVE_UNITS[options["objective"]]
+    say(f"  done in {elapsed:.1f} s (compilation included)")
+    status = "best feasible" if result.feasible else "no feasible gait found; least violating"
+    say(
+        f"{status}: {options['objective']} {result.objective:.6g} {unit} "
+        f"(start {result.best_start}, step {result.best_step})"
+    )
+    for c, g in zip(constraints, result.constraints, strict=True):
+        label, c_unit = _CONSTRAINT_NAMES.get(type(c).__name__, (type(c).__name__, ""))
+        limit = float(c.limit)
+        say(f"  {label} {g + limit:.6g} {c_unit} (limit {limit:.6g} {c_unit})")
+
+    best_config = {k: copy.deepcopy(v) for k, v in config.items() if k != SECTION}
+    best_config["gait"] = gait_table(result.gait)
+    with output_directory(out) as folder:
+        where = lambda name: os.path.join(folder, name)
+        write_history_csv(result, constraints, where("history.csv"))
+        write_history_json(result, constraints, config, where("history.json"))
+        plot_history(result, constraints, options["objective"], where("history.png"), dpi=dpi)
+        from ..config import save_config
+
+        save_config(best_config, where("best_gait.toml"))
+        save_config(config, where("config.toml"))
+    say(
+        f"wrote {os.path.join(out, '')}: history.png, history.csv, history.json, "
+        "best_gait.toml, config.toml"
+    )
+    if not result.feasible:
+        print(
+            "warning: no iterate met every constraint; try more steps, more starts or a "
+            "larger penalty",
+            file=sys.stderr,
+        )
+        return 1
+    return 0
+
+
+def _gait_columns(gaits) -> list[tuple[str, object]]:
+    """(column name, array with leading (S, K)) for every gait leaf, vectors split per joint."""
+    import jax
+    import numpy as np
+
+    from ..optimise import gait_leaf_names
+
+    leaves = [np.asarray(a) for a in jax.tree_util.tree_leaves(gaits)]
+    columns = []
+    for name, leaf in zip(gait_leaf_names(gaits), leaves, strict=True):
+        if leaf.ndim == 2:
+            columns.append((name, leaf))
+        else:
+            columns += [(f"{name}_{i + 1}", leaf[..., i]) for i in range(leaf.shape[-1])]
+    return columns
+
+
+def _constraint_labels(constraints) -> list[str]:
+    return [
+        _CONSTRAINT_NAMES.get(type(c).__name__, (f"constraint_{j}", ""))[0] + "_g"
+        for j, c in enumerate(constraints)
+    ]
+
+
+def write_history_csv(result, constraints, path: str) -> None:
+    """One row per step and start: objective, constraint values g, gradient norm, ...,
+    and the gait's parameters."""
+    from .._files import write_text_atomic
+
+    h = result.history
+    labels = _constraint_labels(constraints)
+    columns = _gait_columns(h.gaits)
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(
+        ["step", "start", "objective", *labels, "grad_norm", "feasible", "success", "wall_time_s"]
+        + [name for name, _ in columns]
+    )
+    steps, starts = h.objective.shape
+    for s in range(steps):
+        for k in range(starts):
+            writer.writerow(
+                [s, k, repr(float(h.objective[s, k]))]
+                + [repr(float(v)) for v in h.constraints[s, k]]
+                + [repr(float(h.grad_norm[s, k])), int(h.feasible[s, k]), int(h.success[s, k])]
+                + [f"{h.wall_time[s]:.6f}"]
+                + [repr(float(a[s, k])) for _, a in columns]
+            )
+    write_text_atomic(path, buffer.getvalue())
+
+
+def write_history_json(result, constraints, config, path: str) -> None:
+    """The best gait, its values and the whole history as JSON (NaN written as null)."""
+    import numpy as np
+
+    from .._files import write_text_atomic
+
+    h = result.history
+
+    def nested(array):
+        array = np.asarray(array, dtype=float)
+        return np.where(np.isfinite(array), array, np.nan).tolist()
+
+    def clean(value):
+        if isinstance(value, float):
+            return value if math.isfinite(value) else None
+        if isinstance(value, list):
+            return [clean(v) for v in value]
+        return value
+
+    data = {
+        "problem": config[SECTION]["problem"],
+        "objective_name": config[SECTION]["objective"],
+        "constraint_names": _constraint_labels(constraints),
+        "best": {
+            "objective": result.objective,
+            "constraints": [float(v) for v in result.constraints],
+            "feasible": result.feasible,
+            "start": result.best_start,
+            "step": result.best_step,
+            "gait": gait_table(result.gait),
+        },
+        "history": {
+            "objective": clean(nested(h.objective)),
+            "constraints": clean(nested(h.constraints)),
+            "grad_norm": clean(nested(h.grad_norm)),
+            "feasible": np.asarray(h.feasible).tolist(),
+            "success": np.asarray(h.success).tolist(),
+            "penalty_weight": clean(nested(h.penalty_weight)),
+            "multipliers": clean(nested(h.multipliers)),
+            "wall_time_s": clean(nested(h.wall_time)),
+            "gait": {name: clean(nested(a)) for name, a in _gait_columns(h.gaits)},
+        },
+        "options": config[SECTION],
+    }
+    write_text_atomic(path, json.dumps(data, indent=1, allow_nan=False) + "\n")
+
+
+def plot_history(result, constraints, objective_name: str, path: str, *, dpi: float = 150) -> None:
+    """history.png: objective, constraint values and gradient norm against the step."""
+    import numpy as np
+
+    from ..plot import new_figure, save_figure
+
+    h = result.history
+    panels = 3 if constraints else 2
+    figure = new_figure(figsize=(7.0, 2.4 * panels))
+    axes = figure.subplots(panels, 1, sharex=True)
+    steps = np.arange(h.objective.shape[0])
+    for k in range(h.objective.shape[1]):
+        colour = f"C{k % 10}"
+        axes[0].plot(steps, h.objective[:, k], color=colour, lw=1)
+        if constraints:
+            for j in range(len(constraints)):
+                axes[1].plot(steps, h.constraints[:, k, j], color=colour, lw=1, ls="-:--"[j % 3])
+        axes[-1].semilogy(steps, np.maximum(h.grad_norm[:, k], 1e-300), color=colour, lw=1)
+    axes[0].plot(
+        [result.best_step],
+        [result.objective],
+        "k*",
+        ms=10,
+        label="best feasible" if result.feasible else "best",
+    )
+    axes[0].legend(loc="best", fontsize=8)
+    axes[0].set_ylabel(objective_name.replace("_", " "))
+    if constraints:
+        axes[1].axhline(0.0, color="k", lw=0.8)
+        labels = ", ".join(_constraint_labels(constraints))
+        axes[1].set_ylabel(f"constraint g\n({labels}; ≤ 0)", fontsize=8)
+    axes[-1].set_ylabel("gradient norm")
+    axes[-1].set_xlabel("step")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    figure.suptitle(f"optimisation history ({h.objective.shape[1]} start(s))")
+    save_figure(figure, path, dpi=dpi)
