@@ -1,0 +1,438 @@
+r"""Gait optimisation: gradients through the rollout (optax Adam) against CMA-ES.
+
+The problems are `jaxsnake.optimise.benchmark_problem("G3")` and `("G19")`: a ten-link
+robot on viscous ground (c_t = 1, c_n = 10) under `LinearisingPD(kp=20, kd=5)`, from rest;
+maximise the average speed v = |p(20) - p(10)| / 10 subject to a mean absolute actuator
+power over [10, 20] s of at most 1 W. G3 optimises lateral undulation (amplitude, angular
+frequency, phase shift: 3 parameters), G19 a joint gait (an amplitude and a phase per joint
+and one angular frequency: 19 parameters), both within the bounds of `benchmark_problem`.
+
+Methods, all on the same simulator (the batch engine `jaxsnake.simulate.integrate`, Tsit5,
+rtol 1e-6, atol 1e-8, float64):
+
+- ``adam-1``, ``adam-K``: `jaxsnake.optimise_gait` (Adam with a cosine-decayed learning
+  rate, augmented Lagrangian for the power limit, bounds by a logistic reparameterisation)
+  from the problem's initial gait, and from K starts drawn inside the bounds, optimised
+  together. A gradient evaluation (one forward and one backward pass through the rollout)
+  counts as one rollout; they are also reported apart.
+- ``cma-s``: CMA-ES (the `cma` package) with seed s, on the bounded parameters scaled to
+  [0, 1] (bounds handled by `cma`'s `BoundTransform`) and the free phases in units of
+  pi rad, initial step 0.25, from the same initial gait, its default population, each
+  generation evaluated as one batch. The power limit enters as an exact l1 penalty,
+  minimise -v + mu max(0, P / P_max - 1) with mu = 1 m/s, which exceeds the limit's
+  Lagrange multiplier (about 0.1 m/s per unit of relative violation) several times, so the
+  penalised minimiser is the constrained one; only feasible evaluations count as found.
+
+For each problem the best known value is the best feasible speed of all runs; each run
+reports its best feasible speed, and the rollouts and wall time it needed to come within
+1 % of the best known value. Compilation is done before the timed runs (and reported
+apart); the best gait of each run is re-simulated with `jaxsnake.simulate` to confirm its
+speed and power. The machine is shared: wall times are noisy.
+
+Writes `benchmarks/results/optimisation.{json,md,png}` (``--quick``: ``optimisation-quick.*``),
+atomically.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+if __package__ in (None, ""):
+    sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import diffrax  # noqa: E402
+import equinox as eqx  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+import jaxsnake  # noqa: E402
+from benchmarks._util import (  # noqa: E402
+    atomic_savefig,
+    atomic_write_json,
+    atomic_write_text,
+    machine_info,
+    markdown_table,
+)
+from jaxsnake.optimise import benchmark_problem, gait_leaf_names, optimise_gait  # noqa: E402
+from jaxsnake.simulate import DEFAULT_MAX_STEPS, integrate  # noqa: E402
+
+RESULTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
+PENALTY = 1.0  # m/s per unit of relative power violation, for CMA-ES
+TOL = dict(rtol=1e-6, atol=1e-8)
+
+FULL = {
+    "G3": dict(adam_steps=150, starts=4, cma_generations=100, cma_seeds=(1, 2)),
+    "G19": dict(adam_steps=200, starts=3, cma_generations=220, cma_seeds=(1, 2)),
+}
+QUICK = {
+    "G3": dict(adam_steps=8, starts=2, cma_generations=4, cma_seeds=(1,)),
+    "G19": dict(adam_steps=8, starts=2, cma_generations=4, cma_seeds=(1,)),
+}
+
+
+# ----------------------------------------------------------------------------------------
+# The parameter vector of CMA-ES
+# ----------------------------------------------------------------------------------------
+
+
+class Coding:
+    """Gait <-> CMA-ES coordinates: bounded leaves scaled to [0, 1], free ones in pi rad."""
+
+    def __init__(self, gait, bounds):
+        self.gait = gait
+        self.names = gait_leaf_names(gait)
+        self.leaves, self.treedef = jax.tree_util.tree_flatten(gait)
+        self.entries = []  # (leaf index, element index or None, lo, hi) per coordinate
+        for i, (name, leaf) in enumerate(zip(self.names, self.leaves, strict=True)):
+            bound = bounds.get(name, "free")
+            if bound is None:
+                continue
+            elements = [None] if np.ndim(leaf) == 0 else list(range(np.size(leaf)))
+            for e in elements:
+                lo, hi = (None, None) if bound == "free" else bound
+                self.entries.append((i, e, lo, hi))
+
+    @property
+    def size(self) -> int:
+        return len(self.entries)
+
+    def bounds(self):
+        lower = [0.0 if lo is not None else None for _, _, lo, _ in self.entries]
+        upper = [1.0 if lo is not None else None for _, _, lo, _ in self.entries]
+        return [lower, upper]
+
+    def encode(self, gait) -> np.ndarray:
+        leaves = [np.asarray(a) for a in jax.tree_util.tree_leaves(gait)]
+        out = []
+        for i, e, lo, hi in self.entries:
+            v = float(leaves[i] if e is None else leaves[i][e])
+            out.append((v - lo) / (hi - lo) if lo is not None else v / np.pi)
+        return np.asarray(out)
+
+    def decode(self, X: np.ndarray):
+        """A batched gait (leaves leading with the rows of X)."""
+        X = np.atleast_2d(X)
+        leaves = [
+            np.broadcast_to(np.asarray(a), (X.shape[0],) + np.shape(a)).copy() for a in self.leaves
+        ]
+        for j, (i, e, lo, hi) in enumerate(self.entries):
+            v = lo + (hi - lo) * np.clip(X[:, j], 0.0, 1.0) if lo is not None else np.pi * X[:, j]
+            if e is None:
+                leaves[i] = v
+            else:
+                leaves[i][:, e] = v
+        return jax.tree_util.tree_unflatten(self.treedef, [jnp.asarray(a) for a in leaves])
+
+
+def _bcast(tree, batch):
+    return jax.tree_util.tree_map(
+        lambda a: jnp.broadcast_to(a, (batch,) + jnp.shape(a)) if eqx.is_array(a) else a, tree
+    )
+
+
+@eqx.filter_jit
+def evaluate(gaits, robot, controller, objective, constraint, x0, ts):
+    """Speed and power constraint g of a batch of gaits, integrated as one system."""
+    batch = x0.shape[0]
+    trajectory = integrate(
+        _bcast(robot, batch),
+        gaits,
+        _bcast(controller, batch),
+        x0,
+        jnp.zeros((), ts.dtype),
+        ts[-1],
+        ts,
+        solver=diffrax.Tsit5(),
+        max_steps=DEFAULT_MAX_STEPS,
+        adjoint=diffrax.RecursiveCheckpointAdjoint(),
+        throw=False,
+        **TOL,
+    )
+    f = eqx.filter_vmap(lambda tr: objective(tr))(trajectory)
+    g = eqx.filter_vmap(lambda tr: constraint(tr))(trajectory)
+    return f, g, trajectory.success
+
+
+# ----------------------------------------------------------------------------------------
+# The runs
+# ----------------------------------------------------------------------------------------
+
+
+def run_adam(name, starts, steps, seed=0):
+    robot, gait, controller, objective, constraints, bounds = benchmark_problem(name)
+    kwargs = dict(constraints=constraints, bounds=bounds, starts=starts, **TOL)
+    key = jax.random.PRNGKey(seed)
+    t0 = time.perf_counter()
+    optimise_gait(robot, gait, controller, objective, steps=2, key=key, **kwargs)
+    compile_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    result = optimise_gait(robot, gait, controller, objective, steps=steps, key=key, **kwargs)
+    total = time.perf_counter() - t0
+    h = result.history
+    feasible_best = np.where(h.feasible, h.objective, -np.inf).max(axis=1)
+    return {
+        "method": "adam" if starts == 1 else f"adam-{starts}",
+        "kind": "gradient",
+        "starts": starts,
+        "steps": steps,
+        "rollouts": (np.arange(1, steps + 1) * starts).tolist(),
+        "best_so_far": np.maximum.accumulate(feasible_best).tolist(),
+        "wall_s": h.wall_time.tolist(),
+        "total_wall_s": total,
+        "warmup_s": compile_s,
+        "gradient_evaluations": steps * starts,
+        "best_gait": result.gait if result.feasible else None,
+        "best": result.objective if result.feasible else None,
+    }
+
+
+def run_cma(name, generations, seed):
+    import cma
+
+    robot, gait, controller, objective, constraints, bounds = benchmark_problem(name)
+    (power,) = constraints
+    coding = Coding(gait, bounds)
+    ts = jnp.asarray(sorted(set(objective.times) | set(power.times)))
+    options = {"bounds": coding.bounds(), "seed": seed, "verbose": -9}
+    es = cma.CMAEvolutionStrategy(coding.encode(gait), 0.25, options)
+    x0 = jnp.zeros((es.popsize, 2 * robot.n_links + 4))
+    args = (robot, controller, objective, power, x0, ts)
+    t0 = time.perf_counter()
+    jax.block_until_ready(
+        evaluate(coding.decode(np.tile(coding.encode(gait), (es.popsize, 1))), *args)
+    )
+    compile_s = time.perf_counter() - t0
+    rollouts, best_so_far, wall = [], [], []
+    best, best_x = -np.inf, None
+    count = 0
+    t0 = time.perf_counter()
+    for _ in range(generations):
+        X = np.asarray(es.ask())
+        f, g, ok = (np.asarray(a) for a in evaluate(coding.decode(X), *args))
+        f = np.where(ok, f, -np.inf)
+        relative = np.where(ok, g / float(power.max_power), np.inf)
+        feasible = ok & (g <= 0)
+        for k in np.flatnonzero(feasible & (f > best)):
+            best, best_x = float(f[k]), X[k].copy()
+        penalised = -f + PENALTY * np.maximum(relative, 0.0)
+        es.tell(list(X), [float(v) if np.isfinite(v) else 1e3 for v in penalised])
+        count += len(X)
+        rollouts.append(count)
+        best_so_far.append(best)
+        wall.append(time.perf_counter() - t0)
+    total = time.perf_counter() - t0
+    best_gait = None
+    if best_x is not None:
+        best_gait = jax.tree_util.tree_map(lambda a: a[0], coding.decode(best_x))
+    return {
+        "method": f"cma-{seed}",
+        "kind": "cma-es",
+        "popsize": es.popsize,
+        "generations": generations,
+        "rollouts": rollouts,
+        "best_so_far": best_so_far,
+        "wall_s": wall,
+        "total_wall_s": total,
+        "warmup_s": compile_s,
+        "gradient_evaluations": 0,
+        "best_gait": best_gait,
+        "best": best if np.isfinite(best) else None,
+    }
+
+
+def verify(name, gait):
+    """Speed and mean power of a gait re-simulated alone with `jaxsnake.simulate`."""
+    robot, _, controller, objective, constraints, _ = benchmark_problem(name)
+    (power,) = constraints
+    ts = jnp.asarray(sorted(set(objective.times) | set(power.times)))
+    trajectory = jaxsnake.simulate(robot, gait, controller, float(ts[-1]), ts=ts, **TOL)
+    return float(objective(trajectory)), float(power.value(trajectory))
+
+
+def within(run, target):
+    """Rollouts and wall time at which a run first reached `target` (None if never)."""
+    best = np.asarray(run["best_so_far"], float)
+    hit = np.flatnonzero(best >= target)
+    if hit.size == 0:
+        return None, None
+    k = int(hit[0])
+    return int(run["rollouts"][k]), float(run["wall_s"][k])
+
+
+def gait_summary(gait):
+    return {
+        name: np.asarray(leaf).round(6).tolist()
+        for name, leaf in zip(gait_leaf_names(gait), jax.tree_util.tree_leaves(gait), strict=True)
+    }
+
+
+# ----------------------------------------------------------------------------------------
+# Reporting
+# ----------------------------------------------------------------------------------------
+
+
+def plot(results, path):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    problems = list(results)
+    figure = Figure(figsize=(11, 4.0 * len(problems)), layout="constrained")
+    FigureCanvasAgg(figure)
+    axes = figure.subplots(len(problems), 2, squeeze=False)
+    for row, name in enumerate(problems):
+        best_known = results[name]["best_known"]
+        for col, (key, label) in enumerate((("rollouts", "rollouts"), ("wall_s", "wall time (s)"))):
+            ax = axes[row, col]
+            for run in results[name]["runs"]:
+                y = np.asarray(run["best_so_far"], float)
+                y = np.where(np.isfinite(y), y, np.nan)
+                style = "-" if run["kind"] == "gradient" else "--"
+                ax.step(run[key], y, where="post", ls=style, label=run["method"])
+            if best_known is not None:
+                ax.axhline(0.99 * best_known, color="k", lw=0.8, ls=":", label="99% of best known")
+            ax.set_xscale("log")
+            ax.set_xlabel(label)
+            ax.set_ylabel("best feasible speed (m/s)")
+            ax.set_title(f"{name}: best feasible average speed so far")
+            ax.grid(alpha=0.3)
+            if best_known is not None:
+                ax.set_ylim(0.8 * best_known, 1.02 * best_known)
+            ax.legend(fontsize=8, loc="lower right")
+    atomic_savefig(figure, path, dpi=120)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="a smoke-size run")
+    parser.add_argument("--only", action="append", choices=("G3", "G19"), help="some problems only")
+    args = parser.parse_args(argv)
+    settings = QUICK if args.quick else FULL
+    problems = args.only or list(settings)
+    info = machine_info()
+    print(
+        f"machine: {info['platform']}, {info['cpu_model']} ({info['cpu_count']} CPUs, load "
+        f"{info['load_average']}); JAX {info['jax']} on {info['jax_backend']}"
+    )
+    results = {}
+    started = time.perf_counter()
+    for name in problems:
+        s = settings[name]
+        print(f"\n{name}:")
+        runs = []
+        for starts in (1, s["starts"]):
+            run = run_adam(name, starts, s["adam_steps"])
+            runs.append(run)
+            print(f"  {run['method']:8s} best {run['best']}  ({run['total_wall_s']:.1f} s)")
+        for seed in s["cma_seeds"]:
+            run = run_cma(name, s["cma_generations"], seed)
+            runs.append(run)
+            print(f"  {run['method']:8s} best {run['best']}  ({run['total_wall_s']:.1f} s)")
+        values = [r["best"] for r in runs if r["best"] is not None]
+        best_known = max(values) if values else None
+        for run in runs:
+            run["rollouts_to_1pct"], run["wall_s_to_1pct"] = (
+                within(run, 0.99 * best_known) if best_known is not None else (None, None)
+            )
+            gait = run.pop("best_gait")
+            if gait is not None:
+                speed, power = verify(name, gait)
+                run["verified_speed"], run["verified_power"] = speed, power
+                run["best_gait_parameters"] = gait_summary(gait)
+            else:
+                run["verified_speed"] = run["verified_power"] = None
+        initial = benchmark_problem(name)[1]
+        v0, p0 = verify(name, initial)
+        results[name] = {
+            "best_known": best_known,
+            "initial_speed": v0,
+            "initial_power": p0,
+            "runs": runs,
+        }
+    elapsed = time.perf_counter() - started
+
+    stem = "optimisation-quick" if args.quick else "optimisation"
+    headers = [
+        "problem",
+        "method",
+        "best feasible v (m/s)",
+        "re-simulated v / P (W)",
+        "rollouts",
+        "of which gradients",
+        "rollouts to 1%",
+        "wall to 1% (s)",
+        "wall (s)",
+        "warm-up (s)",
+    ]
+    rows = []
+    for name, data in results.items():
+        for run in data["runs"]:
+            verified = (
+                f"{run['verified_speed']:.5f} / {run['verified_power']:.5f}"
+                if run["verified_speed"] is not None
+                else None
+            )
+            rows.append(
+                [
+                    name,
+                    run["method"],
+                    run["best"],
+                    verified,
+                    run["rollouts"][-1],
+                    run["gradient_evaluations"],
+                    run["rollouts_to_1pct"],
+                    run["wall_s_to_1pct"],
+                    run["total_wall_s"],
+                    run["warmup_s"],
+                ]
+            )
+    table = markdown_table(headers, rows)
+    notes = "\n".join(
+        f"- {name}: best known {data['best_known']} m/s (the best feasible speed of all runs); "
+        f"the initial gait (the Adam and CMA-ES runs' start) has v = {data['initial_speed']:.5f} "
+        f"m/s at P = {data['initial_power']:.4f} W."
+        for name, data in results.items()
+    )
+    notes += (
+        "\n- Re-simulated alone, a gait's mean power differs from its value in a batch by up to "
+        "about 1e-4 relative (the integrand |u_i dphi_i/dt| has kinks, which the adaptive "
+        "steps resolve differently): CMA-ES's best gaits sit exactly on the limit and may "
+        "re-simulate a hair above 1 W; Adam's stay 1e-3 inside it (the augmented "
+        "Lagrangian's margin)."
+    )
+    text = (
+        f"# Gait optimisation: Adam through the rollout against CMA-ES{' (quick)' if args.quick else ''}\n\n"
+        f"Machine: {info['platform']}, {info['cpu_model']}, {info['cpu_count']} CPUs "
+        f"(load {info['load_average']}), JAX {info['jax']}, float64. The machine is shared, so "
+        "wall times are noisy.\n\n"
+        "A gradient evaluation (forward and backward pass) counts as one rollout. "
+        "'to 1%' is the first point at which the run's best feasible speed came within 1% of "
+        "the best known value; '–' if it never did. Warm-up is the compilation (and one "
+        "short run) before the timed run.\n\n"
+        f"{table}\n\n{notes}\n"
+    )
+    os.makedirs(RESULTS, exist_ok=True)
+    atomic_write_text(os.path.join(RESULTS, f"{stem}.md"), text)
+    atomic_write_json(
+        os.path.join(RESULTS, f"{stem}.json"),
+        {
+            "machine": info,
+            "settings": {p: settings[p] for p in problems},
+            "elapsed_s": elapsed,
+            "results": results,
+        },
+    )
+    plot(results, os.path.join(RESULTS, f"{stem}.png"))
+    print("\n" + table)
+    print(f"\nwrote {os.path.join(RESULTS, stem)}.{{md,json,png}} in {elapsed:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,187 @@
+"""The benchmark baselines against jaxsnake: the NumPy/SciPy program must agree with
+`jaxsnake.simulate` to solver tolerance, the MuJoCo chain only qualitatively.
+
+What is comparable with MuJoCo: the chain's masses, inertias and kinematics, the planar
+free base, the gait (the same joint references) and, at one normal link speed v*, the
+friction coefficients. What is not: MuJoCo's drag is linear tangentially but linear plus
+quadratic normally (equal to c_n v only at v*), it adds an angular drag torque per link,
+and its joints follow the references through PD servos, not through the linearising
+controller (2.44). So the test asks for the same direction of travel and a speed within a
+factor of 2, not for equal trajectories.
+"""
+
+from __future__ import annotations
+
+import ast
+import dataclasses
+import os
+import sys
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+import jaxsnake  # noqa: E402
+from benchmarks.baselines import numpy_scipy  # noqa: E402
+
+N = 5
+HALF_LENGTH, MASS = 0.07, 1.0
+GAIT = dict(amplitude=0.4, angular_frequency=2.0, phase_shift=0.6)
+T_COMPARE, T_MUJOCO = 2.0, 6.0
+
+
+def _jaxsnake_robot(friction=None):
+    friction = jaxsnake.ViscousFriction(1.0, 10.0) if friction is None else friction
+    return jaxsnake.SnakeRobot(N, HALF_LENGTH, MASS, friction)
+
+
+@pytest.fixture(scope="module")
+def jaxsnake_trajectory():
+    """One tight-tolerance jaxsnake rollout, saved at the times both comparisons use."""
+    return jaxsnake.simulate(
+        _jaxsnake_robot(),
+        jaxsnake.LateralUndulation(**GAIT),
+        jaxsnake.LinearisingPD(20.0, 5.0),
+        T_MUJOCO,
+        ts=jnp.asarray([T_COMPARE, T_MUJOCO / 2, T_MUJOCO]),
+        rtol=1e-10,
+        atol=1e-12,
+    )
+
+
+# ----------------------------------------------------------------------------------------
+# NumPy + SciPy
+# ----------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("friction", ["viscous", "coulomb"])
+def test_numpy_closed_loop_matches_jaxsnake(friction):
+    """The hand-written right-hand side and torques equal jaxsnake's at random states."""
+    rng = np.random.default_rng(3)
+    kwargs = dict(friction=friction, smoothing=0.05, mu_t=0.3, mu_n=0.8, ct=0.7, cn=6.0)
+    r = numpy_scipy.Rollout(N, 0.25, 1.3, 0.5, 1.7, 0.4, offset=0.1, kp=7.0, kd=2.0, **kwargs)
+    law = (
+        jaxsnake.ViscousFriction(r.ct, r.cn)
+        if friction == "viscous"
+        else jaxsnake.CoulombFriction(r.mu_t, r.mu_n, smoothing=r.smoothing)
+    )
+    robot = jaxsnake.SnakeRobot(N, r.half_length, r.mass, law)
+    gait = jaxsnake.LateralUndulation(r.amplitude, r.angular_frequency, r.phase_shift, r.offset)
+    controller = jaxsnake.LinearisingPD(r.kp, r.kd)
+    for _ in range(4):
+        x = np.concatenate(
+            [rng.uniform(-2, 2, N), rng.normal(size=2), rng.normal(size=N), rng.normal(size=2)]
+        )
+        t = float(rng.uniform(0, 5))
+        x_dot, u = numpy_scipy.closed_loop(t, x, r)
+        expected_x_dot, expected_u = controller.closed_loop(
+            robot, jnp.asarray(x), gait.reference(t, robot, jnp.asarray(x))
+        )
+        np.testing.assert_allclose(x_dot, expected_x_dot, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(u, expected_u, rtol=1e-9, atol=1e-9)
+
+
+def test_numpy_rollout_matches_jaxsnake(jaxsnake_trajectory):
+    """solve_ivp on the NumPy closed loop reaches jaxsnake's state to 1e-6."""
+    r = numpy_scipy.Rollout(N, HALF_LENGTH, MASS, **GAIT)
+    result = numpy_scipy.simulate(r, T_COMPARE, rtol=1e-10, atol=1e-12)
+    expected = np.asarray(jaxsnake_trajectory.x[0])
+    np.testing.assert_allclose(result.y[:, -1], expected, rtol=0, atol=1e-6)
+    # The robot has moved: the comparison is not between two states at rest.
+    assert np.linalg.norm(expected[N : N + 2]) > 0.02
+
+
+def test_numpy_baseline_is_independent_of_jaxsnake():
+    """No import of jaxsnake, so agreement with it is an independent check."""
+    with open(numpy_scipy.__file__) as file:
+        tree = ast.parse(file.read())
+    imported = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            imported |= {alias.name.split(".")[0] for alias in node.names}
+        elif isinstance(node, ast.ImportFrom):
+            imported.add((node.module or "").split(".")[0])
+    assert "numpy" in imported
+    assert "jaxsnake" not in imported
+
+
+# ----------------------------------------------------------------------------------------
+# MuJoCo
+# ----------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def chain():
+    pytest.importorskip("mujoco")
+    from benchmarks.baselines import mujoco_chain
+
+    spec = mujoco_chain.ChainSpec(n_links=N, half_length=HALF_LENGTH, mass=MASS, timestep=0.005)
+    return mujoco_chain, spec, mujoco_chain.build_model(spec)
+
+
+def test_mujoco_chain_matches_the_robot(chain):
+    mujoco_chain, spec, model = chain
+    import mujoco
+
+    assert model.nq == model.nv == N + 2 and model.nu == 2 * (N - 1)
+    np.testing.assert_allclose(model.opt.gravity, 0.0)
+    np.testing.assert_allclose(model.body_mass[1:], MASS)
+    # About z, the book's J = m l^2 / 3 (Sect. 2.3).
+    np.testing.assert_allclose(model.body_inertia[1:, 2], MASS * HALF_LENGTH**2 / 3)
+    # Links 2l apart along x, the CM of the straight chain at the origin (2.4), (2.6).
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    np.testing.assert_allclose(np.diff(data.xipos[1:, 0]), 2 * HALF_LENGTH, atol=1e-12)
+    np.testing.assert_allclose(mujoco_chain.cm_positions(model, data.qpos[None])[0], 0, atol=1e-12)
+    np.testing.assert_allclose(data.xipos[1:, :2].mean(axis=0), 0, atol=1e-12)
+    # A bent chain: cm_positions agrees with MuJoCo's own body positions.
+    data.qpos[:] = [0.3, -0.2, 0.7, 0.4, -0.5, 0.2, 0.6]
+    mujoco.mj_forward(model, data)
+    np.testing.assert_allclose(
+        mujoco_chain.cm_positions(model, data.qpos[None])[0], data.xipos[1:, :2].mean(axis=0)
+    )
+
+
+def test_mujoco_fluid_drag_is_calibrated(chain):
+    """Straight chain: drag ~ c_t v along the links and c_n v* across them at v = v*."""
+    mujoco_chain, spec, model = chain
+    import mujoco
+
+    data = mujoco.MjData(model)
+    v = spec.normal_speed
+    for axis, coefficient in ((0, spec.ct), (1, spec.cn)):
+        data.qvel[:] = 0
+        data.qvel[axis] = v
+        mujoco.mj_forward(model, data)
+        force = -data.qfrc_fluid[axis]  # the drag on the slide joint: the sum over links
+        np.testing.assert_allclose(force, N * coefficient * v, rtol=0.01)
+    # At half the speed the normal drag is weaker than viscous: c_t v + (c_n - c_t) v^2/v*.
+    data.qvel[:] = 0
+    data.qvel[1] = v / 2
+    mujoco.mj_forward(model, data)
+    expected = N * (spec.ct * v / 2 + (spec.cn - spec.ct) * (v / 2) ** 2 / v)
+    np.testing.assert_allclose(-data.qfrc_fluid[1], expected, rtol=0.01)
+
+
+def test_mujoco_moves_like_jaxsnake(chain, jaxsnake_trajectory):
+    """Same direction of travel, forward speed within a factor of 2 (qualitative only)."""
+    mujoco_chain, spec, _ = chain
+    out = mujoco_chain.run(
+        dataclasses.replace(spec),
+        [GAIT["amplitude"]],
+        [GAIT["angular_frequency"]],
+        [GAIT["phase_shift"]],
+        T_MUJOCO,
+        times=(T_MUJOCO / 2, T_MUJOCO),
+        nthread=1,
+    )
+    assert out["finite"].all()
+    p_mj = out["positions"][0]
+    p_jax = np.asarray(jaxsnake_trajectory.position[1:])
+    d_mj, d_jax = p_mj[1] - p_mj[0], p_jax[1] - p_jax[0]
+    assert d_jax[0] > 0.05  # jaxsnake moves along +x
+    cos_angle = d_mj @ d_jax / (np.linalg.norm(d_mj) * np.linalg.norm(d_jax))
+    assert cos_angle > 0.9
+    assert 0.5 < np.linalg.norm(d_mj) / np.linalg.norm(d_jax) < 2.0
