@@ -214,7 +214,9 @@ def test_solver_failure_is_reported_not_returned_as_nan():
         nan = jnp.where(t > 0.5, jnp.nan, 0.0) * jnp.ones(N - 1)
         return nan, nan, nan
 
-    with pytest.raises(Exception, match="non-finite|maximum number of solver steps|minimum step size"):
+    with pytest.raises(
+        Exception, match="non-finite|maximum number of solver steps|minimum step size"
+    ):
         jaxsnake.simulate(robot, broken, jaxsnake.LinearisingPD(20.0, 5.0), 1.0, max_steps=2000)
 
 
