@@ -1,0 +1,117 @@
+"""The example notebooks run from top to bottom, and the saved ones carry their outputs.
+
+Every notebook is executed by `nbclient` in quick mode (`JAXSNAKE_NOTEBOOK_QUICK=1`: short
+horizons, coarse grids, few optimisation steps), each in its own kernel process, two at a
+time: most of their time is spent compiling, which runs on one core. A cell that raises
+fails the notebook's test, with the cell's traceback in the message.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import json
+import os
+import pathlib
+import subprocess
+import sys
+import tempfile
+
+import nbformat
+import pytest
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+NOTEBOOK_DIR = ROOT / "notebooks"
+NOTEBOOKS = sorted(NOTEBOOK_DIR.glob("[0-9][0-9]_*.ipynb"))
+NAMES = [path.stem for path in NOTEBOOKS]
+CELL_TIMEOUT = 300  # s, per cell
+MAX_SIZE = 1.5e6  # bytes, per saved notebook
+
+# Runs in a fresh interpreter: execute one notebook, report the failing cell, if any.
+RUNNER = """
+import sys
+import nbformat
+from nbclient import NotebookClient
+from nbclient.exceptions import CellExecutionError
+
+path, timeout, cwd = sys.argv[1], int(sys.argv[2]), sys.argv[3]
+notebook = nbformat.read(path, as_version=4)
+client = NotebookClient(
+    notebook, timeout=timeout, kernel_name="python3", resources={"metadata": {"path": cwd}}
+)
+try:
+    client.execute()
+except CellExecutionError as error:
+    print(error, file=sys.stderr)
+    sys.exit(1)
+"""
+
+
+def _execute(path: pathlib.Path) -> subprocess.CompletedProcess:
+    env = dict(os.environ, JAXSNAKE_NOTEBOOK_QUICK="1")
+    return subprocess.run(
+        [sys.executable, "-c", RUNNER, str(path), str(CELL_TIMEOUT), str(NOTEBOOK_DIR)],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=CELL_TIMEOUT * 4,
+    )
+
+
+@pytest.fixture(scope="module")
+def quick_runs() -> dict[str, subprocess.CompletedProcess]:
+    workers = max(1, min(2, os.cpu_count() or 1))
+    with concurrent.futures.ThreadPoolExecutor(max_workers=workers) as pool:
+        futures = {path.stem: pool.submit(_execute, path) for path in NOTEBOOKS}
+        return {name: future.result() for name, future in futures.items()}
+
+
+def test_the_four_notebooks_exist():
+    assert NAMES == [
+        "01_model_tour",
+        "02_gait_maps",
+        "03_gait_optimisation",
+        "04_friction_identification",
+    ]
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_notebook_runs_in_quick_mode(quick_runs, name):
+    run = quick_runs[name]
+    assert run.returncode == 0, f"{name} failed in quick mode:\n{run.stderr[-6000:]}"
+
+
+def _code_cells(path):
+    return [c for c in nbformat.read(path, as_version=4).cells if c.cell_type == "code"]
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_notebook_switches_on_float64_first_and_reads_quick_mode_once(name):
+    cells = _code_cells(NOTEBOOK_DIR / f"{name}.ipynb")
+    assert 'jax.config.update("jax_enable_x64", True)' in cells[0].source
+    readers = [c for c in cells if "JAXSNAKE_NOTEBOOK_QUICK" in c.source]
+    assert len(readers) == 1, f"{len(readers)} cells read JAXSNAKE_NOTEBOOK_QUICK"
+    assert cells.index(readers[0]) <= 2, "the quick-mode switch should be near the top"
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_saved_notebook_carries_full_outputs_without_errors_or_local_paths(name):
+    path = NOTEBOOK_DIR / f"{name}.ipynb"
+    assert path.stat().st_size < MAX_SIZE, f"{name} is {path.stat().st_size / 1e6:.2f} MB"
+    cells = _code_cells(path)
+    assert all(c.execution_count is not None for c in cells), f"{name} has unexecuted cells"
+    outputs = [o for c in cells for o in c.outputs]
+    assert not [o for o in outputs if o.output_type == "error"], f"{name} saved an error"
+    assert any("image/png" in o.get("data", {}) for o in outputs), f"{name} has no figure"
+    text = "\n".join(_text(o) for o in outputs)
+    for place in {str(ROOT), os.path.expanduser("~"), tempfile.gettempdir()}:
+        if len(place) > 1:
+            assert place not in text, f"{name}'s outputs mention a local path"
+
+
+def _text(output) -> str:
+    # streams, plain-text and HTML data and tracebacks; images are base64 and left out
+    parts = [output.get("text", ""), output.get("evalue", ""), *output.get("traceback", [])]
+    for mime, data in output.get("data", {}).items():
+        if not mime.startswith("image/"):
+            parts.append(data if isinstance(data, str) else json.dumps(data))
+    return "\n".join(p if isinstance(p, str) else "".join(p) for p in parts)
