@@ -779,44 +779,12 @@ def section_scaling(cfg, results, cache):
 # Profile
 # ----------------------------------------------------------------------------------------
 
-_PIO2_1 = 1.57079632673412561417e00  # the first 33 bits of pi/2
-_PIO2_1T = 6.07710050650619224932e-11  # pi/2 - _PIO2_1
-# Minimax polynomials for sin and cos on [-pi/4, pi/4] (the fdlibm kernels).
-_SIN = (
-    -1.66666666666666324348e-01,
-    8.33333333332248946124e-03,
-    -1.98412698298579493134e-04,
-    2.75573137070700676789e-06,
-    -2.50507602534068634195e-08,
-    1.58969099521155010221e-10,
-)
-_COS = (
-    4.16666666666666019037e-02,
-    -1.38888888888741095749e-03,
-    2.48015872894767294178e-05,
-    -2.75573143513906633035e-07,
-    2.08757232129817482790e-09,
-    -1.13596475577881948265e-11,
-)
-
 
 def polynomial_sincos(x):
-    """sin and cos from multiplies and adds only (vectorisable), within 2 ulp for |x| < 1e5."""
-    k = jnp.round(x * (2 / np.pi))
-    r = (x - k * _PIO2_1) - k * _PIO2_1T
-    z = r * r
-    ps = _SIN[-1]
-    for coefficient in _SIN[-2::-1]:
-        ps = ps * z + coefficient
-    pc = _COS[-1]
-    for coefficient in _COS[-2::-1]:
-        pc = pc * z + coefficient
-    s = r + r * z * ps
-    c = 1 - 0.5 * z + z * z * pc
-    q = jnp.mod(k, 4)
-    sin = jnp.where(q == 0, s, jnp.where(q == 1, c, jnp.where(q == 2, -s, -c)))
-    cos = jnp.where(q == 0, c, jnp.where(q == 1, -s, jnp.where(q == 2, -c, s)))
-    return sin, cos
+    """sin and cos from multiplies and adds only: the vectorisable kernels jaxsnake uses."""
+    from jaxsnake._trig import sincos
+
+    return sincos(x)
 
 
 @contextlib.contextmanager
