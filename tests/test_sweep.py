@@ -352,11 +352,14 @@ def test_grid_sweep_matches_sweep(grid_dataset, simulate_jit):
                 rtol=1e-5,
                 atol=1e-8,
             )
+            # Mean power and cost of transport integrate |u_i phi_dot_i|, whose kinks the
+            # adaptive steps of a batch and of a single rollout resolve differently: a less
+            # accurate quadrature than the state's (as in the chunking test).
             np.testing.assert_allclose(
-                point["mean_power"], single.mean_power(1.0, T1), rtol=1e-5, atol=1e-8
+                point["mean_power"], single.mean_power(1.0, T1), rtol=1e-4, atol=1e-8
             )
             np.testing.assert_allclose(
-                point["cost_of_transport"], single.cost_of_transport(1.0, T1), rtol=1e-5
+                point["cost_of_transport"], single.cost_of_transport(1.0, T1), rtol=1e-4
             )
     # Forward progress grows with amplitude for this gait and friction.
     assert np.all(
