@@ -114,7 +114,7 @@ def test_numpy_baseline_is_independent_of_jaxsnake():
 
 @pytest.fixture(scope="module")
 def chain():
-    pytest.importorskip("mujoco")
+    # mujoco is a test dependency: a missing install fails here rather than skipping.
     from benchmarks.baselines import mujoco_chain
 
     spec = mujoco_chain.ChainSpec(n_links=N, half_length=HALF_LENGTH, mass=MASS, timestep=0.005)
