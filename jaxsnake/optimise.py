@@ -281,14 +281,7 @@ class AverageForwardVelocity(AbstractObjective):
         self.t_start, self.t_end = _window(t_start, t_end)
 
     def __call__(self, trajectory):
-        theta_bar = trajectory.heading()
-        heading = 0.5 * (
-            jnp.interp(self.t_start, trajectory.ts, theta_bar)
-            + jnp.interp(self.t_end, trajectory.ts, theta_bar)
-        )
-        d = trajectory.displacement(self.t_start, self.t_end)
-        forward = d[0] * jnp.cos(heading) + d[1] * jnp.sin(heading)
-        return forward / (self.t_end - self.t_start)
+        return trajectory.average_forward_velocity(t_start=self.t_start, t_end=self.t_end)
 
     @property
     def times(self):

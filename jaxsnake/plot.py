@@ -876,20 +876,7 @@ def steady_window(trajectory, periods: float = 2.0):
 
 @eqx.filter_jit
 def _metrics(trajectory, t_start, t_end):
-    period = trajectory.period
-    # average_forward_velocity's own definition over [t_start, t_end]: the displacement
-    # projected on the mean heading; written out so that it holds for gaits without a period.
-    theta_bar = trajectory.heading()
-    mean_heading = 0.5 * (
-        jnp.interp(t_start, trajectory.ts, theta_bar) + jnp.interp(t_end, trajectory.ts, theta_bar)
-    )
-    d = trajectory.displacement(t_start, t_end)
-    velocity = (d[0] * jnp.cos(mean_heading) + d[1] * jnp.sin(mean_heading)) / (t_end - t_start)
-    velocity = jnp.where(
-        jnp.isfinite(period),
-        trajectory.average_forward_velocity(periods=(t_end - t_start) / period, t_end=t_end),
-        velocity,
-    )
+    velocity = trajectory.average_forward_velocity(t_start=t_start, t_end=t_end)
     return {
         "average_forward_velocity": velocity,
         "average_speed": trajectory.average_speed(t_start, t_end),

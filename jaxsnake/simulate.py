@@ -151,14 +151,15 @@ class Trajectory(eqx.Module):
         return jnp.linalg.norm(self.displacement(t_start, t_end)) / (t_end - t_start)
 
     @_batchable
-    def average_forward_velocity(self, periods=1, t_end=None) -> Array:
-        r"""Average forward velocity over the last `periods` gait periods.
+    def average_forward_velocity(self, periods=1, t_end=None, *, t_start=None) -> Array:
+        r"""Average forward velocity over the last `periods` gait periods before `t_end`
+        (default the last save time), or over `[t_start, t_end]` when `t_start` is given.
 
         The CM displacement over the window projected on its mean heading, divided by the
         window's length: the time average of $\bar v_t$ (2.5) when the heading is steady.
         Save times should include the window's start (or be dense).
         """
-        t_start, t_end = self._window(None, t_end, periods)
+        t_start, t_end = self._window(t_start, t_end, periods)
         theta_bar = self.heading()
         mean_heading = 0.5 * (self._at(theta_bar, t_start) + self._at(theta_bar, t_end))
         d = self.displacement(t_start, t_end)

@@ -746,11 +746,8 @@ def grid_sweep(
     trajectory = sweep(*trees, t1, ts=save, t0=t0, **sweep_kwargs)
 
     def measures(tr):
-        d = tr.displacement(t_start, t1)
-        theta_bar = tr.heading()
-        heading = 0.5 * (jnp.interp(t_start, tr.ts, theta_bar) + jnp.interp(t1, tr.ts, theta_bar))
         return dict(
-            average_forward_velocity=(d[0] * jnp.cos(heading) + d[1] * jnp.sin(heading)) / window,
+            average_forward_velocity=tr.average_forward_velocity(t_start=t_start, t_end=t1),
             average_speed=tr.average_speed(t_start, t1),
             mean_power=tr.mean_power(t_start, t1, absolute=True),
             cost_of_transport=tr.cost_of_transport(t_start, t1),
