@@ -19,7 +19,7 @@ from ._checks import as_float_array, check_nonnegative, check_positive
 from .dynamics import dynamics
 from .gaits import Reference
 from .joint_space import linearised_dynamics
-from .kinematics import _difference, constant, split_state
+from .kinematics import split_state
 from .robot import SnakeRobot
 
 __all__ = [
@@ -34,8 +34,8 @@ __all__ = [
 def joint_state(robot: SnakeRobot, x: Float[Array, " 2*n+4"]) -> tuple[Array, Array]:
     r"""The joint angles and rates $(\phi, \dot\phi) = (\mathbf D\theta, \mathbf D\dot\theta)$ (2.1)."""
     theta, _, theta_dot, _ = split_state(robot, x)
-    d = constant(_difference(robot.n_links), x)
-    return d @ theta, d @ theta_dot
+    # D theta as differences of neighbours: no matrix product in the vector field.
+    return theta[:-1] - theta[1:], theta_dot[:-1] - theta_dot[1:]
 
 
 class AbstractController(eqx.Module):

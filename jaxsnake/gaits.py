@@ -60,7 +60,13 @@ class AbstractGait(eqx.Module):
 
 
 def _sinusoid(amplitude, omega, phase, offset, t) -> Reference:
-    s, c = sincos(omega * t + phase)
+    # sin(wt + phase) by angle addition: one sine and cosine of wt per rollout, and the
+    # phases' sines and cosines, which do not depend on t, are hoisted out of the solver
+    # loop by XLA.
+    s_t, c_t = sincos(omega * t)
+    s_p, c_p = sincos(phase)
+    s = s_t * c_p + c_t * s_p
+    c = c_t * c_p - s_t * s_p
     return amplitude * s + offset, amplitude * omega * c, -amplitude * omega**2 * s
 
 

@@ -222,24 +222,24 @@ def linearised_dynamics(
     k = constant(_k_matrix(n), x)
     v = constant(_v_matrix(n), x)
 
+    # The products with K and V are written row-wise, (r, N) @ (N, N): under vmap the
+    # batch then leads every operand and XLA needs no transposes.
     # Link velocities (2.12) and friction (2.16): one product with K^T for both axes.
-    k_t_terms = k.T @ jnp.stack([s * theta_dot, c * theta_dot], axis=1)
-    x_dot_links = l * k_t_terms[:, 0] + p_dot[0]
-    y_dot_links = -l * k_t_terms[:, 1] + p_dot[1]
+    k_t_terms = jnp.stack([s * theta_dot, c * theta_dot]) @ k
+    x_dot_links = l * k_t_terms[0] + p_dot[0]
+    y_dot_links = -l * k_t_terms[1] + p_dot[1]
     f_x, f_y = robot.friction(robot.mass, theta, x_dot_links, y_dot_links)
-    k_f = k @ jnp.stack([f_x, f_y], axis=1)
+    k_f = jnp.stack([f_x, f_y]) @ k.T
 
     # theta_ddot = H [u_bar; 0] + e theta_N_ddot; H [u_bar; 0] is a reversed cumulative sum.
     actuated = jnp.concatenate([jnp.cumsum(u_bar[::-1])[::-1], jnp.zeros((1,), x.dtype)])
-    # Every product with V at once: W theta_dot^2 (2.34b) needs V C theta_dot^2 and
-    # V S theta_dot^2; M_theta w = J w + m l^2 (S V S w + C V C w) (2.34a) is needed for
+    # Every product with V (symmetric) at once: W theta_dot^2 (2.34b) needs V C theta_dot^2
+    # and V S theta_dot^2; M_theta w = J w + m l^2 (S V S w + C V C w) (2.34a) is needed for
     # w = H [u_bar; 0] and w = e, and is linear in w.
-    v_terms = v @ jnp.stack(
-        [c * theta_dot**2, s * theta_dot**2, s * actuated, c * actuated, s, c], axis=1
-    )
-    bias = ml2 * (s * v_terms[:, 0] - c * v_terms[:, 1]) - l * (s * k_f[:, 0] - c * k_f[:, 1])
-    mass_actuated = robot.inertia * actuated + ml2 * (s * v_terms[:, 2] + c * v_terms[:, 3])
-    mass_ones = robot.inertia + ml2 * (s * v_terms[:, 4] + c * v_terms[:, 5])
+    v_terms = jnp.stack([c * theta_dot**2, s * theta_dot**2, s * actuated, c * actuated, s, c]) @ v
+    bias = ml2 * (s * v_terms[0] - c * v_terms[1]) - l * (s * k_f[0] - c * k_f[1])
+    mass_actuated = robot.inertia * actuated + ml2 * (s * v_terms[2] + c * v_terms[3])
+    mass_ones = robot.inertia + ml2 * (s * v_terms[4] + c * v_terms[5])
     theta_n_ddot = -(jnp.sum(mass_actuated) + jnp.sum(bias)) / jnp.sum(mass_ones)
     theta_ddot = actuated + theta_n_ddot
     p_ddot = jnp.stack([jnp.sum(f_x), jnp.sum(f_y)]) / robot.total_mass
