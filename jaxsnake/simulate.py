@@ -8,7 +8,10 @@ the masked while loop that `jax.vmap` of an adaptive solver becomes.
 
 Alongside the state of (2.35) the engine integrates two actuator-energy quadratures,
 $\int \mathbf u^T\dot\phi\,dt$ and $\int \sum_i |u_i\dot\phi_i|\,dt$, so energies and mean
-powers over any window come out at solver accuracy.
+powers over any window come from the solver's own steps. The net work is held to the
+solver's tolerance. The absolute work is not: its integrand has a kink wherever a joint's
+power changes sign, so it is left out of the step-size control, and on the benchmark
+workload it is accurate to about 5e-4 relative (the tests hold it to 2e-3).
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ from jaxtyping import Array, Bool, Float
 from ._checks import as_float_array, check_shape
 from .control import AbstractController, joint_state
 from .dynamics import constraint_forces as _constraint_forces
+from .friction import CoulombFriction, DirectionalCoulombFriction
 from .gaits import AbstractGait, as_gait
 from .kinematics import forward_velocity as _forward_velocity
 from .kinematics import heading as _heading
@@ -189,23 +193,30 @@ class Trajectory(eqx.Module):
 
 
 def default_solver(robot: SnakeRobot, controller: AbstractController) -> diffrax.AbstractSolver:
-    r"""The solver `simulate` uses when none is given.
+    r"""The solver `simulate` and `jaxsnake.sweep` use when none is given.
 
-    The rule: `diffrax.Kvaerno5` (implicit, L-stable, 5th order) when the controller sets
-    the torques directly (`TorquePD`, `controller.is_stiff`): its gains act on the small
-    link inertia $J = ml^2/3$, which makes the closed loop stiff. Otherwise `diffrax.Tsit5`
-    (explicit, 5th order).
+    The rule, measured on the benchmark workload (`benchmarks/throughput.py`):
 
-    Smoothed Coulomb friction is stiff too near zero slip (slope $mg\mu/\varepsilon$), but
-    its stiff region is also where the force bends sharply, so an implicit solver must
-    take small steps there as well: measured on the benchmark workload with
-    $\varepsilon$ = 1e-3 m/s, Kvaerno5 took 2.6 times fewer steps than Tsit5 and cost 11
-    times more. It therefore stays explicit; for much smaller $\varepsilon$ pass
-    `solver=diffrax.Kvaerno5()`.
+    - `diffrax.Kvaerno5` (implicit, L-stable, 5th order) when the controller sets the
+      torques directly (`TorquePD`, `controller.is_stiff`): its gains act on the small
+      link inertia $J = ml^2/3$, which makes the closed loop stiff.
+    - `diffrax.Tsit5` (explicit, 5th order) for Coulomb friction. Smoothed Coulomb friction
+      is stiff near zero slip (slope $mg\mu/\varepsilon$), so an explicit solver's step is
+      bounded by stability, and Tsit5 takes such steps with fewer evaluations than an
+      8th-order method (on the workload with $\varepsilon$ = 1e-3 m/s it cost two thirds
+      of Dopri8). Its stiff region is also where the force bends sharply, so an implicit
+      solver must take small steps there as well: Kvaerno5 took 2.6 times fewer steps than
+      Tsit5 and cost 11 times more. For much smaller $\varepsilon$ pass
+      `solver=diffrax.Kvaerno5()`.
+    - `diffrax.Dopri8` (explicit, 8th order) otherwise: the closed loop under viscous
+      friction is smooth, and at the default tolerances Dopri8 takes 2.7 times fewer steps
+      than Tsit5, costs 0.8 times as much and is several times more accurate.
     """
     if controller.is_stiff:
         return diffrax.Kvaerno5()
-    return diffrax.Tsit5()
+    if isinstance(robot.friction, (CoulombFriction, DirectionalCoulombFriction)):
+        return diffrax.Tsit5()
+    return diffrax.Dopri8()
 
 
 def _closed_loop(robot, gait, controller, t, x):
@@ -231,8 +242,13 @@ def _vector_field(t, y, args):
 
 def _batch_rms_max(error: Array) -> Array:
     # The largest of the rollouts' own RMS norms: a step is accepted when every rollout
-    # meets the tolerance.
-    return jnp.max(jnp.sqrt(jnp.mean(error**2, axis=-1)))
+    # meets the tolerance. The last component, the absolute-work quadrature, is left out:
+    # its integrand |u_i phi_dot_i| has a kink wherever a joint's power changes sign, where
+    # an embedded error estimate is meaningless, and it feeds nothing back into the state.
+    # Counted in, it made the solver reject steps at every kink (on the benchmark workload
+    # 1.7 times the steps of the shared engine with Tsit5, 4 times with Dopri8) without
+    # making the quadrature more accurate; its accuracy is measured in the tests instead.
+    return jnp.max(jnp.sqrt(jnp.mean(error[..., :-1] ** 2, axis=-1)))
 
 
 def integrate(
@@ -364,7 +380,8 @@ def simulate(
     - `x0`: initial state of (2.35); defaults to the robot at rest, straight, at the origin.
     - `ts`: save times in `[t0, t1]`; defaults to `(t1,)`.
     - `solver`: a Diffrax solver; defaults to `default_solver(robot, controller)`
-      (Tsit5, or Kvaerno5 for torque controllers such as `TorquePD`).
+      (Dopri8; Tsit5 under Coulomb friction; Kvaerno5 for torque controllers such as
+      `TorquePD`).
     - `rtol`, `atol`: tolerances of the adaptive step-size controller.
     - `max_steps`: the solver's step budget (default 65536).
     - `adjoint`: how gradients pass through the solve. The default

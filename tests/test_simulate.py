@@ -139,6 +139,33 @@ def test_linearising_pd_tracks_the_reference(long_rollout):
     assert float(jnp.max(jnp.abs(phi - phi_ref)[trajectory.ts < 0.2])) > 1e-2
 
 
+@pytest.mark.parametrize("n_links", [4, 10])
+def test_energy_quadratures_match_a_dense_trapezoid_rule(n_links):
+    # The engine integrates u . phi_dot and sum |u_i phi_dot_i| beside the state. Check both
+    # against the trapezoid rule on a 0.5 ms grid of the rollout's own torques and joint
+    # rates (quadrature error about 1e-8 J here). The net work is under the step-size
+    # control; the absolute work, whose integrand has kinks, is not, and is held to 2e-3 of
+    # its final value, the accuracy documented in `jaxsnake.simulate`.
+    robot = jaxsnake.SnakeRobot(n_links, 0.07, 1.0, jaxsnake.ViscousFriction(1.0, 10.0))
+    gait = jaxsnake.LateralUndulation(0.45, 2.7, 0.5)
+    ts = jnp.linspace(0.0, 10.0, 20001)
+    trajectory = jaxsnake.simulate(robot, gait, jaxsnake.LinearisingPD(20.0, 5.0), 10.0, ts=ts)
+    assert bool(trajectory.success)
+    _, phi_dot = trajectory.joint_angles()
+    power = trajectory.u * phi_dot
+
+    def trapezoid(values):
+        steps = 0.5 * (values[1:] + values[:-1]) * jnp.diff(ts)
+        return jnp.concatenate([jnp.zeros(1), jnp.cumsum(steps)])
+
+    work = trapezoid(jnp.sum(power, axis=1))
+    absolute = trapezoid(jnp.sum(jnp.abs(power), axis=1))
+    assert float(absolute[-1]) > 1.02 * float(jnp.abs(work[-1]))  # joint powers change sign
+    assert float(jnp.max(jnp.abs(trajectory.work - work))) < 1e-6 * float(absolute[-1])
+    error = float(jnp.max(jnp.abs(trajectory.absolute_work - absolute)))
+    assert error < 2e-3 * float(absolute[-1])
+
+
 def test_trajectory_quantities(long_rollout):
     robot, _, trajectory = long_rollout
     assert bool(trajectory.success)

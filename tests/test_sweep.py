@@ -141,10 +141,15 @@ def test_bad_arguments():
 def test_chunks_with_padding_equal_one_chunk(swept, swept_chunked):
     # 6 rollouts in chunks of 4: the second chunk is padded with a repeated rollout.
     assert swept_chunked.x.shape == swept.x.shape
-    np.testing.assert_allclose(swept_chunked.x, swept.x, rtol=1e-6, atol=1e-9)
-    np.testing.assert_allclose(swept_chunked.work, swept.work, rtol=1e-6, atol=1e-9)
-    # |u phi_dot| has kinks where a joint's power changes sign: a less accurate quadrature.
-    np.testing.assert_allclose(swept_chunked.absolute_work, swept.absolute_work, rtol=1e-4)
+    # Chunks of different rollouts take different shared steps: agreement to the global
+    # accuracy of the tolerances, as for `simulate` in `test_sweep_equals_loop_of_simulate`.
+    np.testing.assert_allclose(swept_chunked.x, swept.x, rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(swept_chunked.work, swept.work, rtol=1e-5, atol=1e-7)
+    # |u phi_dot| has kinks where a joint's power changes sign, and its quadrature is held
+    # to 2e-3 of its final value (test_simulate.py), so two step sequences agree to twice that.
+    np.testing.assert_allclose(
+        swept_chunked.absolute_work, swept.absolute_work, atol=4e-3 * swept.absolute_work.max()
+    )
     np.testing.assert_array_equal(swept_chunked.success, np.ones(6, bool))
     np.testing.assert_array_equal(swept_chunked.robot.friction.cn, CN)
 
@@ -353,13 +358,16 @@ def test_grid_sweep_matches_sweep(grid_dataset, simulate_jit):
                 atol=1e-8,
             )
             # Mean power and cost of transport integrate |u_i phi_dot_i|, whose kinks the
-            # adaptive steps of a batch and of a single rollout resolve differently: a less
-            # accurate quadrature than the state's (as in the chunking test).
+            # adaptive steps of a batch and of a single rollout resolve differently: a
+            # quadrature held to 2e-3 of the absolute work (as in the chunking test).
+            tolerance = 4e-3 * float(single.absolute_work[-1]) / (T1 - 1.0)
             np.testing.assert_allclose(
-                point["mean_power"], single.mean_power(1.0, T1), rtol=1e-4, atol=1e-8
+                point["mean_power"], single.mean_power(1.0, T1), rtol=0, atol=tolerance
             )
             np.testing.assert_allclose(
-                point["cost_of_transport"], single.cost_of_transport(1.0, T1), rtol=1e-4
+                point["cost_of_transport"],
+                single.cost_of_transport(1.0, T1),
+                rtol=4e-3 * float(single.absolute_work[-1] / single.actuator_energy(1.0, T1)),
             )
     # Forward progress grows with amplitude for this gait and friction.
     assert np.all(
