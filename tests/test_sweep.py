@@ -192,7 +192,7 @@ def test_failing_rollout_is_flagged_and_others_are_correct(reference, engine):
 def test_engine_follows_the_solver(monkeypatch, controller, solver, engine, separate):
     calls = []
 
-    def record(*args):
+    def record(*args, **kwargs):
         calls.append((type(args[7]).__name__, args[-1]))
         raise RuntimeError("recorded")
 
@@ -267,8 +267,8 @@ SHARDED_SCRIPT = textwrap.dedent(
     seen = []
     solve = sweep_module._solve_chunk
 
-    def spy(robot, gait, controller, x0, *args):
-        out = solve(robot, gait, controller, x0, *args)
+    def spy(robot, gait, controller, x0, *args, **kwargs):
+        out = solve(robot, gait, controller, x0, *args, **kwargs)
         seen.append((len(x0.sharding.device_set), out["x"].sharding.is_fully_replicated,
                      len(out["x"].sharding.device_set)))
         return out
@@ -302,8 +302,10 @@ def test_sharded_over_two_cpu_devices(tmp_path, swept_chunked):
         # The same chunks on one device: equal to solver tolerance (the split changes the
         # order of some floating-point operations, so the adaptive steps may differ).
         np.testing.assert_array_equal(sharded["success"], np.ones(6, bool))
-        np.testing.assert_allclose(sharded["x"], swept_chunked.x, rtol=1e-6, atol=1e-9)
-        np.testing.assert_allclose(sharded["work"], swept_chunked.work, rtol=1e-6, atol=1e-9)
+        # Each device integrates its half of a chunk as its own system: agreement to the
+        # global accuracy of the tolerances, as in test_chunks_with_padding_equal_one_chunk.
+        np.testing.assert_allclose(sharded["x"], swept_chunked.x, rtol=1e-5, atol=1e-7)
+        np.testing.assert_allclose(sharded["work"], swept_chunked.work, rtol=1e-5, atol=1e-7)
 
 
 @pytest.fixture(scope="module")
