@@ -18,7 +18,7 @@ from jaxtyping import Array, Float
 from ._checks import as_float_array, check_nonnegative, check_positive
 from .dynamics import dynamics
 from .gaits import Reference
-from .joint_space import linearised_dynamics
+from .joint_space import linearised_dynamics_batch_minor
 from .kinematics import split_state
 from .robot import SnakeRobot
 
@@ -99,7 +99,9 @@ class LinearisingPD(AbstractController):
         return phi_ref_ddot + self.kd * (phi_ref_dot - phi_dot) + self.kp * (phi_ref - phi)
 
     def closed_loop(self, robot, x, reference):
-        return linearised_dynamics(robot, x, self.joint_acceleration(robot, x, reference))
+        # Shape-agnostic: x may carry trailing batch axes (the layout of the batch engine).
+        u_bar = self.joint_acceleration(robot, x, reference)
+        return linearised_dynamics_batch_minor(robot, x, u_bar)
 
 
 class TorquePD(AbstractTorqueController):

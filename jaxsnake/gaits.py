@@ -59,6 +59,14 @@ class AbstractGait(eqx.Module):
         return None
 
 
+def _joint_axis(values: Array, gait: LateralUndulation) -> Array:
+    """Per-joint `values` shaped to lead the gait's parameters: `(N-1, *batch)` when the
+    scalar parameters carry batch axes (the batch-minor layout of `jaxsnake.integrate`)."""
+    batch_ndim = max(jnp.ndim(leaf) for leaf in (gait.amplitude, gait.angular_frequency,
+                                                  gait.phase_shift, gait.offset))  # fmt: skip
+    return jnp.reshape(values, values.shape + (1,) * batch_ndim)
+
+
 def _sinusoid(amplitude, omega, phase, offset, t) -> Reference:
     # sin(wt + phase) by angle addition: one sine and cosine of wt per rollout, and the
     # phases' sines and cosines, which do not depend on t, are hoisted out of the solver
@@ -101,10 +109,12 @@ class LateralUndulation(AbstractGait):
         check_positive("angular_frequency", self.angular_frequency)
 
     def _amplitudes(self, n_joints: int) -> Array:
-        return self.amplitude * jnp.ones(n_joints, jnp.result_type(self.amplitude))
+        return self.amplitude * _joint_axis(
+            jnp.ones(n_joints, jnp.result_type(self.amplitude)), self
+        )
 
     def __call__(self, t, n_joints):
-        i = jnp.arange(n_joints, dtype=jnp.result_type(self.phase_shift))
+        i = _joint_axis(jnp.arange(n_joints, dtype=jnp.result_type(self.phase_shift)), self)
         return _sinusoid(
             self._amplitudes(n_joints), self.angular_frequency, i * self.phase_shift, self.offset, t
         )
@@ -124,7 +134,7 @@ class EelLike(LateralUndulation):
 
     def _amplitudes(self, n_joints: int) -> Array:
         n = n_joints + 1
-        i = jnp.arange(1, n, dtype=jnp.result_type(self.amplitude))
+        i = _joint_axis(jnp.arange(1, n, dtype=jnp.result_type(self.amplitude)), self)
         return self.amplitude * (n - i) / (n + 1)
 
 

@@ -39,6 +39,7 @@ __all__ = [
     "linearising_torque",
     "control_affine",
     "linearised_dynamics",
+    "linearised_dynamics_batch_minor",
 ]
 
 
@@ -212,8 +213,35 @@ def linearised_dynamics(
     **Returns:** `(x_dot, u)`: the state derivative, shape `(2N+4,)`, and the joint
     torques (2.44) that produce it, shape `(N-1,)`.
     """
-    x = check_state(robot, x)
-    u_bar = _check_u_bar(robot, u_bar)
+    return linearised_dynamics_batch_minor(robot, check_state(robot, x), _check_u_bar(robot, u_bar))
+
+
+def _matrix_products(matrix: Array, *vectors: Array) -> tuple[Array, ...]:
+    """`matrix @ v` for every v of shape `(N, *batch)`, as one matrix product.
+
+    For one rollout the product is written row-wise, `(r, N) @ matrix.T`, so that under
+    `jax.vmap` the batch leads every operand and XLA needs no transposes; for trailing
+    batch axes it is one `(N, N) @ (N, r * batch)` product.
+    """
+    if vectors[0].ndim == 1:
+        return tuple(jnp.stack(vectors) @ matrix.T)
+    stacked = jnp.stack(vectors, axis=1)  # (N, r, *batch)
+    products = matrix @ stacked.reshape(stacked.shape[0], -1)
+    return tuple(jnp.moveaxis(products.reshape(stacked.shape), 1, 0))
+
+
+def linearised_dynamics_batch_minor(
+    robot: SnakeRobot, x: Array, u_bar: Array
+) -> tuple[Array, Array]:
+    r"""`linearised_dynamics` for states whose batch axes trail, without shape checks.
+
+    `x` has shape `(2N+4, *batch)` and `u_bar` shape `(N-1, *batch)`; every leaf of `robot`
+    (and of its friction law) has shape `batch` or broadcasts to it. The batch then lies
+    along the contiguous axis of every array, so that a batch of rollouts is evaluated
+    as dense vector arithmetic: on the benchmark workload (N = 10) this costs two thirds
+    of `jax.vmap` over single rollouts. The friction law must act elementwise, as those of
+    `jaxsnake.friction` do.
+    """
     n = robot.n_links
     theta, _, theta_dot, p_dot = split_state(robot, x)
     s, c = sincos(theta)
@@ -222,28 +250,31 @@ def linearised_dynamics(
     k = constant(_k_matrix(n), x)
     v = constant(_v_matrix(n), x)
 
-    # The products with K and V are written row-wise, (r, N) @ (N, N): under vmap the
-    # batch then leads every operand and XLA needs no transposes.
-    # Link velocities (2.12) and friction (2.16): one product with K^T for both axes.
-    k_t_terms = jnp.stack([s * theta_dot, c * theta_dot]) @ k
-    x_dot_links = l * k_t_terms[0] + p_dot[0]
-    y_dot_links = -l * k_t_terms[1] + p_dot[1]
+    # Link velocities (2.12) and friction (2.16): K^T S theta_dot and K^T C theta_dot.
+    k_t_s, k_t_c = _matrix_products(k.T, s * theta_dot, c * theta_dot)
+    x_dot_links = l * k_t_s + p_dot[0]
+    y_dot_links = -l * k_t_c + p_dot[1]
     f_x, f_y = robot.friction(robot.mass, theta, x_dot_links, y_dot_links)
-    k_f = jnp.stack([f_x, f_y]) @ k.T
+    k_f_x, k_f_y = _matrix_products(k, f_x, f_y)
 
     # theta_ddot = H [u_bar; 0] + e theta_N_ddot; H [u_bar; 0] is a reversed cumulative sum.
-    actuated = jnp.concatenate([jnp.cumsum(u_bar[::-1])[::-1], jnp.zeros((1,), x.dtype)])
-    # Every product with V (symmetric) at once: W theta_dot^2 (2.34b) needs V C theta_dot^2
-    # and V S theta_dot^2; M_theta w = J w + m l^2 (S V S w + C V C w) (2.34a) is needed for
+    zero = jnp.zeros((1,) + u_bar.shape[1:], x.dtype)
+    actuated = jnp.concatenate([jnp.cumsum(u_bar[::-1], axis=0)[::-1], zero])
+    # Every product with V at once: W theta_dot^2 (2.34b) needs V C theta_dot^2 and
+    # V S theta_dot^2; M_theta w = J w + m l^2 (S V S w + C V C w) (2.34a) is needed for
     # w = H [u_bar; 0] and w = e, and is linear in w.
-    v_terms = jnp.stack([c * theta_dot**2, s * theta_dot**2, s * actuated, c * actuated, s, c]) @ v
-    bias = ml2 * (s * v_terms[0] - c * v_terms[1]) - l * (s * k_f[0] - c * k_f[1])
-    mass_actuated = robot.inertia * actuated + ml2 * (s * v_terms[2] + c * v_terms[3])
-    mass_ones = robot.inertia + ml2 * (s * v_terms[4] + c * v_terms[5])
-    theta_n_ddot = -(jnp.sum(mass_actuated) + jnp.sum(bias)) / jnp.sum(mass_ones)
+    v_c2, v_s2, v_sa, v_ca, v_s, v_c = _matrix_products(
+        v, c * theta_dot**2, s * theta_dot**2, s * actuated, c * actuated, s, c
+    )
+    bias = ml2 * (s * v_c2 - c * v_s2) - l * (s * k_f_x - c * k_f_y)
+    mass_actuated = robot.inertia * actuated + ml2 * (s * v_sa + c * v_ca)
+    mass_ones = robot.inertia + ml2 * (s * v_s + c * v_c)
+    theta_n_ddot = -(jnp.sum(mass_actuated, axis=0) + jnp.sum(bias, axis=0)) / jnp.sum(
+        mass_ones, axis=0
+    )
     theta_ddot = actuated + theta_n_ddot
-    p_ddot = jnp.stack([jnp.sum(f_x), jnp.sum(f_y)]) / robot.total_mass
+    p_ddot = jnp.stack([jnp.sum(f_x, axis=0), jnp.sum(f_y, axis=0)]) / robot.total_mass
     # (2.33a): D^T u = M_theta theta_ddot + W theta_dot^2 - friction torques.
-    u = jnp.cumsum(mass_actuated + theta_n_ddot * mass_ones + bias)[:-1]
+    u = jnp.cumsum(mass_actuated + theta_n_ddot * mass_ones + bias, axis=0)[:-1]
     x_dot = jnp.concatenate([theta_dot, p_dot, theta_ddot, p_ddot])
     return x_dot, u

@@ -26,10 +26,10 @@ import numpy as np
 from jaxtyping import Array, Bool, Float
 
 from ._checks import as_float_array, check_shape
-from .control import AbstractController, joint_state
+from .control import AbstractController, LinearisingPD, joint_state
 from .dynamics import constraint_forces as _constraint_forces
-from .friction import CoulombFriction, DirectionalCoulombFriction
-from .gaits import AbstractGait, as_gait
+from .friction import CoulombFriction, DirectionalCoulombFriction, ViscousFriction
+from .gaits import AbstractGait, EelLike, LateralUndulation, as_gait
 from .kinematics import forward_velocity as _forward_velocity
 from .kinematics import heading as _heading
 from .kinematics import link_positions as _link_positions
@@ -220,24 +220,51 @@ def default_solver(robot: SnakeRobot, controller: AbstractController) -> diffrax
 
 
 def _closed_loop(robot, gait, controller, t, x):
-    """(x_dot, power, |power|) of one rollout at time t."""
+    """(x_dot, u, power, |power|) at time t: of one rollout, or of a batch in the
+    batch-minor layout (batch axes trailing) when the gait and controller allow it."""
     reference = gait.reference(t, robot, x)
     x_dot, u = controller.closed_loop(robot, x, reference)
     _, phi_dot = joint_state(robot, x)
     power = u * phi_dot
-    return x_dot, u, jnp.sum(power), jnp.sum(jnp.abs(power))
+    return x_dot, u, jnp.sum(power, axis=0), jnp.sum(jnp.abs(power), axis=0)
 
 
 _MAPPED = eqx.if_array(0)
 _per_rollout = eqx.filter_vmap(_closed_loop, in_axes=(_MAPPED, _MAPPED, _MAPPED, None, 0))
 
+# The gaits, controllers and friction laws whose closed loop is written for trailing batch
+# axes (elementwise, with sums and products along the link axis only). For them the engine
+# evaluates a batch directly in its batch-minor layout; anything else (a subclass, a gait
+# given as a function, HeadingControl, TorquePD, a user's friction law) is mapped over the
+# rollouts with `jax.vmap`, which gives the same numbers more slowly.
+_BATCH_MINOR_GAITS = (LateralUndulation, EelLike)
+_BATCH_MINOR_CONTROLLERS = (LinearisingPD,)
+_BATCH_MINOR_FRICTION = (ViscousFriction, CoulombFriction, DirectionalCoulombFriction)
+
+
+def _is_batch_minor(robot, gait, controller, batch: int) -> bool:
+    # A single rollout (`simulate`, or each rollout of the per-rollout engine, which is
+    # then mapped with `jax.vmap`) is evaluated as a vector: under an outer vmap that is
+    # the faster layout.
+    return (
+        batch > 1
+        and type(gait) in _BATCH_MINOR_GAITS
+        and type(controller) in _BATCH_MINOR_CONTROLLERS
+        and type(robot.friction) in _BATCH_MINOR_FRICTION
+    )
+
 
 def _vector_field(t, y, args):
     # Module level, so that diffeqsolve's compilation cache recognises it across calls.
+    # y is batch-minor, (2N+6, B): the state of (2.35) and the two work quadratures.
     robot, gait, controller = args
     size = 2 * robot.n_links + 4
-    x_dot, _, power, absolute_power = _per_rollout(robot, gait, controller, t, y[:, :size])
-    return jnp.concatenate([x_dot, power[:, None], absolute_power[:, None]], axis=1)
+    if _is_batch_minor(robot, gait, controller, y.shape[1]):
+        x_dot, _, power, absolute_power = _closed_loop(robot, gait, controller, t, y[:size])
+    else:
+        x_dot, _, power, absolute_power = _per_rollout(robot, gait, controller, t, y[:size].T)
+        x_dot = x_dot.T
+    return jnp.concatenate([x_dot, power[None], absolute_power[None]], axis=0)
 
 
 def _batch_rms_max(error: Array) -> Array:
@@ -248,7 +275,7 @@ def _batch_rms_max(error: Array) -> Array:
     # Counted in, it made the solver reject steps at every kink (on the benchmark workload
     # 1.7 times the steps of the shared engine with Tsit5, 4 times with Dopri8) without
     # making the quadrature more accurate; its accuracy is measured in the tests instead.
-    return jnp.max(jnp.sqrt(jnp.mean(error[..., :-1] ** 2, axis=-1)))
+    return jnp.max(jnp.sqrt(jnp.mean(error[:-1] ** 2, axis=0)))
 
 
 def integrate(
@@ -274,7 +301,9 @@ def integrate(
     """
     size = 2 * robot.n_links + 4
     dtype = x0.dtype
-    y0 = jnp.concatenate([x0, jnp.zeros((x0.shape[0], 2), dtype)], axis=1)
+    # Batch-minor, (2N+6, B): every component's rollouts lie contiguous in memory, so that
+    # the vector field and the solver's stage arithmetic run as dense vector operations.
+    y0 = jnp.concatenate([x0, jnp.zeros((x0.shape[0], 2), dtype)], axis=1).T
     # dtmin: a step rejected down to a negligible fraction of the horizon means the vector
     # field is not finite or the problem is singular; fail then instead of spinning
     # through the whole step budget.
@@ -299,7 +328,7 @@ def integrate(
         adjoint=adjoint,
         throw=throw,
     )
-    ys = jnp.swapaxes(solution.ys, 0, 1)  # (B, T, size + 2)
+    ys = jnp.transpose(solution.ys, (2, 0, 1))  # (T, size + 2, B) -> (B, T, size + 2)
     xs = ys[..., :size]
     finite = jnp.all(jnp.isfinite(ys), axis=(1, 2))
     success = finite & (solution.result == diffrax.RESULTS.successful)

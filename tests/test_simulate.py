@@ -1,6 +1,8 @@
 """Rollouts: agreement with SciPy integrating the independent reference, tracking,
 physical limits, failure reporting and transforms."""
 
+import importlib
+
 import diffrax
 import equinox as eqx
 import jax
@@ -307,3 +309,49 @@ def test_float32_rollout_runs_and_is_close():
         robot64, jaxsnake.LateralUndulation(**GAIT), controller, 2.0, ts=jnp.asarray([1.0, 2.0])
     )
     assert_close(trajectory.x, expected.x, rtol=1e-3, atol=1e-5)
+
+
+@pytest.mark.parametrize("gait_class", [jaxsnake.LateralUndulation, jaxsnake.EelLike])
+@pytest.mark.parametrize(
+    "friction",
+    [
+        jaxsnake.ViscousFriction(jnp.linspace(0.5, 1.5, 5), 10.0),
+        jaxsnake.CoulombFriction(0.1, jnp.linspace(0.5, 1.0, 5), smoothing=0.05),
+        jaxsnake.DirectionalCoulombFriction(0.1, 0.3, 1.0, smoothing=0.05),
+    ],
+    ids=["viscous", "coulomb", "directional"],
+)
+def test_batch_minor_vector_field_equals_each_rollout_alone(gait_class, friction):
+    # The engine evaluates a batch of these gaits, controllers and friction laws in the
+    # batch-minor layout (2N+6, B); every column must equal that rollout evaluated alone.
+    engine = importlib.import_module("jaxsnake.simulate")
+    n, batch = 6, 5
+    rng = np.random.default_rng(3)
+    leaf = lambda low, high: jnp.asarray(rng.uniform(low, high, batch))
+    robot = jaxsnake.SnakeRobot(n, 0.07, 1.0, friction)
+    robot = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (batch,)), robot)
+    robot = eqx.tree_at(lambda r: r.half_length, robot, leaf(0.05, 0.1))
+    gait = gait_class(leaf(0.2, 0.6), leaf(1.0, 3.0), leaf(0.3, 0.9), leaf(-0.1, 0.1))
+    controller = jaxsnake.LinearisingPD(leaf(10.0, 30.0), jnp.full(batch, 5.0))
+    assert engine._is_batch_minor(robot, gait, controller, batch)
+    y = jnp.asarray(rng.normal(size=(2 * n + 6, batch)))
+    t = 0.7
+    together = engine._vector_field(t, y, (robot, gait, controller))
+    for b in range(batch):
+        pick = lambda tree, b=b: jax.tree_util.tree_map(lambda a: a[b], tree)
+        x_dot, _, power, absolute = engine._closed_loop(
+            pick(robot), pick(gait), pick(controller), t, y[: 2 * n + 4, b]
+        )
+        alone = jnp.concatenate([x_dot, power[None], absolute[None]])
+        assert_close(together[:, b], alone, rtol=1e-12, atol=1e-12)
+
+
+def test_other_components_fall_back_to_vmap():
+    engine = importlib.import_module("jaxsnake.simulate")
+    robot = jaxsnake.SnakeRobot(4, 0.07, 1.0, jaxsnake.ViscousFriction(1.0, 10.0))
+    gait = jaxsnake.LateralUndulation(0.3, 2.0, 0.5)
+    pd = jaxsnake.LinearisingPD(20.0, 5.0)
+    assert engine._is_batch_minor(robot, gait, pd, 2)
+    assert not engine._is_batch_minor(robot, gait, pd, 1)  # one rollout: a vector
+    assert not engine._is_batch_minor(robot, jaxsnake.HeadingControl(gait, 1.0, 0.0), pd, 2)
+    assert not engine._is_batch_minor(robot, gait, jaxsnake.TorquePD(1.0, 0.1), 2)
