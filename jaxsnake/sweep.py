@@ -256,9 +256,13 @@ def _solve_chunk(
 
     With a `mesh` of several devices, every device integrates its own slice of the chunk
     as a system of its own (`jax.shard_map`): the devices' solver loops then run without
-    waiting for each other at every step, as one loop partitioned over them would.
+    waiting for each other at every step, as one loop partitioned over them would. An
+    implicit solver's linear solves (lineax) do not trace inside `shard_map` in this JAX
+    version ("pytree does not match out_structure"), so its chunks are partitioned by
+    XLA instead, as one loop.
     """
-    if mesh is not None and mesh.size > 1:
+    implicit = isinstance(solver, diffrax.AbstractImplicitSolver)
+    if mesh is not None and mesh.size > 1 and not implicit:
         arrays, static = eqx.partition((robot, gait, controller, x0), eqx.is_array)
         times = (t0, t1, ts)
 

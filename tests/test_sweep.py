@@ -277,6 +277,14 @@ SHARDED_SCRIPT = textwrap.dedent(
     # chunk_size=3 is rounded up to 4, a multiple of the 2 devices: two chunks of 4.
     sharded = js.sweep(*t.batched_problem(), t.T1, ts=t.TS, chunk_size=3, **t.TOL)
     assert seen == [(2, False, 2)] * 2, seen
+    # An implicit solver (its chunks partitioned by XLA rather than by shard_map) against
+    # the explicit default, rollout by rollout.
+    import diffrax
+
+    implicit = js.sweep(*t.batched_problem(), t.T1, ts=t.TS, chunk_size=3,
+                        solver=diffrax.Kvaerno5(), **t.TOL)
+    assert bool(implicit.success.all())
+    np.testing.assert_allclose(implicit.x, sharded.x, rtol=1e-5, atol=1e-7)
     np.savez(sys.argv[1], x=sharded.x, work=sharded.work, success=sharded.success)
     """
 )
