@@ -18,8 +18,8 @@ Sections (``--only NAME``):
 - ``gradient``: reverse-mode gradient of the batch's mean forward velocity with respect
   to every gait parameter, against the forward evaluation.
 - ``coldstart``: `jaxsnake demo` from a new process, compilation included.
-- ``coulomb``: smoothed Coulomb friction on W with the default solver (Kvaerno5, one
-  rollout at a time) and with an explicit solver on the batch engine.
+- ``coulomb``: smoothed Coulomb friction on W with the default solver and engine, with the
+  other engine, and with an implicit solver (Kvaerno5, one rollout at a time).
 - ``scaling``: cost per rollout per simulated second over N and B.
 - ``profile``: where the time goes (vector-field cost, sin/cos, step counts, devices).
 
@@ -59,12 +59,16 @@ def _host_devices(argv) -> int:
 
 # jaxsnake.sweep shards its chunks over every JAX device; on a CPU, one XLA host device
 # per core is how it uses every core (the MuJoCo baseline likewise runs one thread per
-# core). This must be set before JAX is imported.
+# core). Each device then runs its slice on one thread: Eigen's intra-op threads would
+# only contend with the other device for the same cores. This must be set before JAX is
+# imported; the README recommends the same flags for sweeps on a CPU.
 HOST_DEVICES = _host_devices(sys.argv[1:])
-if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (
-        os.environ.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={HOST_DEVICES}"
-    ).strip()
+_flags = os.environ.get("XLA_FLAGS", "")
+if "xla_force_host_platform_device_count" not in _flags:
+    _flags += f" --xla_force_host_platform_device_count={HOST_DEVICES}"
+if "xla_cpu_multi_thread_eigen" not in _flags and HOST_DEVICES > 1:
+    _flags += " --xla_cpu_multi_thread_eigen=false"
+os.environ["XLA_FLAGS"] = _flags.strip()
 
 import jax  # noqa: E402
 
@@ -230,10 +234,16 @@ def ratio(a, b):
 
 
 def sweep_engines() -> tuple[str | None, ...]:
-    """The `engine` choices of `jaxsnake.sweep` (None: the sweep has only one)."""
-    if "engine" in inspect.signature(jaxsnake.sweep).parameters:
-        return ("per_rollout", "shared")
-    return (None,)
+    """The `engine` choices of `jaxsnake.sweep`, its default first (None: it has only one)."""
+    parameter = inspect.signature(jaxsnake.sweep).parameters.get("engine")
+    if parameter is None:
+        return (None,)
+    return tuple(sorted(("per_rollout", "shared"), key=lambda e: e != parameter.default))
+
+
+def default_solver_name(robot=None) -> str:
+    """The name of the solver `jaxsnake.sweep` picks for W (or for `robot` under W's controller)."""
+    return type(jaxsnake.default_solver(robot or make_robot(), controller())).__name__
 
 
 def timed_sweep(robot, gait, ctrl, t1, *, repeats, ts=None, **kwargs):
@@ -306,7 +316,7 @@ def section_jaxsnake(cfg, results, cache):
     out = {
         "batch": batch,
         "chunk_size": min(importlib.import_module("jaxsnake.sweep").DEFAULT_CHUNK_SIZE, batch),
-        "solver": "Tsit5 (default)",
+        "solver": f"{default_solver_name()} (default)",
         "engine": default_engine,
         **per_rollout(timing, batch),
         "steps_mean": float(steps.mean()),
@@ -566,7 +576,8 @@ def section_gradient(cfg, results, cache):
         )
         trajectory = integrate(
             robot, gait, ctrl, x0, 0.0, T1, ts,
-            solver=diffrax.Tsit5(), rtol=RTOL, atol=ATOL, max_steps=DEFAULT_MAX_STEPS,
+            solver=jaxsnake.default_solver(robot, ctrl), rtol=RTOL, atol=ATOL,
+            max_steps=DEFAULT_MAX_STEPS,
             adjoint=diffrax.RecursiveCheckpointAdjoint(), throw=False,
         )  # fmt: skip
         # The batch's mean forward velocity (2.5) over the second half of the rollout.
@@ -676,14 +687,15 @@ def section_coulomb(cfg, results, cache):
     ref_positions = final_positions(reference)
     out["reference_steps"] = int(np.max(np.asarray(reference.num_steps)))
 
-    shared = {} if sweep_engines() == (None,) else {"engine": "shared"}
+    other_engine = [e for e in sweep_engines() if e is not None][1:]
     variants = [
-        # The default solver integrates each rollout alone: time a few of them.
-        ("default_solver", None, n_implicit, None, {}),
-        ("explicit_batch_engine", diffrax.Tsit5(), batch, 2**21, shared),
+        # The default: the solver of `jaxsnake.default_solver` on the default engine.
+        ("default_solver", None, batch, 2**21, {}),
+        # An implicit solver integrates each rollout alone: time a few of them.
+        ("implicit", diffrax.Kvaerno5(), n_implicit, None, {}),
     ]
-    if shared:
-        variants.append(("explicit_per_rollout", diffrax.Tsit5(), batch, 2**21, {}))
+    if other_engine:
+        variants.append(("other_engine", None, batch, 2**21, {"engine": other_engine[0]}))
     for label, solver, rows, max_steps, engine in variants:
         name = type(default if solver is None else solver).__name__
         log(f"  Coulomb, {label} ({name}), B = {rows}, t1 = {t1} s")
@@ -692,14 +704,18 @@ def section_coulomb(cfg, results, cache):
             lambda rows=rows, kwargs=kwargs: sweep(rows, t1, **kwargs),
             # Compile on a short horizon (same shapes), then time the full one.
             warmup_fn=lambda rows=rows, kwargs=kwargs: sweep(rows, 0.05, **kwargs),
-            repeats=1 if solver is None else max(1, cfg["repeats"] - 1),
+            repeats=1 if label == "implicit" else max(1, cfg["repeats"] - 1),
         )
         positions = final_positions(trajectory)
         k = min(n_ref, rows)
         error = np.linalg.norm(positions[:k] - ref_positions[:k], axis=1)
         entry = {
             "solver": name,
-            "engine": engine.get("engine", "default"),
+            "engine": (
+                "per_rollout"
+                if label == "implicit"
+                else engine.get("engine", sweep_engines()[0] or "default")
+            ),
             "batch": rows,
             **per_rollout(timing, rows),
             "steps_max": int(np.max(np.asarray(trajectory.num_steps))),
@@ -751,8 +767,9 @@ def section_scaling(cfg, results, cache):
                 robot, gait, ctrl, t1, repeats=2 if t1 * batch < 50 else 1
             )
             all_steps = np.asarray(trajectory.num_steps)
-            # Under the per-rollout engine a chunk loops until its slowest rollout is done:
-            # the cost per step is per iteration of that loop, the largest step count.
+            # A chunk loops until its slowest rollout is done (per-rollout engine) or takes
+            # the union of its rollouts' steps (shared engine): either way the cost per
+            # step is per iteration of that loop, the largest step count.
             steps = int(all_steps.max())
             row = {
                 "n_links": n,
@@ -890,7 +907,8 @@ def _engine_objective(batch: int, ts):
         )
         return integrate(
             robot, gait, ctrl, x0, 0.0, T1, ts,
-            solver=diffrax.Tsit5(), rtol=RTOL, atol=ATOL, max_steps=DEFAULT_MAX_STEPS,
+            solver=jaxsnake.default_solver(robot, ctrl), rtol=RTOL, atol=ATOL,
+            max_steps=DEFAULT_MAX_STEPS,
             adjoint=diffrax.RecursiveCheckpointAdjoint(), throw=False,
         )  # fmt: skip
 
@@ -925,7 +943,7 @@ def _profile_worker(trig: str, batch: int, grad_batch: int) -> None:
         out["engine"] = {**per_rollout(timing, batch), "steps": int(np.max(steps))}
         out["positions"] = np.asarray(positions).tolist()
         if sweep_engines() != (None,):
-            # The sweep's default (per-rollout) engine, traced here for the first time.
+            # The sweep's default engine, traced here for the first time.
             params = draw_parameters(batch)
             timing, trajectory = timed_sweep(
                 make_robot(), make_gait(params), controller(), T1, repeats=2
@@ -1151,7 +1169,7 @@ def summary_rows(results: dict) -> list[list]:
                          cs.get("skipped") or cs.get("failed")])  # fmt: skip
     co = results.get("coulomb")
     if co:
-        for label in ("default_solver", "explicit_batch_engine", "explicit_per_rollout"):
+        for label in ("default_solver", "implicit", "other_engine"):
             e = co.get(label)
             if e:
                 rows.append(
@@ -1266,7 +1284,10 @@ def plot(results: dict, stem: str) -> None:
                 ax.set_ylabel(label)
                 ax.grid(True, which="both", alpha=0.3)
                 ax.legend(fontsize=8)
-        fig.suptitle("jaxsnake.sweep cost per rollout (default engine and chunk, Tsit5, rtol 1e-6)")
+        fig.suptitle(
+            f"jaxsnake.sweep cost per rollout (default engine, chunk and solver "
+            f"{default_solver_name()}, rtol 1e-6)"
+        )
         fig.tight_layout()
         atomic_savefig(fig, os.path.join(RESULTS, stem + "-scaling.png"), dpi=120)
         plt.close(fig)
