@@ -837,28 +837,25 @@ def polynomial_trig():
 
 
 def _vector_field_loop(batch: int, evaluations: int):
-    """A fresh loop of `evaluations` evaluations of the engine's vmapped closed loop on W.
+    """A fresh loop of `evaluations` evaluations of the engine's vector field on W, on a
+    batch-minor state `(2N+6, B)` as the engine integrates it.
 
     **Returns:** `(loop, args, field)`; `jax.jit(loop)(*args)` runs it.
     """
-    from jaxsnake.simulate import _closed_loop
+    from jaxsnake.simulate import _vector_field
 
     params = draw_parameters(batch)
     robot = broadcast_leaves(make_robot(), batch)
     gait = broadcast_leaves(make_gait(params), batch)
     ctrl = broadcast_leaves(controller(), batch)
-    x = jnp.asarray(np.random.default_rng(0).normal(size=(batch, 2 * N_LINKS + 4)) * 0.3)
-    mapped = eqx.if_array(0)
-    field = eqx.filter_vmap(
-        lambda r, g, c, t, x: _closed_loop(r, g, c, t, x)[0],
-        in_axes=(mapped, mapped, mapped, None, 0),
-    )
+    y = jnp.asarray(np.random.default_rng(0).normal(size=(2 * N_LINKS + 6, batch)) * 0.3)
+    field = lambda r, g, c, t, y: _vector_field(t, y, (r, g, c))
 
-    def loop(robot, gait, ctrl, x):
-        body = lambda i, x: x + 1e-9 * field(robot, gait, ctrl, 0.01 * i, x)
-        return jax.lax.fori_loop(0, evaluations, body, x)
+    def loop(robot, gait, ctrl, y):
+        body = lambda i, y: y + 1e-9 * field(robot, gait, ctrl, 0.01 * i, y)
+        return jax.lax.fori_loop(0, evaluations, body, y)
 
-    return loop, (robot, gait, ctrl, x), field
+    return loop, (robot, gait, ctrl, y), field
 
 
 def _count_trig(field, args) -> dict:

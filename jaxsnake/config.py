@@ -38,7 +38,7 @@ solver = "auto"    # or a Diffrax solver's name: "Tsit5", "Dopri5", "Kvaerno5", 
 amplitude = [0.3, 0.5, 0.7]                       # a list of values...
 phase_shift = { start = 0.2, stop = 0.8, num = 4 } # ...or an evenly spaced range
 window = 4.0                                      # s, averages over [t1 - window, t1]
-chunk_size = 256                                  # rollouts integrated together
+chunk_size = 128                                  # rollouts integrated together
 ```
 
 `load_config` merges a file over `default_config()` (a table whose `model` or `type`

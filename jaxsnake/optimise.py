@@ -387,7 +387,7 @@ class Constraint(AbstractConstraint):
 class MeanPowerLimit(AbstractConstraint):
     r"""Mean absolute actuator power over a window at most `max_power` (W):
     $\frac1T\int_{t_{start}}^{t_{end}}\sum_i|u_i\dot\phi_i|\,dt \le P_{max}$
-    (`Trajectory.mean_power`, integrated at solver accuracy).
+    (`Trajectory.mean_power`, integrated beside the state).
 
     **Arguments:** `max_power` (W), positive; `t_start`, `t_end` (s).
     """

@@ -11,7 +11,8 @@ $\int \mathbf u^T\dot\phi\,dt$ and $\int \sum_i |u_i\dot\phi_i|\,dt$, so energie
 powers over any window come from the solver's own steps. The net work is held to the
 solver's tolerance. The absolute work is not: its integrand has a kink wherever a joint's
 power changes sign, so it is left out of the step-size control, and on the benchmark
-workload it is accurate to about 5e-4 relative (the tests hold it to 2e-3).
+workload it is accurate to 5e-4 of its value over a whole rollout and 8e-4 over its second
+half (the tests hold it to 2e-3).
 """
 
 from __future__ import annotations
@@ -67,7 +68,8 @@ class Trajectory(eqx.Module):
     - `u`: joint torques, shape `(T, N-1)`.
     - `work`: actuator work $\int_{t_0}^{t}\mathbf u^T\dot\phi\,ds$ (J), shape `(T,)`.
     - `absolute_work`: $\int_{t_0}^{t}\sum_i|u_i\dot\phi_i|\,ds$ (J), shape `(T,)`, the energy
-      drawn by actuators that cannot regenerate.
+      drawn by actuators that cannot regenerate; a quadrature outside the step-size
+      control, accurate to about 1e-3 of its value (see the module documentation).
     - `period`: the gait period $2\pi/\omega$ (s), NaN for a gait without one.
     - `success`: whether the solver reached `t1` with a finite state.
     - `robot`: the robot simulated.
@@ -206,7 +208,7 @@ def default_solver(robot: SnakeRobot, controller: AbstractController) -> diffrax
       8th-order method (on the workload with $\varepsilon$ = 1e-3 m/s it cost two thirds
       of Dopri8). Its stiff region is also where the force bends sharply, so an implicit
       solver must take small steps there as well: Kvaerno5 took 2.6 times fewer steps than
-      Tsit5 and cost 11 times more. For much smaller $\varepsilon$ pass
+      Tsit5 and, rollout by rollout with its Newton iterations, cost 88 times more. For much smaller $\varepsilon$ pass
       `solver=diffrax.Kvaerno5()`.
     - `diffrax.Dopri8` (explicit, 8th order) otherwise: the closed loop under viscous
       friction is smooth, and at the default tolerances Dopri8 takes 2.7 times fewer steps

@@ -102,8 +102,9 @@ from .simulate import DEFAULT_MAX_STEPS, Trajectory, check_times, default_solver
 __all__ = ["sweep", "grid_sweep", "DEFAULT_CHUNK_SIZE"]
 
 # Rollouts per chunk on a CPU device: small enough that a chunk's arrays stay in cache
-# (measured on the benchmark workload: 256 costs 15% less CPU per rollout than 1024).
-DEFAULT_CHUNK_SIZE = 256
+# (measured on the benchmark workload with the shared engine and Dopri8: 128 costs 13%
+# less CPU per rollout than 256, and 64 and 1024 cost more).
+DEFAULT_CHUNK_SIZE = 128
 _ROOTS = ("robot", "gait", "controller")
 # The per-rollout arrays an engine returns; the robot and the save times come from the inputs.
 _OUTPUTS = ("x", "u", "work", "absolute_work", "period", "success", "num_steps")
@@ -483,7 +484,7 @@ def sweep(
     - `rtol`, `atol`: tolerances of the adaptive step, met by every rollout.
     - `max_steps`: each integration's step budget (default 65536).
     - `adjoint`: as for `simulate`; it matters only when the sweep is differentiated.
-    - `chunk_size`: rollouts integrated at once (default 256 per device, and never more
+    - `chunk_size`: rollouts integrated at once (default 128 per device, and never more
       than B), rounded up to a multiple of the device count. It bounds memory; on a GPU a
       larger chunk (thousands) keeps the device busy.
     - `progress`: show a `tqdm` progress bar over the chunks.
@@ -498,7 +499,7 @@ def sweep(
       union of the rollouts' hardest moments, but avoids the masking of a vmapped while
       loop. `"per_rollout"` gives every rollout its own adaptive steps, integrated side by
       side under `jax.vmap`. On the benchmark workload (frequencies drawn over a 3:1 range,
-      Dopri8) the shared engine took 88 steps against at most 103 for a rollout alone, and
+      Dopri8) the shared engine took 92 steps against at most 101 for a rollout alone, and
       cost 0.43 times as much. Implicit solvers always integrate rollouts separately.
 
     **Returns:** a `Trajectory` whose arrays (and whose `robot`'s leaves) lead with B, in the
