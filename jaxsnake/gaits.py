@@ -62,8 +62,8 @@ class AbstractGait(eqx.Module):
 def _joint_axis(values: Array, gait: LateralUndulation) -> Array:
     """Per-joint `values` shaped to lead the gait's parameters: `(N-1, *batch)` when the
     scalar parameters carry batch axes (the batch-minor layout of `jaxsnake.integrate`)."""
-    batch_ndim = max(jnp.ndim(leaf) for leaf in (gait.amplitude, gait.angular_frequency,
-                                                  gait.phase_shift, gait.offset))  # fmt: skip
+    leaves = (gait.amplitude, gait.angular_frequency, gait.phase_shift, gait.offset)
+    batch_ndim = max(jnp.ndim(leaf) for leaf in leaves)
     return jnp.reshape(values, values.shape + (1,) * batch_ndim)
 
 

@@ -208,8 +208,8 @@ def default_solver(robot: SnakeRobot, controller: AbstractController) -> diffrax
       8th-order method (on the workload with $\varepsilon$ = 1e-3 m/s it cost two thirds
       of Dopri8). Its stiff region is also where the force bends sharply, so an implicit
       solver must take small steps there as well: Kvaerno5 took 2.6 times fewer steps than
-      Tsit5 and, rollout by rollout with its Newton iterations, cost 88 times more. For much smaller $\varepsilon$ pass
-      `solver=diffrax.Kvaerno5()`.
+      Tsit5 and, rollout by rollout with its Newton iterations, cost 88 times more. For
+      much smaller $\varepsilon$ pass `solver=diffrax.Kvaerno5()`.
     - `diffrax.Dopri8` (explicit, 8th order) otherwise: the closed loop under viscous
       friction is smooth, and at the default tolerances Dopri8 takes 2.7 times fewer steps
       than Tsit5, costs 0.8 times as much and is several times more accurate.
@@ -274,9 +274,10 @@ def _batch_rms_max(error: Array) -> Array:
     # meets the tolerance. The last component, the absolute-work quadrature, is left out:
     # its integrand |u_i phi_dot_i| has a kink wherever a joint's power changes sign, where
     # an embedded error estimate is meaningless, and it feeds nothing back into the state.
-    # Counted in, it made the solver reject steps at every kink (on the benchmark workload
-    # 1.7 times the steps of the shared engine with Tsit5, 4 times with Dopri8) without
-    # making the quadrature more accurate; its accuracy is measured in the tests instead.
+    # Counted in, it made the solver reject steps at every kink (on the benchmark workload,
+    # 256 rollouts as one system: 402 steps against 244 with Tsit5, 1002 against 84 with
+    # Dopri8), while Tsit5's quadrature came out no more accurate (1.4e-4 either way);
+    # its accuracy is measured in the tests instead.
     return jnp.max(jnp.sqrt(jnp.mean(error[:-1] ** 2, axis=0)))
 
 

@@ -236,23 +236,9 @@ def _drop_axis(tree):
 
 @eqx.filter_jit
 def _solve_chunk(
-    robot,
-    gait,
-    controller,
-    x0,
-    t0,
-    t1,
-    ts,
-    solver,
-    rtol,
-    atol,
-    max_steps,
-    adjoint,
-    dt0,
-    separate,
-    *,
-    mesh: Mesh | None = None,
-):
+    robot, gait, controller, x0, t0, t1, ts, solver, rtol, atol, max_steps, adjoint, dt0,
+    separate, *, mesh: Mesh | None = None,
+):  # fmt: skip
     """One chunk's outputs; with `separate`, every rollout has its own adaptive steps.
 
     With a `mesh` of several devices, every device integrates its own slice of the chunk
