@@ -241,9 +241,9 @@ def sweep_engines() -> tuple[str | None, ...]:
     return tuple(sorted(("per_rollout", "shared"), key=lambda e: e != parameter.default))
 
 
-def default_solver_name(robot=None) -> str:
-    """The name of the solver `jaxsnake.sweep` picks for W (or for `robot` under W's controller)."""
-    return type(jaxsnake.default_solver(robot or make_robot(), controller())).__name__
+def default_solver_name() -> str:
+    """The name of the solver `jaxsnake.sweep` picks for W."""
+    return type(jaxsnake.default_solver(make_robot(), controller())).__name__
 
 
 def timed_sweep(robot, gait, ctrl, t1, *, repeats, ts=None, **kwargs):

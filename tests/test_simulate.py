@@ -15,6 +15,8 @@ from scipy.integrate import solve_ivp
 
 import jaxsnake
 
+# The module behind `jaxsnake.simulate` (the name is shadowed by the function).
+engine = importlib.import_module("jaxsnake.simulate")
 N = 4
 HALF_LENGTH, MASS = 0.07, 1.0
 GAIT = dict(amplitude=0.5, angular_frequency=2.0, phase_shift=0.6, offset=0.05)
@@ -324,7 +326,6 @@ def test_float32_rollout_runs_and_is_close():
 def test_batch_minor_vector_field_equals_each_rollout_alone(gait_class, friction):
     # The engine evaluates a batch of these gaits, controllers and friction laws in the
     # batch-minor layout (2N+6, B); every column must equal that rollout evaluated alone.
-    engine = importlib.import_module("jaxsnake.simulate")
     n, batch = 6, 5
     rng = np.random.default_rng(3)
     leaf = lambda low, high: jnp.asarray(rng.uniform(low, high, batch))
@@ -347,7 +348,6 @@ def test_batch_minor_vector_field_equals_each_rollout_alone(gait_class, friction
 
 
 def test_other_components_fall_back_to_vmap():
-    engine = importlib.import_module("jaxsnake.simulate")
     robot = jaxsnake.SnakeRobot(4, 0.07, 1.0, jaxsnake.ViscousFriction(1.0, 10.0))
     gait = jaxsnake.LateralUndulation(0.3, 2.0, 0.5)
     pd = jaxsnake.LinearisingPD(20.0, 5.0)
