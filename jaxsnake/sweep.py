@@ -29,6 +29,15 @@ How the batch is run:
   (`diffrax.Kvaerno5`, the default for stiff problems such as `TorquePD`) always work
   this way, so that the Newton iterations see B small Jacobians rather than one dense
   $(BD)^2$ one.
+- **Order.** With the shared engine a chunk's step is the smallest its rollouts need, and
+  with the per-rollout engine a chunk runs until its slowest rollout is done, so the
+  rollouts are grouped before they are cut into chunks: sorted by how fast their gait
+  references move (the RMS of $\ddot\phi_{\mathrm{ref}}$ over the RMS of
+  $\dot\phi_{\mathrm{ref}}$ over $[t_0, t_1]$, the angular frequency for a sinusoidal
+  gait), so that slow gaits share steps with slow gaits. The `Trajectory` comes back in
+  the batch's own order. On the benchmark workload (2048 rollouts, frequencies drawn over
+  a 3:1 range) this cut the mean shared steps per chunk from 87 to 77.
+  `group_by_timescale=False` keeps the batch order.
 - **Failures.** A rollout that does not reach `t1` with a finite state poisons the
   shared step of its whole chunk, so with the shared engine a chunk with a failure is
   integrated again rollout by rollout. Only the rollouts that fail on their own are
@@ -219,6 +228,47 @@ def _take(leaves, batched, index: np.ndarray) -> list:
         else:
             out.append(np.broadcast_to(leaf.value, (len(index),) + leaf.value.shape))
     return out
+
+
+# ----------------------------------------------------------------------------------------
+# The order of the rollouts
+# ----------------------------------------------------------------------------------------
+
+# Times at which the gait references are sampled to rank the rollouts by their rate.
+_RATE_SAMPLES = 64
+
+
+@eqx.filter_jit
+def _reference_rates(gait, n_joints: int, t0, t1) -> jax.Array:
+    """Every rollout's RMS of phi_ddot_ref over RMS of phi_dot_ref on [t0, t1], shape (B,).
+
+    Every array leaf of `gait` leads with B. It is the angular frequency of a sinusoidal
+    gait, and 0 for a gait that does not move.
+    """
+    ts = jnp.linspace(t0, t1, _RATE_SAMPLES)
+
+    def rate(gait):
+        _, phi_dot, phi_ddot = jax.vmap(lambda t: gait(t, n_joints))(ts)
+        speed, acceleration = jnp.sum(phi_dot**2), jnp.sum(phi_ddot**2)
+        return jnp.where(speed > 0, jnp.sqrt(acceleration / jnp.where(speed > 0, speed, 1)), 0)
+
+    return eqx.filter_vmap(rate, in_axes=eqx.if_array(0))(gait)
+
+
+def _timescale_order(leaves, treedef, batched, batch: int, n_links: int, t0, t1) -> np.ndarray:
+    """The batch's rollouts sorted by their gait references' rate (stable: ties keep
+    their order); the identity when no leaf of the gait is batched."""
+    if not any(path.startswith("gait.") for path in batched):
+        return np.arange(batch)
+    gait = jax.tree_util.tree_unflatten(treedef, _take(leaves, batched, np.arange(batch)))[1]
+    # Rounded to single precision, so that hosts whose last bits differ agree on the order.
+    rates = np.asarray(_reference_rates(gait, n_links - 1, t0, t1)).astype(np.float32)
+    order = np.argsort(np.where(np.isfinite(rates), rates, np.inf), kind="stable")
+    if jax.process_count() > 1:
+        from jax.experimental import multihost_utils
+
+        order = np.asarray(multihost_utils.broadcast_one_to_all(order))
+    return order
 
 
 # ----------------------------------------------------------------------------------------
@@ -446,6 +496,7 @@ def sweep(
     devices=None,
     dt0=None,
     engine: str = "shared",
+    group_by_timescale: bool = True,
 ) -> Trajectory:
     r"""Simulate a batch of B rollouts that differ in any parameters and initial states.
 
@@ -487,6 +538,9 @@ def sweep(
       side under `jax.vmap`. On the benchmark workload (frequencies drawn over a 3:1 range,
       Dopri8) the shared engine took 92 steps against at most 101 for a rollout alone, and
       cost 0.43 times as much. Implicit solvers always integrate rollouts separately.
+    - `group_by_timescale`: cut the batch into chunks in order of how fast the gait
+      references move (see the module documentation), rather than in the batch's order.
+      Either way every rollout is integrated to tolerance and returned in batch order.
 
     **Returns:** a `Trajectory` whose arrays (and whose `robot`'s leaves) lead with B, in the
     order of the batch. `success[b]` is False for a rollout that failed; its `x`, `u`,
@@ -540,6 +594,14 @@ def sweep(
     if engine not in ("per_rollout", "shared"):
         raise ValueError(f"engine must be 'per_rollout' or 'shared', got {engine!r}")
     separate = engine == "per_rollout" or isinstance(solver, diffrax.AbstractImplicitSolver)
+    if not isinstance(group_by_timescale, bool):
+        raise TypeError(f"group_by_timescale must be True or False, got {group_by_timescale!r}")
+    # The rollouts in the order they are integrated: chunk i holds order[i*chunk:(i+1)*chunk].
+    order = (
+        _timescale_order(leaves, treedef, batched, batch, robot.n_links, t0, t1)
+        if group_by_timescale and batch > chunk // n_devices
+        else np.arange(batch)
+    )
     sharding = NamedSharding(Mesh(np.asarray(devices), ("batch",)), PartitionSpec("batch"))
 
     directory = None
@@ -561,6 +623,7 @@ def sweep(
                 chunk=chunk,
                 batch=batch,
                 separate=separate,
+                order=order,
             ),
         )
         directory = os.path.join(os.fspath(checkpoint_dir), f"sweep-{key}")
@@ -588,7 +651,7 @@ def sweep(
             path = None if directory is None else _chunk_path(directory, index)
             arrays = None if path is None else _read_chunk(path, shapes(n_valid))
             if arrays is None:
-                rows = np.minimum(np.arange(start, start + chunk), batch - 1)
+                rows = order[np.minimum(np.arange(start, start + chunk), batch - 1)]
                 parts = jax.tree_util.tree_unflatten(treedef, _take(leaves, batched, rows))
                 args = _place((*parts, x0[rows]), sharding) + options
                 out = _compute_chunk(args, separate=separate, fallback=True, mesh=sharding.mesh)
@@ -598,7 +661,9 @@ def sweep(
             pieces.append(arrays)
             bar.update(1)
 
-    out = {name: np.concatenate([p[name] for p in pieces]) for name in _OUTPUTS}
+    # Back from the order of integration to the batch's own order.
+    position = np.argsort(order)
+    out = {name: np.concatenate([p[name] for p in pieces])[position] for name in _OUTPUTS}
     n_failed = int(batch - out["success"].sum())
     if n_failed:
         warnings.warn(

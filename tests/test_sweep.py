@@ -154,6 +154,90 @@ def test_chunks_with_padding_equal_one_chunk(swept, swept_chunked):
     np.testing.assert_array_equal(swept_chunked.robot.friction.cn, CN)
 
 
+def reference_rates(gait, t1):
+    """`_reference_rates` of a batched gait, its leaves broadcast as `sweep` does."""
+    leaves, treedef = sweep_module._leaves((gait,))
+    batch, batched = sweep_module._batch_size(leaves, np.zeros(2 * N + 4), 2 * N + 4)
+    (broadcast,) = jax.tree_util.tree_unflatten(
+        treedef, sweep_module._take(leaves, batched, np.arange(batch))
+    )
+    return np.asarray(sweep_module._reference_rates(broadcast, N - 1, 0.0, t1))
+
+
+def test_reference_rate_is_the_angular_frequency():
+    # A sinusoid's RMS acceleration over its RMS speed is its angular frequency, whatever
+    # its amplitude and phases: exactly over whole periods, to a few per cent over 2.9 and
+    # 4.6 periods (the second and third); a gait that does not move has rate 0.
+    omega = np.array([0.7, 2.0, 3.5])
+    gait = js.LateralUndulation(jnp.asarray([0.1, 0.5, 0.3]), jnp.asarray(omega), 0.4)
+    np.testing.assert_allclose(reference_rates(gait, 2 * np.pi / 0.7), omega, rtol=4e-2)
+    joint = js.JointGait(
+        jnp.asarray([[0.3, 0.2], [0.0, 0.0]]), jnp.zeros((2, N - 1)), jnp.asarray([1.5, 1.5])
+    )
+    np.testing.assert_allclose(reference_rates(joint, 2 * np.pi / 1.5), [1.5, 0.0], rtol=2e-2)
+
+
+def shuffled_problem():
+    """`batched_problem` with the frequencies out of order, so that grouping reorders."""
+    robot, gait, controller = batched_problem()
+    permutation = np.array([3, 0, 5, 1, 4, 2])
+    gait = eqx.tree_at(lambda g: g.angular_frequency, gait, jnp.asarray(FREQUENCIES[permutation]))
+    return (robot, gait, controller), permutation
+
+
+def test_timescale_order_sorts_by_frequency():
+    (robot, gait, controller), permutation = shuffled_problem()
+    leaves, treedef = sweep_module._leaves((robot, gait, controller))
+    batch, batched = sweep_module._batch_size(leaves, np.zeros(2 * N + 4), 2 * N + 4)
+    order = sweep_module._timescale_order(leaves, treedef, batched, batch, N, 0.0, T1)
+    np.testing.assert_array_equal(order, np.argsort(FREQUENCIES[permutation]))
+    # Nothing of the gait batched (only the friction): the batch's own order.
+    unswept = js.LateralUndulation(0.3, 2.0, 0.5)
+    leaves, treedef = sweep_module._leaves((robot, unswept, controller))
+    batch, batched = sweep_module._batch_size(leaves, np.zeros(2 * N + 4), 2 * N + 4)
+    order = sweep_module._timescale_order(leaves, treedef, batched, batch, N, 0.0, T1)
+    np.testing.assert_array_equal(order, np.arange(6))
+
+
+@pytest.mark.parametrize("engine", ["per_rollout", "shared"])
+def test_grouped_chunks_come_back_in_batch_order(simulate_jit, engine):
+    # Chunks of 2 from a shuffled batch: each chunk holds two rollouts that are not
+    # neighbours in the batch, and every rollout must still land in its own row.
+    (robot, gait, controller), _ = shuffled_problem()
+    grouped = js.sweep(robot, gait, controller, T1, ts=TS, chunk_size=2, engine=engine, **TOL)
+    given = js.sweep(
+        robot, gait, controller, T1, ts=TS, chunk_size=2, engine=engine,
+        group_by_timescale=False, **TOL,
+    )  # fmt: skip
+    for b in range(6):
+        single = simulate_jit(rollout(robot, b), rollout(gait, b), controller, T1, TS)
+        np.testing.assert_allclose(grouped.x[b], single.x, rtol=1e-5, atol=1e-7)
+        np.testing.assert_allclose(given.x[b], single.x, rtol=1e-5, atol=1e-7)
+    np.testing.assert_array_equal(grouped.robot.friction.cn, CN)
+    np.testing.assert_allclose(grouped.robot.friction.cn, given.robot.friction.cn)
+    with pytest.raises(TypeError, match="group_by_timescale"):
+        js.sweep(robot, gait, controller, T1, group_by_timescale="yes")
+
+
+def test_grouping_by_timescale_saves_shared_steps():
+    # Slow and fast gaits alternate: in batch order every chunk of 2 pairs a slow gait with
+    # a fast one and takes the fast one's steps; grouped, the slow pair shares slow steps.
+    robot = js.SnakeRobot(N, 0.25, 1.3, js.ViscousFriction(0.5, 5.0))
+    omega = jnp.asarray([0.5, 4.0, 0.5, 4.0])
+    gait = js.LateralUndulation(0.4, omega, 0.5)
+    controller = js.LinearisingPD(20.0, 5.0)
+    options = dict(chunk_size=2, devices=jax.devices()[:1], **TOL)
+    grouped = js.sweep(robot, gait, controller, 4.0, **options)
+    given = js.sweep(robot, gait, controller, 4.0, group_by_timescale=False, **options)
+    steps_grouped, steps_given = np.asarray(grouped.num_steps), np.asarray(given.num_steps)
+    # Batch order: each chunk's rollouts share one count.
+    assert steps_given[0] == steps_given[1] and steps_given[2] == steps_given[3]
+    # Grouped: rollouts 0 and 2 share the slow chunk, 1 and 3 the fast one.
+    assert steps_grouped[0] == steps_grouped[2] < steps_grouped[1] == steps_grouped[3]
+    assert steps_grouped.sum() < steps_given.sum()
+    np.testing.assert_allclose(grouped.x, given.x, rtol=1e-5, atol=1e-7)
+
+
 @pytest.mark.parametrize("engine", ["per_rollout", "shared"])
 def test_failing_rollout_is_flagged_and_others_are_correct(reference, engine):
     # One rollout with a NaN friction coefficient (set past the constructor's check) cannot
