@@ -265,9 +265,15 @@ def section_jaxsnake(cfg, results, cache):
     params = draw_parameters(batch)
     robot, gait, ctrl = make_robot(), make_gait(params), controller()
     ts = jnp.asarray([T1 / 2, T1])
+    runs = [(engine, {} if engine is None else {"engine": engine}) for engine in sweep_engines()]
+    if "group_by_timescale" in inspect.signature(jaxsnake.sweep).parameters:
+        # The default engine with the chunks cut in batch order instead of by gait rate.
+        default, kwargs = runs[0]
+        runs.insert(
+            1, (f"{default or 'default'}, batch order", {**kwargs, "group_by_timescale": False})
+        )
     engines = {}
-    for engine in sweep_engines():
-        kwargs = {} if engine is None else {"engine": engine}
+    for engine, kwargs in runs:
         log(f"  jaxsnake.sweep on W, B={batch}, default chunk size, engine {engine or 'default'}")
         t_engine, tr = timed_sweep(robot, gait, ctrl, T1, ts=ts, repeats=cfg["repeats"], **kwargs)
         engines[engine] = (t_engine, tr)
