@@ -33,7 +33,6 @@ atomically. ``--quick`` runs a small version of everything.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import importlib
 import inspect
 import json
@@ -830,18 +829,6 @@ def polynomial_sincos(x):
     return sincos(x)
 
 
-@contextlib.contextmanager
-def polynomial_trig():
-    """While tracing inside this context, `jnp.sin`/`jnp.cos` are `polynomial_sincos`."""
-    saved = jnp.sin, jnp.cos
-    jnp.sin = lambda x: polynomial_sincos(x)[0]
-    jnp.cos = lambda x: polynomial_sincos(x)[1]
-    try:
-        yield
-    finally:
-        jnp.sin, jnp.cos = saved
-
-
 def _vector_field_loop(batch: int, evaluations: int):
     """A fresh loop of `evaluations` evaluations of the engine's vector field on W, on a
     batch-minor state `(2N+6, B)` as the engine integrates it.
@@ -918,58 +905,52 @@ def _engine_objective(batch: int, ts):
     return solve, (params[:, 0], params[:, 1], params[:, 2])
 
 
-def _profile_worker(trig: str, batch: int, grad_batch: int) -> None:
-    """The engine on W with XLA's or the polynomial sin/cos; print JSON (a subprocess, so
+def _profile_worker(batch: int, grad_batch: int) -> None:
+    """The vector field, the engine and its gradient on W; print JSON (a subprocess, so
     that nothing traced before can be reused)."""
-    out = {"trig": trig, "batch": batch}
-    with polynomial_trig() if trig == "polynomial" else contextlib.nullcontext():
-        evaluations = 20
-        loop, args, field = _vector_field_loop(batch, evaluations)
-        fn = jax.jit(loop).lower(*args).compile()
-        timing, _ = measure(lambda: fn(*args), repeats=5)
-        out["vector_field_ns_per_rollout_eval_cpu"] = (
-            1e9 * timing.cpu_median / (evaluations * batch)
+    out = {"batch": batch}
+    evaluations = 20
+    loop, args, field = _vector_field_loop(batch, evaluations)
+    fn = jax.jit(loop).lower(*args).compile()
+    timing, _ = measure(lambda: fn(*args), repeats=5)
+    out["vector_field_ns_per_rollout_eval_cpu"] = 1e9 * timing.cpu_median / (evaluations * batch)
+    out["vector_field_ns_per_rollout_eval_wall"] = 1e9 * timing.wall_median / (evaluations * batch)
+    out["trig_in_compiled_vector_field"] = _count_trig(field, args)
+
+    solve, args = _engine_objective(batch, jnp.asarray([T1]))
+
+    def final_state(*a):
+        trajectory = solve(*a)
+        return trajectory.x[:, -1, N_LINKS : N_LINKS + 2], trajectory.num_steps
+
+    final = jax.jit(final_state)
+    timing, (_, steps) = measure(lambda: final(*args), repeats=2)
+    out["engine"] = {**per_rollout(timing, batch), "steps": int(np.max(steps))}
+    if sweep_engines() != (None,):
+        # The sweep's default engine, traced here for the first time.
+        params = draw_parameters(batch)
+        timing, trajectory = timed_sweep(
+            make_robot(), make_gait(params), controller(), T1, repeats=2
         )
-        out["vector_field_ns_per_rollout_eval_wall"] = (
-            1e9 * timing.wall_median / (evaluations * batch)
-        )
-        out["trig_in_compiled_vector_field"] = _count_trig(field, args)
+        out["sweep_default_engine"] = {
+            **per_rollout(timing, batch),
+            "steps_max": int(np.max(np.asarray(trajectory.num_steps))),
+        }
 
-        solve, args = _engine_objective(batch, jnp.asarray([T1]))
-
-        def final_state(*a):
-            trajectory = solve(*a)
-            return trajectory.x[:, -1, N_LINKS : N_LINKS + 2], trajectory.num_steps
-
-        final = jax.jit(final_state)
-        timing, (positions, steps) = measure(lambda: final(*args), repeats=2)
-        out["engine"] = {**per_rollout(timing, batch), "steps": int(np.max(steps))}
-        out["positions"] = np.asarray(positions).tolist()
-        if sweep_engines() != (None,):
-            # The sweep's default engine, traced here for the first time.
-            params = draw_parameters(batch)
-            timing, trajectory = timed_sweep(
-                make_robot(), make_gait(params), controller(), T1, repeats=2
-            )
-            out["sweep_default_engine"] = {
-                **per_rollout(timing, batch),
-                "steps_max": int(np.max(np.asarray(trajectory.num_steps))),
-            }
-
-        if grad_batch:
-            solve, args = _engine_objective(grad_batch, jnp.linspace(T1 / 2, T1, 51))
-            objective = lambda *a: jnp.mean(solve(*a).forward_velocity())
-            forward = jax.jit(objective)
-            value_and_grad = jax.jit(jax.value_and_grad(objective, argnums=(0, 1, 2)))
-            t_fwd, _ = measure(lambda: forward(*args), repeats=2)
-            t_grad, _ = measure(lambda: value_and_grad(*args), repeats=2)
-            out["gradient"] = {
-                "batch": grad_batch,
-                "forward": per_rollout(t_fwd, grad_batch),
-                "value_and_grad": per_rollout(t_grad, grad_batch),
-                "ratio_cpu": t_grad.cpu_median / t_fwd.cpu_median,
-                "ratio_wall": t_grad.wall_median / t_fwd.wall_median,
-            }
+    if grad_batch:
+        solve, args = _engine_objective(grad_batch, jnp.linspace(T1 / 2, T1, 51))
+        objective = lambda *a: jnp.mean(solve(*a).forward_velocity())
+        forward = jax.jit(objective)
+        value_and_grad = jax.jit(jax.value_and_grad(objective, argnums=(0, 1, 2)))
+        t_fwd, _ = measure(lambda: forward(*args), repeats=2)
+        t_grad, _ = measure(lambda: value_and_grad(*args), repeats=2)
+        out["gradient"] = {
+            "batch": grad_batch,
+            "forward": per_rollout(t_fwd, grad_batch),
+            "value_and_grad": per_rollout(t_grad, grad_batch),
+            "ratio_cpu": t_grad.cpu_median / t_fwd.cpu_median,
+            "ratio_wall": t_grad.wall_median / t_fwd.wall_median,
+        }
     print(json.dumps(out))
 
 
@@ -1024,19 +1005,17 @@ def section_profile(cfg, results, cache):
         }
     log(f"  steps of {solo_n} rollouts alone: mean {solo_steps.mean():.0f}, max {solo_steps.max()}")
 
-    # The engine with XLA's sin/cos and with polynomial ones, each in a new process.
-    for trig in ("xla", "polynomial"):
-        log(f"  engine on W in a new process, B = {batch}, {trig} sin/cos")
-        worker = _subprocess_json(
-            ["--profile-worker", trig, str(batch), str(cfg["profile_grad_batch"])]
-        )
-        out[f"{trig}_trig"] = worker
-        if "failed" in worker:
-            log("    failed: " + worker["failed"][-300:])
-            continue
+    # The vector field, the engine and its gradient in a new process.
+    log(f"  engine on W in a new process, B = {batch}")
+    worker = _subprocess_json(["--profile-worker", str(batch), str(cfg["profile_grad_batch"])])
+    out["fresh_process"] = worker
+    if "failed" in worker:
+        log("    failed: " + worker["failed"][-300:])
+    else:
         log(
             f"    vector field {worker['vector_field_ns_per_rollout_eval_cpu']:.0f} ns CPU per "
-            f"rollout per evaluation ({worker['trig_in_compiled_vector_field']}); engine "
+            f"rollout per evaluation (XLA sin/cos ops in it: "
+            f"{worker['trig_in_compiled_vector_field']}); engine "
             f"{worker['engine']['wall_ms']:.3f} ms/rollout wall, "
             f"{worker['engine']['cpu_ms']:.3f} ms CPU, steps {worker['engine']['steps']}"
             + (
@@ -1050,20 +1029,6 @@ def section_profile(cfg, results, cache):
                 else ""
             )
         )
-    if all("positions" in out.get(f"{t}_trig", {}) for t in ("xla", "polynomial")):
-        change = np.abs(
-            np.asarray(out["xla_trig"].pop("positions"))
-            - np.asarray(out["polynomial_trig"].pop("positions"))
-        ).max()
-        out["polynomial_trig_max_position_change_m"] = float(change)
-        out["polynomial_trig_speedup_cpu"] = (
-            out["xla_trig"]["engine"]["cpu_ms"] / out["polynomial_trig"]["engine"]["cpu_ms"]
-        )
-        if "sweep_default_engine" in out["xla_trig"]:
-            out["polynomial_trig_speedup_sweep_default_cpu"] = (
-                out["xla_trig"]["sweep_default_engine"]["cpu_ms"]
-                / out["polynomial_trig"]["sweep_default_engine"]["cpu_ms"]
-            )
 
     if cfg["devices_check"]:
         for devices in (1, 2):
@@ -1224,6 +1189,63 @@ def scaling_table(results) -> str:
     return table + f"\n\nFitted growth in N (N ≥ 10): {exps}.\n\n{sc['note']}.\n"
 
 
+def profile_table(profile: dict) -> str:
+    """The profile section's figures as a Markdown table (every one is in the JSON too)."""
+    rows = []
+    trig = profile.get("trig_micro", {})
+    for name, key in (
+        ("XLA", "xla_sin_plus_cos_ns_per_element_cpu"),
+        ("jaxsnake's polynomial", "polynomial_sin_plus_cos_ns_per_element_cpu"),
+        ("NumPy", "numpy_sin_plus_cos_ns_per_element_cpu"),
+    ):
+        if key in trig:
+            rows.append([f"float64 sin + cos, {name}", f"{trig[key]:.2f} ns CPU per element"])
+    if "polynomial_max_abs_error" in trig:
+        rows.append(
+            ["polynomial sin/cos, max error vs NumPy", f"{trig['polynomial_max_abs_error']:.1e}"]
+        )
+    if "steps_alone_mean" in profile:
+        rows.append(
+            ["steps of W's rollouts alone (64)",
+             f"mean {profile['steps_alone_mean']:.0f}, max {profile['steps_alone_max']}"]
+        )  # fmt: skip
+    for engine, (mean, largest) in profile.get("steps_in_sweep", {}).items():
+        rows.append([f"steps in `sweep`, engine {engine}", f"mean {mean:.0f}, max {largest}"])
+    fresh = profile.get("fresh_process", {})
+    if "failed" in fresh:
+        rows.append(["new process", "failed: " + fresh["failed"].splitlines()[-1][:120]])
+    elif fresh:
+        b = fresh["batch"]
+        ops = fresh["trig_in_compiled_vector_field"]
+        rows += [
+            [f"vector field, batch-minor (B = {b})",
+             f"{fresh['vector_field_ns_per_rollout_eval_cpu']:.0f} ns CPU per rollout per "
+             f"evaluation; XLA sine / cosine ops in it: {ops['sine']} / {ops['cosine']}"],
+            [f"W as one system (B = {b}, one device)",
+             f"{fresh['engine']['cpu_ms']:.3f} ms CPU per rollout, {fresh['engine']['steps']} steps"],
+        ]  # fmt: skip
+        if "sweep_default_engine" in fresh:
+            sw = fresh["sweep_default_engine"]
+            rows.append(
+                [f"W through `sweep` (B = {b})",
+                 f"{sw['wall_ms']:.3f} ms wall, {sw['cpu_ms']:.3f} ms CPU per rollout"]
+            )  # fmt: skip
+        if "gradient" in fresh:
+            g = fresh["gradient"]
+            rows.append(
+                [f"gradient / forward (B = {g['batch']})",
+                 f"{g['ratio_cpu']:.2f} CPU, {g['ratio_wall']:.2f} wall"]
+            )  # fmt: skip
+    for devices in (1, 2):
+        worker = profile.get(f"sweep_{devices}_devices")
+        if worker and "failed" not in worker:
+            rows.append(
+                [f"W through `sweep` on {devices} host device(s) (B = {worker['batch']})",
+                 f"{worker['wall_ms']:.3f} ms wall, {worker['cpu_ms']:.3f} ms CPU per rollout"]
+            )  # fmt: skip
+    return markdown_table(["what", "measured"], rows)
+
+
 def write_report(results: dict, stem: str) -> None:
     os.makedirs(RESULTS, exist_ok=True)
     atomic_write_json(os.path.join(RESULTS, stem + ".json"), results)
@@ -1245,7 +1267,7 @@ def write_report(results: dict, stem: str) -> None:
     if "scaling" in results:
         lines += ["## Scaling", "", scaling_table(results)]
     if "profile" in results:
-        lines += ["## Profile", "", "```json", json.dumps(results["profile"], indent=1), "```", ""]
+        lines += ["## Profile", "", profile_table(results["profile"]), ""]
     atomic_write_text(os.path.join(RESULTS, stem + ".md"), "\n".join(lines))
     plot(results, stem)
 
@@ -1347,14 +1369,14 @@ def main(argv=None) -> int:
     )
     parser.add_argument("--only", choices=SECTIONS, action="append", help="run only SECTION")
     parser.add_argument("--device-worker", type=int, help=argparse.SUPPRESS)
-    parser.add_argument("--profile-worker", nargs=3, help=argparse.SUPPRESS)
+    parser.add_argument("--profile-worker", nargs=2, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.device_worker:
         _device_worker(args.device_worker)
         return 0
     if args.profile_worker:
-        trig, batch, grad_batch = args.profile_worker
-        _profile_worker(trig, int(batch), int(grad_batch))
+        batch, grad_batch = args.profile_worker
+        _profile_worker(int(batch), int(grad_batch))
         return 0
     cfg = QUICK if args.quick else FULL
     stem = "throughput-quick" if args.quick else "throughput"
