@@ -997,6 +997,7 @@ def section_profile(cfg, results, cache):
     params = draw_parameters(solo_n)
     solo = jaxsnake.sweep(make_robot(), make_gait(params), controller(), T1, chunk_size=1)
     solo_steps = np.asarray(solo.num_steps)
+    out["steps_alone_rollouts"] = solo_n
     out["steps_alone_mean"] = float(solo_steps.mean())
     out["steps_alone_max"] = int(solo_steps.max())
     if "jaxsnake" in results:
@@ -1206,7 +1207,7 @@ def profile_table(profile: dict) -> str:
         )
     if "steps_alone_mean" in profile:
         rows.append(
-            ["steps of W's rollouts alone (64)",
+            [f"steps of W's rollouts alone ({profile.get('steps_alone_rollouts', 64)})",
              f"mean {profile['steps_alone_mean']:.0f}, max {profile['steps_alone_max']}"]
         )  # fmt: skip
     for engine, (mean, largest) in profile.get("steps_in_sweep", {}).items():
