@@ -536,8 +536,9 @@ def sweep(
       union of the rollouts' hardest moments, but avoids the masking of a vmapped while
       loop. `"per_rollout"` gives every rollout its own adaptive steps, integrated side by
       side under `jax.vmap`. On the benchmark workload (frequencies drawn over a 3:1 range,
-      Dopri8) the shared engine took 92 steps against at most 101 for a rollout alone, and
-      cost 0.43 times as much. Implicit solvers always integrate rollouts separately.
+      Dopri8, chunks grouped by gait rate) the shared engine took 77 steps per chunk on
+      average (at most 88) against 71 on average (at most 101) for a rollout alone, and
+      cost a third as much. Implicit solvers always integrate rollouts separately.
     - `group_by_timescale`: cut the batch into chunks in order of how fast the gait
       references move (see the module documentation), rather than in the batch's order.
       Either way every rollout is integrated to tolerance and returned in batch order.
