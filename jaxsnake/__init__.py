@@ -59,14 +59,15 @@ from .optimise import MeanPowerLimit as MeanPowerLimit
 from .optimise import Objective as Objective
 from .optimise import OptimisationResult as OptimisationResult
 from .optimise import TorqueLimit as TorqueLimit
+from .optimise import benchmark_problem as benchmark_problem
 from .optimise import fit_friction as fit_friction
 from .optimise import optimise_gait as optimise_gait
 from .robot import SnakeRobot as SnakeRobot
-from .simulate import Trajectory as Trajectory
-from .simulate import default_solver as default_solver
-from .simulate import simulate as simulate
-from .sweep import grid_sweep as grid_sweep
-from .sweep import sweep as sweep
+from ._engine import default_solver as default_solver
+from ._grid_sweep import grid_sweep as grid_sweep
+from ._simulate import simulate as simulate
+from ._sweep import sweep as sweep
+from ._trajectory import Trajectory as Trajectory
 
 try:
     __version__ = importlib.metadata.version("jaxsnake")

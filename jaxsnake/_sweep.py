@@ -22,7 +22,7 @@ How the batch is run:
   (by repeating a rollout) to the same size, so one compiled function serves every chunk
   and memory stays bounded whatever B is.
 - **Engines.** By default (`engine="shared"`) a chunk is integrated as one system by the
-  engine of `jaxsnake.simulate`: one adaptive step for the whole chunk, accepted only
+  rollout engine: one adaptive step for the whole chunk, accepted only
   when every rollout's own error norm is within tolerance, so the chunk runs as dense
   array arithmetic. With `engine="per_rollout"` every rollout of a chunk has its own
   adaptive steps, integrated side by side under `jax.vmap`; implicit solvers
@@ -35,9 +35,8 @@ How the batch is run:
   references move (the RMS of $\ddot\phi_{\mathrm{ref}}$ over the RMS of
   $\dot\phi_{\mathrm{ref}}$ over $[t_0, t_1]$, the angular frequency for a sinusoidal
   gait), so that slow gaits share steps with slow gaits. The `Trajectory` comes back in
-  the batch's own order. On the benchmark workload (2048 rollouts, frequencies drawn over
-  a 3:1 range) this cut the mean shared steps per chunk from 87 to 77.
-  `group_by_timescale=False` keeps the batch order.
+  the batch's own order (`benchmarks/results/throughput.md` measures the steps this
+  saves). `group_by_timescale=False` keeps the batch order.
 - **Failures.** A rollout that does not reach `t1` with a finite state poisons the
   shared step of its whole chunk, so with the shared engine a chunk with a failure is
   integrated again rollout by rollout. Only the rollouts that fail on their own are
@@ -55,9 +54,8 @@ How the batch is run:
   of the rollouts as a system of its own, so the devices never wait for each other
   within a chunk. On a CPU, make one XLA host device per core and keep each on one thread,
   before JAX is imported: `XLA_FLAGS="--xla_force_host_platform_device_count=<cores>
-  --xla_cpu_multi_thread_eigen=false"`. On the benchmark workload, on 2 cores, this ran
-  1.6 times faster than one loop partitioned over the two devices, and 2.3 times faster
-  than one device.
+  --xla_cpu_multi_thread_eigen=false"` (`benchmarks/results/throughput.md` compares this
+  with one device).
 
 **Across several hosts.** The same sweep runs unchanged on a cluster. Every host runs the
 same script, calling `jax.distributed.initialize()` before anything else uses JAX (on
@@ -81,18 +79,14 @@ returns the full `Trajectory`. Every host writes the chunks it has finished (ato
 so hosts sharing a file system write the same file safely), and a restarted job resumes
 on every host alike.
 
-`grid_sweep` runs the Cartesian product of named parameter values and returns an
-`xarray.Dataset` of locomotion measures with one dimension per parameter.
+`jaxsnake.grid_sweep` runs the Cartesian product of named parameter values on top of
+`sweep` and returns an `xarray.Dataset`.
 """
 
 from __future__ import annotations
 
-import dataclasses
-import hashlib
-import json
 import math
 import os
-import re
 import warnings
 
 import diffrax
@@ -102,137 +96,35 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from ._files import atomic_path
+from . import _checkpoints
+from ._checkpoints import OUTPUTS
+from ._engine import (
+    DEFAULT_ATOL,
+    DEFAULT_RTOL,
+    SolveOptions,
+    check_controller,
+    check_times,
+    integrate,
+    integrate_single,
+    resolve_options,
+)
+from ._parameters import batch_size, parameter_leaves, take_rollouts
+from ._trajectory import Trajectory
 from .control import AbstractController
 from .gaits import as_gait
 from .robot import SnakeRobot
-from .simulate import DEFAULT_MAX_STEPS, Trajectory, check_times, default_solver, integrate
 
-__all__ = ["sweep", "grid_sweep", "DEFAULT_CHUNK_SIZE"]
+__all__ = ["sweep", "DEFAULT_CHUNK_SIZE"]
 
 # Rollouts per chunk on a CPU device: small enough that a chunk's arrays stay in cache
-# (measured on the benchmark workload with the shared engine and Dopri8: 128 costs 13%
-# less CPU per rollout than 256, and 64 and 1024 cost more).
+# (`benchmarks/results/throughput.md` has the measurements behind this choice).
 DEFAULT_CHUNK_SIZE = 128
-_ROOTS = ("robot", "gait", "controller")
-# The per-rollout arrays an engine returns; the robot and the save times come from the inputs.
-_OUTPUTS = ("x", "u", "work", "absolute_work", "period", "success", "num_steps")
-_FORMAT = "jaxsnake-sweep-1"
-
-
-# ----------------------------------------------------------------------------------------
-# Leaves and their batch axes
-# ----------------------------------------------------------------------------------------
-
-
-def _key_name(key) -> str:
-    if isinstance(key, jax.tree_util.GetAttrKey):
-        return f".{key.name}"
-    if isinstance(key, jax.tree_util.SequenceKey):
-        return f"[{key.idx}]"
-    if isinstance(key, jax.tree_util.DictKey):
-        return f"[{key.key!r}]"
-    return f"[{key}]"
-
-
-def _natural_ndim(root, keys) -> int:
-    """The `ndim` metadata of the innermost equinox Module field on the path, else 0."""
-    ndim, node = 0, root
-    for key in keys:
-        if isinstance(node, eqx.Module) and isinstance(key, jax.tree_util.GetAttrKey):
-            fields = {f.name: f for f in dataclasses.fields(node)}
-            field = fields.get(key.name)
-            ndim = 0 if field is None else int(field.metadata.get("ndim", 0))
-            node = getattr(node, key.name)
-        elif isinstance(key, jax.tree_util.SequenceKey):
-            node = node[key.idx]
-        elif isinstance(key, jax.tree_util.DictKey):
-            node = node[key.key]
-        else:
-            break
-    return ndim
-
-
-@dataclasses.dataclass(frozen=True)
-class _Leaf:
-    path: str  # e.g. "robot.friction.cn"
-    value: object  # a NumPy array for an array leaf, else the leaf itself
-    natural_ndim: int
-
-    @property
-    def is_array(self) -> bool:
-        return isinstance(self.value, np.ndarray)
-
-    @property
-    def name(self) -> str:
-        return re.split(r"[.\[]", self.path)[-1].rstrip("]")
-
-
-def _leaves(trees: tuple) -> tuple[list[_Leaf], jax.tree_util.PyTreeDef]:
-    """Every leaf of `(robot, gait, controller)` with its dotted path and natural ndim.
-
-    Static fields are part of the tree structure and None fields have no leaves, so
-    neither appears.
-    """
-    flat, treedef = jax.tree_util.tree_flatten_with_path(trees)
-    leaves = []
-    for keys, value in flat:
-        root = _ROOTS[keys[0].idx]
-        path = root + "".join(_key_name(k) for k in keys[1:])
-        ndim = _natural_ndim(trees[keys[0].idx], keys[1:])
-        if eqx.is_array(value):
-            value = np.asarray(value)
-        leaves.append(_Leaf(path, value, ndim))
-    return leaves, treedef
-
-
-def _batch_size(leaves: list[_Leaf], x0: np.ndarray, state_size: int) -> tuple[int, set[str]]:
-    """The common batch size B and the paths of the batched leaves; ValueError on mismatch."""
-    first: tuple[str, int] | None = None
-    batched = set()
-    candidates = [(leaf.path, leaf.value, leaf.natural_ndim) for leaf in leaves if leaf.is_array]
-    candidates.append(("x0", x0, 1))
-    for path, value, natural in candidates:
-        if value.ndim <= natural:
-            continue
-        if value.ndim > natural + 1:
-            raise ValueError(
-                f"{path} has shape {value.shape}: at most one leading batch axis is allowed "
-                f"on a leaf of {natural} dimension(s)"
-            )
-        size = value.shape[0]
-        if first is None:
-            first = (path, size)
-        elif size != first[1]:
-            raise ValueError(
-                f"{path} has batch size {size} but {first[0]} has {first[1]}; every batched "
-                "leaf must have the same leading batch size"
-            )
-        batched.add(path)
-    if x0.shape[-1] != state_size:
-        raise ValueError(
-            f"x0 must have shape ({state_size},) or (B, {state_size}) (the state "
-            f"[theta, p, theta_dot, p_dot]), got shape {x0.shape}"
-        )
-    return (1 if first is None else first[1]), batched
-
-
-def _take(leaves, batched, index: np.ndarray) -> list:
-    """The leaves of the rollouts `index`, each with a leading axis of len(index)."""
-    out = []
-    for leaf in leaves:
-        if not leaf.is_array:
-            out.append(leaf.value)
-        elif leaf.path in batched:
-            out.append(leaf.value[index])
-        else:
-            out.append(np.broadcast_to(leaf.value, (len(index),) + leaf.value.shape))
-    return out
 
 
 # ----------------------------------------------------------------------------------------
 # The order of the rollouts
 # ----------------------------------------------------------------------------------------
+
 
 # Times at which the gait references are sampled to rank the rollouts by their rate.
 _RATE_SAMPLES = 64
@@ -260,7 +152,7 @@ def _timescale_order(leaves, treedef, batched, batch: int, n_links: int, t0, t1)
     their order); the identity when no leaf of the gait is batched."""
     if not any(path.startswith("gait.") for path in batched):
         return np.arange(batch)
-    gait = jax.tree_util.tree_unflatten(treedef, _take(leaves, batched, np.arange(batch)))[1]
+    gait = jax.tree_util.tree_unflatten(treedef, take_rollouts(leaves, batched, np.arange(batch)))[1]
     # Rounded to single precision, so that hosts whose last bits differ agree on the order.
     rates = np.asarray(_reference_rates(gait, n_links - 1, t0, t1)).astype(np.float32)
     order = np.argsort(np.where(np.isfinite(rates), rates, np.inf), kind="stable")
@@ -276,18 +168,10 @@ def _timescale_order(leaves, treedef, batched, batch: int, n_links: int, t0, t1)
 # ----------------------------------------------------------------------------------------
 
 
-def _add_axis(tree):
-    return jax.tree_util.tree_map(lambda a: a[None] if eqx.is_array(a) else a, tree)
-
-
-def _drop_axis(tree):
-    return jax.tree_util.tree_map(lambda a: a[0] if eqx.is_array(a) else a, tree)
-
-
 @eqx.filter_jit
 def _solve_chunk(
-    robot, gait, controller, x0, t0, t1, ts, solver, rtol, atol, max_steps, adjoint, dt0,
-    separate, *, mesh: Mesh | None = None,
+    robot, gait, controller, x0, t0, t1, ts, options: SolveOptions, separate: bool,
+    *, mesh: Mesh | None = None,
 ):  # fmt: skip
     """One chunk's outputs; with `separate`, every rollout has its own adaptive steps.
 
@@ -298,17 +182,13 @@ def _solve_chunk(
     version ("pytree does not match out_structure"), so its chunks are partitioned by
     XLA instead, as one loop.
     """
-    implicit = isinstance(solver, diffrax.AbstractImplicitSolver)
-    if mesh is not None and mesh.size > 1 and not implicit:
+    if mesh is not None and mesh.size > 1 and not options.is_implicit:
         arrays, static = eqx.partition((robot, gait, controller, x0), eqx.is_array)
         times = (t0, t1, ts)
 
         def local(arrays, times):
             robot, gait, controller, x0 = eqx.combine(arrays, static)
-            return _solve_local(
-                robot, gait, controller, x0, *times, solver, rtol, atol, max_steps, adjoint,
-                dt0, separate,
-            )  # fmt: skip
+            return _solve_local(robot, gait, controller, x0, *times, options, separate)
 
         replicated = jax.tree_util.tree_map(lambda _: PartitionSpec(), times)
         return jax.shard_map(
@@ -318,45 +198,23 @@ def _solve_chunk(
             out_specs=PartitionSpec("batch"),
             check_vma=False,
         )(arrays, times)
-    return _solve_local(
-        robot, gait, controller, x0, t0, t1, ts, solver, rtol, atol, max_steps, adjoint, dt0,
-        separate,
-    )  # fmt: skip
+    return _solve_local(robot, gait, controller, x0, t0, t1, ts, options, separate)
 
 
-def _solve_local(
-    robot, gait, controller, x0, t0, t1, ts, solver, rtol, atol, max_steps, adjoint, dt0, separate
-):
-    options = dict(
-        solver=solver,
-        rtol=rtol,
-        atol=atol,
-        max_steps=max_steps,
-        adjoint=adjoint,
-        throw=False,
-        dt0=dt0,
-    )
+def _solve_local(robot, gait, controller, x0, t0, t1, ts, options, separate):
     if separate:
 
         def one(robot, gait, controller, x0):
-            trajectory = integrate(
-                _add_axis(robot),
-                _add_axis(gait),
-                _add_axis(controller),
-                x0[None],
-                t0,
-                t1,
-                ts,
-                **options,
+            return integrate_single(
+                robot, gait, controller, x0, t0, t1, ts, options, throw=False
             )
-            return _drop_axis(trajectory)
 
         mapped = eqx.if_array(0)
         trajectory = eqx.filter_vmap(one, in_axes=(mapped, mapped, mapped, 0))(
             robot, gait, controller, x0
         )
     else:
-        trajectory = integrate(robot, gait, controller, x0, t0, t1, ts, **options)
+        trajectory = integrate(robot, gait, controller, x0, t0, t1, ts, options, throw=False)
     ok = trajectory.success
     # A failed rollout carries no numbers that could be mistaken for results.
     nan_unless_ok = lambda a: jnp.where(ok.reshape(ok.shape + (1,) * (a.ndim - 1)), a, jnp.nan)
@@ -394,73 +252,6 @@ def _to_host(tree) -> dict[str, np.ndarray]:
     return {k: get(v) for k, v in tree.items()}
 
 
-# ----------------------------------------------------------------------------------------
-# Checkpoints
-# ----------------------------------------------------------------------------------------
-
-
-def _stable_repr(value) -> str:
-    """A description of a non-array value that is the same in every process."""
-    if callable(value) and hasattr(value, "__qualname__"):
-        return f"{getattr(value, '__module__', '')}.{value.__qualname__}"
-    return re.sub(r" at 0x[0-9a-fA-F]+", "", repr(value))
-
-
-def _sweep_key(leaves, treedef, parts: dict) -> str:
-    from . import __version__
-
-    digest = hashlib.sha256()
-
-    def add(text: str):
-        digest.update(text.encode())
-        digest.update(b"\0")
-
-    add(_FORMAT)
-    add(__version__)
-    add(re.sub(r" at 0x[0-9a-fA-F]+", "", str(treedef)))
-    for leaf in leaves:
-        add(leaf.path)
-        if leaf.is_array:
-            array = np.ascontiguousarray(leaf.value)
-            add(f"{array.dtype.str}{array.shape}")
-            digest.update(array.tobytes())
-        else:
-            add(_stable_repr(leaf.value))
-    for name in sorted(parts):
-        value = parts[name]
-        add(name)
-        if isinstance(value, np.ndarray):
-            add(f"{value.dtype.str}{value.shape}")
-            digest.update(np.ascontiguousarray(value).tobytes())
-        else:
-            add(_stable_repr(value))
-    return digest.hexdigest()[:24]
-
-
-def _chunk_path(directory: str, index: int) -> str:
-    return os.path.join(directory, f"chunk-{index:06d}.npz")
-
-
-def _write_chunk(path: str, arrays: dict[str, np.ndarray]) -> None:
-    """Write one finished chunk atomically: a temporary file in the same folder, then rename."""
-    with atomic_path(path) as tmp, open(tmp, "wb") as file:
-        np.savez(file, **arrays)
-
-
-def _read_chunk(path: str, shapes: dict[str, tuple]) -> dict[str, np.ndarray] | None:
-    """A chunk from disk, or None if it is missing or not the expected one."""
-    if not os.path.exists(path):
-        return None
-    try:
-        with np.load(path) as data:
-            arrays = {name: np.array(data[name]) for name in _OUTPUTS}
-    except (OSError, KeyError, ValueError, EOFError):
-        return None
-    if any(arrays[name].shape != shapes[name] for name in _OUTPUTS):
-        return None
-    return arrays
-
-
 def _compute_chunk(
     args, *, separate: bool, fallback: bool, mesh: Mesh | None = None
 ) -> dict[str, np.ndarray]:
@@ -486,8 +277,8 @@ def sweep(
     x0=None,
     t0=0.0,
     solver: diffrax.AbstractSolver | None = None,
-    rtol: float = 1e-6,
-    atol: float = 1e-8,
+    rtol: float = DEFAULT_RTOL,
+    atol: float = DEFAULT_ATOL,
     max_steps: int | None = None,
     adjoint: diffrax.AbstractAdjoint | None = None,
     chunk_size: int | None = None,
@@ -535,10 +326,9 @@ def sweep(
       step that every rollout's error norm must accept: it takes as many steps as the
       union of the rollouts' hardest moments, but avoids the masking of a vmapped while
       loop. `"per_rollout"` gives every rollout its own adaptive steps, integrated side by
-      side under `jax.vmap`. On the benchmark workload (frequencies drawn over a 3:1 range,
-      Dopri8, chunks grouped by gait rate) the shared engine took 77 steps per chunk on
-      average (at most 88) against 71 on average (at most 101) for a rollout alone, and
-      cost a third as much. Implicit solvers always integrate rollouts separately.
+      side under `jax.vmap`. `benchmarks/results/throughput.md` compares the two: the
+      shared engine takes a few more steps than a rollout alone but costs much less.
+      Implicit solvers always integrate rollouts separately.
     - `group_by_timescale`: cut the batch into chunks in order of how fast the gait
       references move (see the module documentation), rather than in the batch's order.
       Either way every rollout is integrated to tolerance and returned in batch order.
@@ -554,11 +344,7 @@ def sweep(
     gait = as_gait(gait)
     if not isinstance(robot, SnakeRobot):
         raise TypeError(f"robot must be a jaxsnake SnakeRobot, got {type(robot).__name__}")
-    if not isinstance(controller, AbstractController):
-        raise TypeError(
-            "controller must be a jaxsnake controller such as LinearisingPD, "
-            f"got {type(controller).__name__}"
-        )
+    check_controller(controller)
     t0, t1, ts = check_times(t0, t1, ts)
     t0, t1, ts = np.asarray(t0), np.asarray(t1), np.asarray(ts)
     state_size = robot.state_size
@@ -569,13 +355,16 @@ def sweep(
         raise ValueError(
             f"x0 must have shape ({state_size},) or (B, {state_size}), got shape {x0.shape}"
         )
-    solver = default_solver(robot, controller) if solver is None else solver
-    if not isinstance(solver, diffrax.AbstractSolver):
-        raise TypeError(f"solver must be a Diffrax solver, got {type(solver).__name__}")
-    adjoint = diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint
-    max_steps = DEFAULT_MAX_STEPS if max_steps is None else int(max_steps)
-    if max_steps < 1:
-        raise ValueError(f"max_steps must be a positive integer, got {max_steps}")
+    options = resolve_options(
+        robot,
+        controller,
+        solver=solver,
+        rtol=rtol,
+        atol=atol,
+        max_steps=max_steps,
+        adjoint=adjoint,
+        dt0=dt0,
+    )
     devices = list(jax.devices() if devices is None else devices)
     if not devices:
         raise ValueError("devices must name at least one device")
@@ -584,8 +373,8 @@ def sweep(
         raise ValueError(f"chunk_size must be a positive integer, got {chunk_size!r}")
 
     trees = (robot, gait, controller)
-    leaves, treedef = _leaves(trees)
-    batch, batched = _batch_size(leaves, x0, state_size)
+    leaves, treedef = parameter_leaves(trees)
+    batch, batched = batch_size(leaves, x0, state_size)
     if x0.ndim == 1:
         x0 = np.broadcast_to(x0, (batch, state_size))
 
@@ -594,7 +383,7 @@ def sweep(
     n_chunks = math.ceil(batch / chunk)
     if engine not in ("per_rollout", "shared"):
         raise ValueError(f"engine must be 'per_rollout' or 'shared', got {engine!r}")
-    separate = engine == "per_rollout" or isinstance(solver, diffrax.AbstractImplicitSolver)
+    separate = engine == "per_rollout" or options.is_implicit
     if not isinstance(group_by_timescale, bool):
         raise TypeError(f"group_by_timescale must be True or False, got {group_by_timescale!r}")
     # The rollouts in the order they are integrated: chunk i holds order[i*chunk:(i+1)*chunk].
@@ -607,7 +396,7 @@ def sweep(
 
     directory = None
     if checkpoint_dir is not None:
-        key = _sweep_key(
+        key = _checkpoints.sweep_key(
             leaves,
             treedef,
             dict(
@@ -615,12 +404,12 @@ def sweep(
                 t0=t0,
                 t1=t1,
                 ts=ts,
-                rtol=rtol,
-                atol=atol,
-                solver=solver,
-                max_steps=max_steps,
-                adjoint=adjoint,
-                dt0=dt0,
+                rtol=options.rtol,
+                atol=options.atol,
+                solver=options.solver,
+                max_steps=options.max_steps,
+                adjoint=options.adjoint,
+                dt0=options.dt0,
                 chunk=chunk,
                 batch=batch,
                 separate=separate,
@@ -643,28 +432,27 @@ def sweep(
 
     from tqdm.auto import tqdm
 
-    options = (t0, t1, ts, solver, rtol, atol, max_steps, adjoint, dt0)
     pieces = []
     with tqdm(total=n_chunks, desc="sweep", unit="chunk", disable=not progress) as bar:
         for index in range(n_chunks):
             start = index * chunk
             n_valid = min(chunk, batch - start)
-            path = None if directory is None else _chunk_path(directory, index)
-            arrays = None if path is None else _read_chunk(path, shapes(n_valid))
+            path = None if directory is None else _checkpoints.chunk_path(directory, index)
+            arrays = None if path is None else _checkpoints.read_chunk(path, shapes(n_valid))
             if arrays is None:
                 rows = order[np.minimum(np.arange(start, start + chunk), batch - 1)]
-                parts = jax.tree_util.tree_unflatten(treedef, _take(leaves, batched, rows))
-                args = _place((*parts, x0[rows]), sharding) + options
+                parts = jax.tree_util.tree_unflatten(treedef, take_rollouts(leaves, batched, rows))
+                args = _place((*parts, x0[rows]), sharding) + (t0, t1, ts, options)
                 out = _compute_chunk(args, separate=separate, fallback=True, mesh=sharding.mesh)
-                arrays = {name: out[name][:n_valid] for name in _OUTPUTS}
+                arrays = {name: out[name][:n_valid] for name in OUTPUTS}
                 if path is not None:
-                    _write_chunk(path, arrays)
+                    _checkpoints.write_chunk(path, arrays)
             pieces.append(arrays)
             bar.update(1)
 
     # Back from the order of integration to the batch's own order.
     position = np.argsort(order)
-    out = {name: np.concatenate([p[name] for p in pieces])[position] for name in _OUTPUTS}
+    out = {name: np.concatenate([p[name] for p in pieces])[position] for name in OUTPUTS}
     n_failed = int(batch - out["success"].sum())
     if n_failed:
         warnings.warn(
@@ -673,7 +461,7 @@ def sweep(
             RuntimeWarning,
             stacklevel=2,
         )
-    everything = _take(leaves, batched, np.arange(batch))
+    everything = take_rollouts(leaves, batched, np.arange(batch))
     robot_batched = jax.tree_util.tree_unflatten(
         treedef, [jnp.asarray(a) if isinstance(a, np.ndarray) else a for a in everything]
     )[0]
@@ -688,237 +476,3 @@ def sweep(
         robot=robot_batched,
         num_steps=jnp.asarray(out["num_steps"]),
     )
-
-
-# ----------------------------------------------------------------------------------------
-# grid_sweep
-# ----------------------------------------------------------------------------------------
-
-
-def _resolve(names_to_paths: dict[str, int], name: str, valid: list[str]) -> str:
-    if not isinstance(name, str):
-        raise TypeError(f"grid keys must be parameter names (str), got {name!r}")
-    if "." in name:
-        if name in names_to_paths:
-            return name
-        raise ValueError(f"grid: unknown parameter {name!r}; valid names are {', '.join(valid)}")
-    matches = [path for path in names_to_paths if path.rsplit(".", 1)[-1] == name]
-    if len(matches) == 1:
-        return matches[0]
-    if not matches:
-        raise ValueError(f"grid: unknown parameter {name!r}; valid names are {', '.join(valid)}")
-    raise ValueError(
-        f"grid: parameter {name!r} is ambiguous ({', '.join(matches)}); use a dotted path. "
-        f"Valid names are {', '.join(valid)}"
-    )
-
-
-def _replace(node, names: list[str], value):
-    """`node` with the field at the path `names` replaced by `value`.
-
-    Modules are rebuilt through their constructors (`dataclasses.replace`), so the new
-    values are validated as at construction; a Module whose constructor does not take its
-    fields by name is updated with `eqx.tree_at` instead.
-    """
-    name, rest = names[0], names[1:]
-    child = getattr(node, name)
-    new = value if not rest else _replace(child, rest, value)
-    try:
-        return dataclasses.replace(node, **{name: new})
-    except TypeError:
-        return eqx.tree_at(lambda n: getattr(n, name), node, new)
-
-
-def _describe(value, swept: dict[str, str], path: str):
-    """A JSON-able description of the fixed parameters, the swept ones labelled."""
-    if path in swept:
-        return swept[path]
-    if isinstance(value, eqx.Module):
-        out = {"type": type(value).__name__}
-        for field in dataclasses.fields(value):
-            out[field.name] = _describe(getattr(value, field.name), swept, f"{path}.{field.name}")
-        return out
-    if eqx.is_array(value) or isinstance(value, (int, float, np.number)):
-        array = np.asarray(value)
-        return array.item() if array.ndim == 0 else array.tolist()
-    if value is None or isinstance(value, (bool, str)):
-        return value
-    return _stable_repr(value)
-
-
-def grid_sweep(
-    robot: SnakeRobot,
-    gait,
-    controller: AbstractController,
-    t1,
-    grid: dict,
-    *,
-    ts=None,
-    window=None,
-    out: str | os.PathLike | None = None,
-    **sweep_kwargs,
-):
-    r"""Sweep the Cartesian product of named parameter values; measures as an `xarray.Dataset`.
-
-    **Arguments:**
-
-    - `robot`, `gait`, `controller`: the fixed parameters (unbatched), as for `simulate`.
-    - `t1`: the final time (s).
-    - `grid`: `{name: values}`, each `values` a non-empty 1-d array. A name is a scalar
-      field found anywhere in the robot, its friction law, the gait or the controller
-      (`"amplitude"`, `"angular_frequency"`, `"phase_shift"`, `"cn"`, `"ct"`, `"kp"`,
-      `"half_length"`, ...) or, where a field name is ambiguous, its dotted path
-      (`"robot.friction.cn"`, `"gait.amplitude"`, `"controller.kp"`). When `half_length` or
-      `mass` is swept and the robot's inertia is the default $J = ml^2/3$, the inertia
-      follows the swept values.
-    - `ts`: extra save times; the window's ends are always saved.
-    - `window`: the averaging window (s) at the end of the rollout; defaults to the last
-      half of $[t_0, t_1]$.
-    - `out`: a path ending in `.nc` to save the Dataset to as netCDF (written atomically).
-    - `sweep_kwargs`: passed to `sweep` (`t0`, `x0`, `solver`, `rtol`, `atol`, `max_steps`,
-      `chunk_size`, `progress`, `checkpoint_dir`, `devices`, ...).
-
-    **Returns:** an `xarray.Dataset` with one dimension per grid name (in the order given,
-    with the values as coordinates) and the variables, over the window
-    $[t_1 - \text{window}, t_1]$:
-
-    - `average_forward_velocity`: CM displacement along the mean heading per time (m/s).
-    - `average_speed`: CM distance per time (m/s).
-    - `mean_power`: mean absolute actuator power $\int\sum_i|u_i\dot\phi_i|\,dt/T$ (W).
-    - `cost_of_transport`: absolute actuator energy per weight and distance.
-    - `final_x`, `final_y`: the CM position at $t_1$ (m).
-    - `success`: whether the rollout reached $t_1$ (the measures of one that did not are NaN).
-
-    Its `attrs` record `t0`, `t1`, the window, the tolerances, the solver and, as JSON,
-    the fixed parameters.
-
-    **Raises:** `ValueError` naming the parameter for an unknown or ambiguous name or bad
-    values, or naming `window` or `out`.
-    """
-    import xarray as xr
-
-    gait = as_gait(gait)
-    if not isinstance(grid, dict) or not grid:
-        raise ValueError("grid must be a non-empty dict {parameter name: values}")
-    if out is not None and not os.fspath(out).endswith(".nc"):
-        raise ValueError(f"out must be a path ending in .nc, got {os.fspath(out)!r}")
-    t0 = sweep_kwargs.pop("t0", 0.0)
-    t0, t1, _ = check_times(t0, t1, None)
-    t0, t1 = float(t0), float(t1)
-    window = 0.5 * (t1 - t0) if window is None else float(window)
-    if not (0.0 < window <= t1 - t0):
-        raise ValueError(f"window must be in (0, t1 - t0] = (0, {t1 - t0}], got {window}")
-    t_start = t1 - window
-
-    trees = (robot, gait, controller)
-    leaves, _ = _leaves(trees)
-    arrays = {leaf.path: leaf for leaf in leaves if leaf.is_array}
-    scalar_paths = {p: leaf.natural_ndim for p, leaf in arrays.items() if leaf.natural_ndim == 0}
-    short = sorted({p.rsplit(".", 1)[-1] for p in scalar_paths})
-    valid = short + sorted(scalar_paths)
-    for path, leaf in arrays.items():
-        if leaf.value.ndim > leaf.natural_ndim:
-            raise ValueError(
-                f"grid_sweep takes unbatched parameters, but {path} has shape {leaf.value.shape}"
-            )
-
-    paths, coords = [], {}
-    for name, values in grid.items():
-        path = _resolve(scalar_paths, name, valid)
-        if path in paths:
-            raise ValueError(f"grid: parameter {name!r} ({path}) is given twice")
-        values = np.asarray(values)
-        if values.ndim != 1 or values.size == 0 or not np.issubdtype(values.dtype, np.number):
-            raise ValueError(
-                f"grid[{name!r}] must be a non-empty 1-d array of numbers, got shape {values.shape}"
-            )
-        paths.append(path)
-        coords[name] = values
-    sizes = tuple(v.size for v in coords.values())
-    mesh = np.meshgrid(*coords.values(), indexing="ij")
-
-    default_inertia = np.allclose(
-        np.asarray(robot.inertia), np.asarray(robot.mass * robot.half_length**2 / 3), rtol=1e-6
-    )
-    follow_inertia = (
-        default_inertia
-        and "robot.inertia" not in paths
-        and any(p in paths for p in ("robot.half_length", "robot.mass"))
-    )
-    for path, values in zip(paths, mesh, strict=True):
-        root, *names = path.split(".")
-        k = _ROOTS.index(root)
-        value = values.reshape(-1).astype(arrays[path].value.dtype)
-        trees = trees[:k] + (_replace(trees[k], names, value),) + trees[k + 1 :]
-    if follow_inertia:
-        r = trees[0]
-        trees = (_replace(r, ["inertia"], r.mass * r.half_length**2 / 3),) + trees[1:]
-
-    save = np.asarray([t_start, t1]) if ts is None else np.asarray(ts, dtype=float).ravel()
-    save = np.unique(np.concatenate([save, [t_start, t1]]))
-    trajectory = sweep(*trees, t1, ts=save, t0=t0, **sweep_kwargs)
-
-    def measures(tr):
-        return dict(
-            average_forward_velocity=tr.average_forward_velocity(t_start=t_start, t_end=t1),
-            average_speed=tr.average_speed(t_start, t1),
-            mean_power=tr.mean_power(t_start, t1, absolute=True),
-            cost_of_transport=tr.cost_of_transport(t_start, t1),
-            final_x=tr.position[-1, 0],
-            final_y=tr.position[-1, 1],
-        )
-
-    values = jax.vmap(measures)(trajectory)
-    values["success"] = trajectory.success
-    units = dict(
-        average_forward_velocity=("m/s", "CM displacement along the mean heading per time"),
-        average_speed=("m/s", "CM distance travelled per time"),
-        mean_power=("W", "mean absolute actuator power"),
-        cost_of_transport=("1", "absolute actuator energy / (N m g distance)"),
-        final_x=("m", "CM x position at t1"),
-        final_y=("m", "CM y position at t1"),
-        success=("1", "whether the rollout reached t1 with a finite state"),
-    )
-    dims = tuple(coords)
-    data_vars = {
-        name: (
-            dims,
-            np.asarray(value).reshape(sizes),
-            dict(units=units[name][0], long_name=units[name][1]),
-        )
-        for name, value in values.items()
-    }
-    options = {k: v for k, v in sweep_kwargs.items() if k in ("rtol", "atol", "max_steps")}
-    solver = sweep_kwargs.get("solver") or default_solver(*trees[::2])
-    labels = {path: "swept" for path in paths}
-    if follow_inertia:
-        labels["robot.inertia"] = "mass * half_length**2 / 3"
-    attrs = dict(
-        t0=t0,
-        t1=t1,
-        window=window,
-        window_start=t_start,
-        rtol=float(options.get("rtol", 1e-6)),
-        atol=float(options.get("atol", 1e-8)),
-        max_steps=int(options.get("max_steps") or DEFAULT_MAX_STEPS),
-        solver=type(solver).__name__,
-        grid_paths=json.dumps(dict(zip(dims, paths, strict=True))),
-        inertia_follows_geometry=int(follow_inertia),
-        parameters=json.dumps(
-            {
-                root: _describe(tree, labels, root)
-                for root, tree in zip(_ROOTS, (robot, gait, controller), strict=True)
-            }
-        ),
-    )
-    dataset = xr.Dataset(
-        data_vars, coords={name: (name, values) for name, values in coords.items()}, attrs=attrs
-    )
-    if out is not None:
-        _write_netcdf(dataset, os.fspath(out))
-    return dataset
-
-
-def _write_netcdf(dataset, path: str) -> None:
-    with atomic_path(path) as tmp:
-        dataset.to_netcdf(tmp)

@@ -10,6 +10,7 @@ directly and goes through the link-angle model (2.35).
 from __future__ import annotations
 
 import abc
+from typing import ClassVar
 
 import equinox as eqx
 import jax.numpy as jnp
@@ -40,6 +41,12 @@ def joint_state(robot: SnakeRobot, x: Float[Array, " 2*n+4"]) -> tuple[Array, Ar
 
 class AbstractController(eqx.Module):
     """A joint controller closing the loop around the model of chapter 2."""
+
+    # Whether this class's code is written for trailing batch axes on its array leaves
+    # (elementwise, with sums and products along the link axis only), so that the engine
+    # may evaluate a batch of it in the batch-minor layout. A class opts in in its own
+    # body; the declaration is not inherited (see `jaxsnake._engine`).
+    supports_batch_minor: ClassVar[bool] = False
 
     @abc.abstractmethod
     def closed_loop(
@@ -80,6 +87,8 @@ class LinearisingPD(AbstractController):
 
     **Arguments:** `kp` (1/s²) and `kd` (1/s), positive.
     """
+
+    supports_batch_minor: ClassVar[bool] = True
 
     kp: Float[Array, "*batch"]
     kd: Float[Array, "*batch"]

@@ -11,6 +11,7 @@ Coulomb friction and (2.23) for viscous friction.
 from __future__ import annotations
 
 import abc
+from typing import ClassVar
 
 import equinox as eqx
 import jax.numpy as jnp
@@ -29,6 +30,12 @@ __all__ = [
 
 class AbstractFriction(eqx.Module):
     """A ground friction law acting at the CM of every link (Sect. 2.5.1)."""
+
+    # Whether this class's code is written for trailing batch axes on its array leaves
+    # (elementwise, with sums and products along the link axis only), so that the engine
+    # may evaluate a batch of it in the batch-minor layout. A class opts in in its own
+    # body; the declaration is not inherited (see `jaxsnake._engine`).
+    supports_batch_minor: ClassVar[bool] = False
 
     @abc.abstractmethod
     def link_frame_force(
@@ -90,6 +97,8 @@ class ViscousFriction(AbstractFriction):
     - `cn`: normal viscous coefficient $c_n \ge 0$ (N s/m).
     """
 
+    supports_batch_minor: ClassVar[bool] = True
+
     ct: Float[Array, "*batch"]
     cn: Float[Array, "*batch"]
 
@@ -123,6 +132,8 @@ class CoulombFriction(AbstractFriction):
     - `g`: gravitational acceleration (m/s²), positive.
     - `smoothing`: None for the exact sign, or a positive velocity scale $\varepsilon$.
     """
+
+    supports_batch_minor: ClassVar[bool] = True
 
     mu_t: Float[Array, "*batch"]
     mu_n: Float[Array, "*batch"]
@@ -171,6 +182,8 @@ class DirectionalCoulombFriction(AbstractFriction):
     - `g`: gravitational acceleration (m/s²), positive.
     - `smoothing`: None for the exact sign, or a positive velocity scale $\varepsilon$.
     """
+
+    supports_batch_minor: ClassVar[bool] = True
 
     mu_forward: Float[Array, "*batch"]
     mu_backward: Float[Array, "*batch"]

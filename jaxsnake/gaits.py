@@ -12,6 +12,7 @@ more leading axis) from an unswept one.
 from __future__ import annotations
 
 import abc
+from typing import ClassVar
 from collections.abc import Callable
 
 import equinox as eqx
@@ -39,6 +40,12 @@ Reference = tuple[Float[Array, " n-1"], Float[Array, " n-1"], Float[Array, " n-1
 class AbstractGait(eqx.Module):
     """A joint-angle reference $(\\phi_{ref}, \\dot\\phi_{ref}, \\ddot\\phi_{ref})$ as a function of time."""
 
+    # Whether this class's code is written for trailing batch axes on its array leaves
+    # (elementwise, with sums and products along the link axis only), so that the engine
+    # may evaluate a batch of it in the batch-minor layout. A class opts in in its own
+    # body; the declaration is not inherited (see `jaxsnake._engine`).
+    supports_batch_minor: ClassVar[bool] = False
+
     @abc.abstractmethod
     def __call__(self, t: Float[Array, ""], n_joints: int) -> Reference:
         """The references at time `t` for `n_joints` = N − 1 joints, each of shape `(N-1,)`."""
@@ -61,7 +68,7 @@ class AbstractGait(eqx.Module):
 
 def _joint_axis(values: Array, gait: LateralUndulation) -> Array:
     """Per-joint `values` shaped to lead the gait's parameters: `(N-1, *batch)` when the
-    scalar parameters carry batch axes (the batch-minor layout of `jaxsnake.integrate`)."""
+    scalar parameters carry batch axes (the batch-minor layout of the rollout engine, `jaxsnake._engine`)."""
     leaves = (gait.amplitude, gait.angular_frequency, gait.phase_shift, gait.offset)
     batch_ndim = max(jnp.ndim(leaf) for leaf in leaves)
     return jnp.reshape(values, values.shape + (1,) * batch_ndim)
@@ -92,6 +99,8 @@ class LateralUndulation(AbstractGait):
     - `phase_shift`: $\delta$ (rad) between consecutive joints.
     - `offset`: $\phi_0$ (rad), added to every joint; a non-zero offset turns the robot.
     """
+
+    supports_batch_minor: ClassVar[bool] = True
 
     amplitude: Float[Array, "*batch"]
     angular_frequency: Float[Array, "*batch"]
@@ -131,6 +140,8 @@ class EelLike(LateralUndulation):
     $i = 1, \dots, N-1$ (joint 1 is nearest the tail link 1). Arguments as
     `LateralUndulation`.
     """
+
+    supports_batch_minor: ClassVar[bool] = True
 
     def _amplitudes(self, n_joints: int) -> Array:
         n = n_joints + 1

@@ -80,6 +80,15 @@ import optax
 from jaxtyping import Array, Float
 
 from ._checks import as_float_array
+from ._engine import (
+    SolveOptions,
+    broadcast_batch_axis,
+    check_times,
+    initial_state,
+    integrate,
+    resolve_options,
+)
+from ._trajectory import Trajectory
 from .control import AbstractController, LinearisingPD
 from .friction import (
     AbstractFriction,
@@ -89,14 +98,6 @@ from .friction import (
 )
 from .gaits import AbstractGait, JointGait, LateralUndulation
 from .robot import SnakeRobot
-from .simulate import (
-    DEFAULT_MAX_STEPS,
-    Trajectory,
-    check_times,
-    default_solver,
-    initial_state,
-    integrate,
-)
 
 __all__ = [
     "AbstractObjective",
@@ -696,12 +697,6 @@ def _strong(tree):
     return jax.tree_util.tree_map(lambda a: jnp.array(a, dtype=jnp.asarray(a).dtype), tree)
 
 
-def _broadcast_batch(tree, batch: int):
-    return jax.tree_util.tree_map(
-        lambda a: jnp.broadcast_to(a, (batch,) + jnp.shape(a)) if eqx.is_array(a) else a, tree
-    )
-
-
 def _save_times(terms, t1, ts) -> tuple[np.ndarray, float]:
     times = [t for term in terms for t in getattr(term, "times", ())]
     if ts is not None:
@@ -721,9 +716,10 @@ def _save_times(terms, t1, ts) -> tuple[np.ndarray, float]:
 class _Rollout(eqx.Module):
     """A batched rollout of fixed robot, controller, initial states and save times.
 
-    Everything but the gait (or the friction) that `integrate` needs; its leaves are
-    arguments of the jitted functions below, its settings their static structure, so
-    repeated optimisations of the same shape of problem reuse one compilation.
+    Everything but the gait (or the friction) that the engine's `integrate` needs; its
+    leaves are arguments of the jitted functions below, its settings their static
+    structure, so repeated optimisations of the same shape of problem reuse one
+    compilation.
     """
 
     robot: SnakeRobot
@@ -732,11 +728,7 @@ class _Rollout(eqx.Module):
     t0: Array
     t1: Array
     ts: Array
-    solver: diffrax.AbstractSolver
-    adjoint: diffrax.AbstractAdjoint
-    rtol: float = eqx.field(static=True)
-    atol: float = eqx.field(static=True)
-    max_steps: int = eqx.field(static=True)
+    options: SolveOptions
 
     @property
     def batch(self) -> int:
@@ -747,18 +739,14 @@ class _Rollout(eqx.Module):
         (default the fixed one; unbatched)."""
         robot = self.robot if robot is None else robot
         return integrate(
-            _broadcast_batch(robot, self.batch),
+            broadcast_batch_axis(robot, self.batch),
             gait,
-            _broadcast_batch(self.controller, self.batch),
+            broadcast_batch_axis(self.controller, self.batch),
             self.x0,
             self.t0,
             self.t1,
             self.ts,
-            solver=self.solver,
-            rtol=self.rtol,
-            atol=self.atol,
-            max_steps=self.max_steps,
-            adjoint=self.adjoint,
+            self.options,
             throw=False,
         )
 
@@ -769,16 +757,18 @@ def _make_rollout(
     t0, t1, ts = check_times(t0, t1, ts)
     x0 = initial_state(robot, x0, ts.dtype)
     x0 = jnp.broadcast_to(x0, (batch,) + x0.shape)
-    solver = default_solver(robot, controller) if solver is None else solver
-    adjoint = diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint
-    max_steps = DEFAULT_MAX_STEPS if max_steps is None else int(max_steps)
-    if max_steps < 1:
-        raise ValueError(f"max_steps must be a positive integer, got {max_steps}")
+    options = resolve_options(
+        robot,
+        controller,
+        solver=solver,
+        rtol=rtol,
+        atol=atol,
+        max_steps=max_steps,
+        adjoint=adjoint,
+    )
     t0 = jnp.asarray(t0, ts.dtype)
     t1 = jnp.asarray(t1, ts.dtype)
-    return _Rollout(
-        robot, controller, x0, t0, t1, ts, solver, adjoint, float(rtol), float(atol), max_steps
-    )
+    return _Rollout(robot, controller, x0, t0, t1, ts, options)
 
 
 # ----------------------------------------------------------------------------------------
@@ -1327,7 +1317,7 @@ class _FitProblem(eqx.Module):
         robot = self.rollout.robot
         friction = _with_coefficients(robot.friction, self.names, tuple(coefficients))
         robot = eqx.tree_at(lambda r: r.friction, robot, friction)
-        trajectory = self.rollout(_broadcast_batch(self.gait, 1), robot)
+        trajectory = self.rollout(broadcast_batch_axis(self.gait, 1), robot)
         return jax.tree_util.tree_map(lambda a: a[0] if eqx.is_array(a) else a, trajectory)
 
     def residual(self, coefficients) -> tuple[Array, Array]:
@@ -1600,7 +1590,7 @@ def fit_friction(
     fitted = _with_coefficients(robot.friction, names, tuple(coefficients))
     errors = None
     if standard_errors:
-        forward = eqx.tree_at(lambda p: p.rollout.adjoint, problem, diffrax.ForwardMode())
+        forward = eqx.tree_at(lambda p: p.rollout.options.adjoint, problem, diffrax.ForwardMode())
         r, jac, trajectory = _fit_jacobian(coefficients, forward)
         r, jac = np.asarray(r), np.asarray(jac)
         sigma2 = float(r @ r) / max(r.size - len(names), 1)
@@ -1674,7 +1664,7 @@ def rollout_metrics(robot, gait, controller, objective, constraints, **simulate_
 
     **Returns:** `(objective, constraints (C,), trajectory)`.
     """
-    from .simulate import simulate
+    from ._simulate import simulate
 
     objective, constraints = _check_terms(objective, constraints)
     grid, t_end = _save_times((objective, *constraints), None, None)

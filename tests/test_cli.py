@@ -153,7 +153,7 @@ def test_a_failed_simulation_exits_1_and_writes_nothing(tmp_path, capsys, monkey
     def fail(*args, **kwargs):
         raise eqx.EquinoxRuntimeError("the maximum number of solver steps was reached")
 
-    monkeypatch.setattr(importlib.import_module("jaxsnake.simulate"), "simulate", fail)
+    monkeypatch.setattr(importlib.import_module("jaxsnake._simulate"), "simulate", fail)
     path = write_toml(tmp_path / "run.toml", tiny_config(max_steps=2, t1=0.5))
     out = tmp_path / "results"
     assert cli.main(["simulate", "--config", path, "--out", str(out)]) == 1

@@ -21,7 +21,7 @@ from conftest import assert_close
 
 import jaxsnake as js
 from jaxsnake.optimise import AverageForwardVelocity
-from jaxsnake.simulate import integrate
+from jaxsnake._engine import integrate, resolve_options
 
 N = 5
 T1 = 10.0
@@ -75,11 +75,8 @@ def batch_velocity(vs):
         0.0,
         T1,
         jnp.asarray(WINDOW),
-        solver=diffrax.Tsit5(),
-        max_steps=65536,
-        adjoint=diffrax.RecursiveCheckpointAdjoint(),
+        resolve_options(robot, controller, solver=diffrax.Tsit5(), max_steps=65536, **TOL),
         throw=True,
-        **TOL,
     )
     return jnp.sum(eqx.filter_vmap(OBJECTIVE)(trajectory))
 

@@ -15,8 +15,8 @@ from scipy.integrate import solve_ivp
 
 import jaxsnake
 
-# The module behind `jaxsnake.simulate` (the name is shadowed by the function).
-engine = importlib.import_module("jaxsnake.simulate")
+# The rollout engine behind `jaxsnake.simulate` and `jaxsnake.sweep`.
+engine = importlib.import_module("jaxsnake._engine")
 N = 4
 HALF_LENGTH, MASS = 0.07, 1.0
 GAIT = dict(amplitude=0.5, angular_frequency=2.0, phase_shift=0.6, offset=0.05)

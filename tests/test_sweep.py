@@ -24,7 +24,9 @@ import xarray as xr
 
 import jaxsnake as js
 
-sweep_module = importlib.import_module("jaxsnake.sweep")
+sweep_module = importlib.import_module("jaxsnake._sweep")
+parameters = importlib.import_module("jaxsnake._parameters")
+checkpoints = importlib.import_module("jaxsnake._checkpoints")
 
 N = 3
 T1 = 2.0
@@ -117,14 +119,14 @@ def test_natural_ndim_from_field_metadata():
         ValueError, match=r"gait\.angular_frequency has batch size 4 but gait\.amplitudes has 3"
     ):
         js.sweep(robot, gait, js.LinearisingPD(20.0, 5.0), T1)
-    leaves, _ = sweep_module._leaves(
+    leaves, _ = parameters.parameter_leaves(
         (
             robot,
             js.JointGait(jnp.full(N - 1, 0.3), jnp.zeros(N - 1), 2.0),
             js.LinearisingPD(1.0, 1.0),
         )
     )
-    batch, batched = sweep_module._batch_size(leaves, np.zeros(2 * N + 4), 2 * N + 4)
+    batch, batched = parameters.batch_size(leaves, np.zeros(2 * N + 4), 2 * N + 4)
     assert batch == 1 and batched == set()
 
 
@@ -156,10 +158,10 @@ def test_chunks_with_padding_equal_one_chunk(swept, swept_chunked):
 
 def reference_rates(gait, t1):
     """`_reference_rates` of a batched gait, its leaves broadcast as `sweep` does."""
-    leaves, treedef = sweep_module._leaves((gait,))
-    batch, batched = sweep_module._batch_size(leaves, np.zeros(2 * N + 4), 2 * N + 4)
+    leaves, treedef = parameters.parameter_leaves((gait,))
+    batch, batched = parameters.batch_size(leaves, np.zeros(2 * N + 4), 2 * N + 4)
     (broadcast,) = jax.tree_util.tree_unflatten(
-        treedef, sweep_module._take(leaves, batched, np.arange(batch))
+        treedef, parameters.take_rollouts(leaves, batched, np.arange(batch))
     )
     return np.asarray(sweep_module._reference_rates(broadcast, N - 1, 0.0, t1))
 
@@ -187,14 +189,14 @@ def shuffled_problem():
 
 def test_timescale_order_sorts_by_frequency():
     (robot, gait, controller), permutation = shuffled_problem()
-    leaves, treedef = sweep_module._leaves((robot, gait, controller))
-    batch, batched = sweep_module._batch_size(leaves, np.zeros(2 * N + 4), 2 * N + 4)
+    leaves, treedef = parameters.parameter_leaves((robot, gait, controller))
+    batch, batched = parameters.batch_size(leaves, np.zeros(2 * N + 4), 2 * N + 4)
     order = sweep_module._timescale_order(leaves, treedef, batched, batch, N, 0.0, T1)
     np.testing.assert_array_equal(order, np.argsort(FREQUENCIES[permutation]))
     # Nothing of the gait batched (only the friction): the batch's own order.
     unswept = js.LateralUndulation(0.3, 2.0, 0.5)
-    leaves, treedef = sweep_module._leaves((robot, unswept, controller))
-    batch, batched = sweep_module._batch_size(leaves, np.zeros(2 * N + 4), 2 * N + 4)
+    leaves, treedef = parameters.parameter_leaves((robot, unswept, controller))
+    batch, batched = parameters.batch_size(leaves, np.zeros(2 * N + 4), 2 * N + 4)
     order = sweep_module._timescale_order(leaves, treedef, batched, batch, N, 0.0, T1)
     np.testing.assert_array_equal(order, np.arange(6))
 
@@ -277,7 +279,7 @@ def test_engine_follows_the_solver(monkeypatch, controller, solver, engine, sepa
     calls = []
 
     def record(*args, **kwargs):
-        calls.append((type(args[7]).__name__, args[-1]))
+        calls.append((type(args[7].solver).__name__, args[-1]))
         raise RuntimeError("recorded")
 
     monkeypatch.setattr(sweep_module, "_solve_chunk", record)
@@ -290,20 +292,20 @@ def test_engine_follows_the_solver(monkeypatch, controller, solver, engine, sepa
 
 def test_interrupted_sweep_resumes(tmp_path, monkeypatch, swept_chunked):
     problem = batched_problem()
-    original_write = sweep_module._write_chunk
+    original_write = checkpoints.write_chunk
 
     def write_then_interrupt(path, arrays):
         original_write(path, arrays)
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(sweep_module, "_write_chunk", write_then_interrupt)
+    monkeypatch.setattr(checkpoints, "write_chunk", write_then_interrupt)
     with pytest.raises(KeyboardInterrupt):
         js.sweep(*problem, T1, ts=TS, chunk_size=4, checkpoint_dir=tmp_path, **TOL)
     files = sorted(tmp_path.rglob("*.npz"))
     assert [f.name for f in files] == ["chunk-000000.npz"]
     assert not list(tmp_path.rglob("*.tmp"))
 
-    monkeypatch.setattr(sweep_module, "_write_chunk", original_write)
+    monkeypatch.setattr(checkpoints, "write_chunk", original_write)
     computed = []
     original_compute = sweep_module._compute_chunk
 
@@ -347,7 +349,7 @@ SHARDED_SCRIPT = textwrap.dedent(
     sys.path.insert(0, sys.argv[2])
     import test_sweep as t
 
-    sweep_module = importlib.import_module("jaxsnake.sweep")
+    sweep_module = importlib.import_module("jaxsnake._sweep")
     seen = []
     solve = sweep_module._solve_chunk
 
@@ -498,7 +500,7 @@ def test_grid_names_are_checked():
         js.grid_sweep(robot, gait, controller, T1, {"amplitude": [0.1]}, window=3.0)
     with pytest.raises(ValueError, match="out"):
         js.grid_sweep(robot, gait, controller, T1, {"amplitude": [0.1]}, out="grid.csv")
-    leaves, _ = sweep_module._leaves((robot, gait, js.TorquePD(1.0, 0.1, max_torque=2.0)))
+    leaves, _ = parameters.parameter_leaves((robot, gait, js.TorquePD(1.0, 0.1, max_torque=2.0)))
     assert {leaf.path for leaf in leaves} == {
         "robot.half_length",
         "robot.mass",
@@ -529,7 +531,7 @@ def test_grid_half_length_moves_the_default_inertia(monkeypatch):
         seen["robot"] = robot
         raise RuntimeError("captured")
 
-    monkeypatch.setattr(sweep_module, "sweep", capture)
+    monkeypatch.setattr(importlib.import_module("jaxsnake._grid_sweep"), "sweep", capture)
     with pytest.raises(RuntimeError, match="captured"):
         js.grid_sweep(
             robot,

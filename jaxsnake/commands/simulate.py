@@ -188,7 +188,7 @@ def describe(config: dict) -> list[str]:
 
 def _solver_name(config: dict) -> str:
     from ..config import build
-    from ..simulate import default_solver
+    from .. import default_solver
 
     solver = config["simulation"]["solver"]
     if solver != "auto":
@@ -267,7 +267,7 @@ def simulate_and_write(
     """
     from .. import plot
     from ..config import build, save_config
-    from ..simulate import simulate
+    from .. import simulate
 
     stream = sys.stdout if stream is None else stream
     say = lambda text="": print(text, file=stream, flush=True)

@@ -117,7 +117,7 @@ def run(args) -> int:
     os.makedirs(out, exist_ok=True)
     save_config(config, saved)
     checkpoints = os.path.join(out, "checkpoints")
-    from ..sweep import grid_sweep
+    from .. import grid_sweep
 
     start = time.perf_counter()
     try:

@@ -1,0 +1,235 @@
+"""`grid_sweep`: the Cartesian product of named parameter values, run with `sweep`, as an
+`xarray.Dataset` of locomotion measures with one dimension per parameter, optionally saved
+as netCDF."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+
+import equinox as eqx
+import jax
+import numpy as np
+
+from ._checkpoints import stable_repr
+from ._engine import DEFAULT_ATOL, DEFAULT_MAX_STEPS, DEFAULT_RTOL, check_times, default_solver
+from ._files import atomic_path
+from ._parameters import ROOTS, parameter_leaves, resolve_parameter_name
+from ._sweep import sweep
+from .control import AbstractController
+from .gaits import as_gait
+from .robot import SnakeRobot
+
+__all__ = ["grid_sweep"]
+
+
+def _replace(node, names: list[str], value):
+    """`node` with the field at the path `names` replaced by `value`.
+
+    Modules are rebuilt through their constructors (`dataclasses.replace`), so the new
+    values are validated as at construction; a Module whose constructor does not take its
+    fields by name is updated with `eqx.tree_at` instead.
+    """
+    name, rest = names[0], names[1:]
+    child = getattr(node, name)
+    new = value if not rest else _replace(child, rest, value)
+    try:
+        return dataclasses.replace(node, **{name: new})
+    except TypeError:
+        return eqx.tree_at(lambda n: getattr(n, name), node, new)
+
+
+def _describe(value, swept: dict[str, str], path: str):
+    """A JSON-able description of the fixed parameters, the swept ones labelled."""
+    if path in swept:
+        return swept[path]
+    if isinstance(value, eqx.Module):
+        out = {"type": type(value).__name__}
+        for field in dataclasses.fields(value):
+            out[field.name] = _describe(getattr(value, field.name), swept, f"{path}.{field.name}")
+        return out
+    if eqx.is_array(value) or isinstance(value, (int, float, np.number)):
+        array = np.asarray(value)
+        return array.item() if array.ndim == 0 else array.tolist()
+    if value is None or isinstance(value, (bool, str)):
+        return value
+    return stable_repr(value)
+
+
+def grid_sweep(
+    robot: SnakeRobot,
+    gait,
+    controller: AbstractController,
+    t1,
+    grid: dict,
+    *,
+    ts=None,
+    window=None,
+    out: str | os.PathLike | None = None,
+    **sweep_kwargs,
+):
+    r"""Sweep the Cartesian product of named parameter values; measures as an `xarray.Dataset`.
+
+    **Arguments:**
+
+    - `robot`, `gait`, `controller`: the fixed parameters (unbatched), as for `simulate`.
+    - `t1`: the final time (s).
+    - `grid`: `{name: values}`, each `values` a non-empty 1-d array. A name is a scalar
+      field found anywhere in the robot, its friction law, the gait or the controller
+      (`"amplitude"`, `"angular_frequency"`, `"phase_shift"`, `"cn"`, `"ct"`, `"kp"`,
+      `"half_length"`, ...) or, where a field name is ambiguous, its dotted path
+      (`"robot.friction.cn"`, `"gait.amplitude"`, `"controller.kp"`). When `half_length` or
+      `mass` is swept and the robot's inertia is the default $J = ml^2/3$, the inertia
+      follows the swept values.
+    - `ts`: extra save times; the window's ends are always saved.
+    - `window`: the averaging window (s) at the end of the rollout; defaults to the last
+      half of $[t_0, t_1]$.
+    - `out`: a path ending in `.nc` to save the Dataset to as netCDF (written atomically).
+    - `sweep_kwargs`: passed to `sweep` (`t0`, `x0`, `solver`, `rtol`, `atol`, `max_steps`,
+      `chunk_size`, `progress`, `checkpoint_dir`, `devices`, ...).
+
+    **Returns:** an `xarray.Dataset` with one dimension per grid name (in the order given,
+    with the values as coordinates) and the variables, over the window
+    $[t_1 - \text{window}, t_1]$:
+
+    - `average_forward_velocity`: CM displacement along the mean heading per time (m/s).
+    - `average_speed`: CM distance per time (m/s).
+    - `mean_power`: mean absolute actuator power $\int\sum_i|u_i\dot\phi_i|\,dt/T$ (W).
+    - `cost_of_transport`: absolute actuator energy per weight and distance.
+    - `final_x`, `final_y`: the CM position at $t_1$ (m).
+    - `success`: whether the rollout reached $t_1$ (the measures of one that did not are NaN).
+
+    Its `attrs` record `t0`, `t1`, the window, the tolerances, the solver and, as JSON,
+    the fixed parameters.
+
+    **Raises:** `ValueError` naming the parameter for an unknown or ambiguous name or bad
+    values, or naming `window` or `out`.
+    """
+    import xarray as xr
+
+    gait = as_gait(gait)
+    if not isinstance(grid, dict) or not grid:
+        raise ValueError("grid must be a non-empty dict {parameter name: values}")
+    if out is not None and not os.fspath(out).endswith(".nc"):
+        raise ValueError(f"out must be a path ending in .nc, got {os.fspath(out)!r}")
+    t0 = sweep_kwargs.pop("t0", 0.0)
+    t0, t1, _ = check_times(t0, t1, None)
+    t0, t1 = float(t0), float(t1)
+    window = 0.5 * (t1 - t0) if window is None else float(window)
+    if not (0.0 < window <= t1 - t0):
+        raise ValueError(f"window must be in (0, t1 - t0] = (0, {t1 - t0}], got {window}")
+    t_start = t1 - window
+
+    trees = (robot, gait, controller)
+    leaves, _ = parameter_leaves(trees)
+    arrays = {leaf.path: leaf for leaf in leaves if leaf.is_array}
+    scalar_paths = {p: leaf.natural_ndim for p, leaf in arrays.items() if leaf.natural_ndim == 0}
+    short = sorted({p.rsplit(".", 1)[-1] for p in scalar_paths})
+    valid = short + sorted(scalar_paths)
+    for path, leaf in arrays.items():
+        if leaf.value.ndim > leaf.natural_ndim:
+            raise ValueError(
+                f"grid_sweep takes unbatched parameters, but {path} has shape {leaf.value.shape}"
+            )
+
+    paths, coords = [], {}
+    for name, values in grid.items():
+        path = resolve_parameter_name(scalar_paths, name, valid)
+        if path in paths:
+            raise ValueError(f"grid: parameter {name!r} ({path}) is given twice")
+        values = np.asarray(values)
+        if values.ndim != 1 or values.size == 0 or not np.issubdtype(values.dtype, np.number):
+            raise ValueError(
+                f"grid[{name!r}] must be a non-empty 1-d array of numbers, got shape {values.shape}"
+            )
+        paths.append(path)
+        coords[name] = values
+    sizes = tuple(v.size for v in coords.values())
+    mesh = np.meshgrid(*coords.values(), indexing="ij")
+
+    default_inertia = np.allclose(
+        np.asarray(robot.inertia), np.asarray(robot.mass * robot.half_length**2 / 3), rtol=1e-6
+    )
+    follow_inertia = (
+        default_inertia
+        and "robot.inertia" not in paths
+        and any(p in paths for p in ("robot.half_length", "robot.mass"))
+    )
+    for path, values in zip(paths, mesh, strict=True):
+        root, *names = path.split(".")
+        k = ROOTS.index(root)
+        value = values.reshape(-1).astype(arrays[path].value.dtype)
+        trees = trees[:k] + (_replace(trees[k], names, value),) + trees[k + 1 :]
+    if follow_inertia:
+        r = trees[0]
+        trees = (_replace(r, ["inertia"], r.mass * r.half_length**2 / 3),) + trees[1:]
+
+    save = np.asarray([t_start, t1]) if ts is None else np.asarray(ts, dtype=float).ravel()
+    save = np.unique(np.concatenate([save, [t_start, t1]]))
+    trajectory = sweep(*trees, t1, ts=save, t0=t0, **sweep_kwargs)
+
+    def measures(tr):
+        return dict(
+            average_forward_velocity=tr.average_forward_velocity(t_start=t_start, t_end=t1),
+            average_speed=tr.average_speed(t_start, t1),
+            mean_power=tr.mean_power(t_start, t1, absolute=True),
+            cost_of_transport=tr.cost_of_transport(t_start, t1),
+            final_x=tr.position[-1, 0],
+            final_y=tr.position[-1, 1],
+        )
+
+    values = jax.vmap(measures)(trajectory)
+    values["success"] = trajectory.success
+    units = dict(
+        average_forward_velocity=("m/s", "CM displacement along the mean heading per time"),
+        average_speed=("m/s", "CM distance travelled per time"),
+        mean_power=("W", "mean absolute actuator power"),
+        cost_of_transport=("1", "absolute actuator energy / (N m g distance)"),
+        final_x=("m", "CM x position at t1"),
+        final_y=("m", "CM y position at t1"),
+        success=("1", "whether the rollout reached t1 with a finite state"),
+    )
+    dims = tuple(coords)
+    data_vars = {
+        name: (
+            dims,
+            np.asarray(value).reshape(sizes),
+            dict(units=units[name][0], long_name=units[name][1]),
+        )
+        for name, value in values.items()
+    }
+    options = {k: v for k, v in sweep_kwargs.items() if k in ("rtol", "atol", "max_steps")}
+    solver = sweep_kwargs.get("solver") or default_solver(*trees[::2])
+    labels = {path: "swept" for path in paths}
+    if follow_inertia:
+        labels["robot.inertia"] = "mass * half_length**2 / 3"
+    attrs = dict(
+        t0=t0,
+        t1=t1,
+        window=window,
+        window_start=t_start,
+        rtol=float(options.get("rtol", DEFAULT_RTOL)),
+        atol=float(options.get("atol", DEFAULT_ATOL)),
+        max_steps=int(options.get("max_steps") or DEFAULT_MAX_STEPS),
+        solver=type(solver).__name__,
+        grid_paths=json.dumps(dict(zip(dims, paths, strict=True))),
+        inertia_follows_geometry=int(follow_inertia),
+        parameters=json.dumps(
+            {
+                root: _describe(tree, labels, root)
+                for root, tree in zip(ROOTS, (robot, gait, controller), strict=True)
+            }
+        ),
+    )
+    dataset = xr.Dataset(
+        data_vars, coords={name: (name, values) for name, values in coords.items()}, attrs=attrs
+    )
+    if out is not None:
+        _write_netcdf(dataset, os.fspath(out))
+    return dataset
+
+
+def _write_netcdf(dataset, path: str) -> None:
+    with atomic_path(path) as tmp:
+        dataset.to_netcdf(tmp)
