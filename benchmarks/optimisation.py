@@ -51,6 +51,7 @@ import diffrax  # noqa: E402
 import equinox as eqx  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
+from jaxsnake.simulate import DEFAULT_MAX_STEPS, integrate  # noqa: E402
 
 import jaxsnake  # noqa: E402
 from benchmarks._util import (  # noqa: E402
@@ -61,7 +62,6 @@ from benchmarks._util import (  # noqa: E402
     markdown_table,
 )
 from jaxsnake.optimise import benchmark_problem, gait_leaf_names, optimise_gait  # noqa: E402
-from jaxsnake.simulate import DEFAULT_MAX_STEPS, integrate  # noqa: E402
 
 RESULTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
 PENALTY = 1.0  # m/s per unit of relative power violation, for CMA-ES

@@ -77,6 +77,7 @@ import diffrax  # noqa: E402
 import equinox as eqx  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
+from jaxsnake.simulate import DEFAULT_MAX_STEPS, integrate  # noqa: E402
 
 import jaxsnake  # noqa: E402
 from benchmarks._util import (  # noqa: E402
@@ -88,7 +89,6 @@ from benchmarks._util import (  # noqa: E402
     measure,
     power_law_exponent,
 )
-from jaxsnake.simulate import DEFAULT_MAX_STEPS, integrate  # noqa: E402
 
 RESULTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
 SECTIONS = (

@@ -19,6 +19,11 @@ Modelling, Mechatronics, and Control* (Springer 2013), chapter 2, as pure functi
 
 import importlib.metadata
 
+from ._engine import default_solver as default_solver
+from ._grid_sweep import grid_sweep as grid_sweep
+from ._simulate import simulate as simulate
+from ._sweep import sweep as sweep
+from ._trajectory import Trajectory as Trajectory
 from .control import AbstractController as AbstractController
 from .control import AbstractTorqueController as AbstractTorqueController
 from .control import LinearisingPD as LinearisingPD
@@ -63,11 +68,6 @@ from .optimise import benchmark_problem as benchmark_problem
 from .optimise import fit_friction as fit_friction
 from .optimise import optimise_gait as optimise_gait
 from .robot import SnakeRobot as SnakeRobot
-from ._engine import default_solver as default_solver
-from ._grid_sweep import grid_sweep as grid_sweep
-from ._simulate import simulate as simulate
-from ._sweep import sweep as sweep
-from ._trajectory import Trajectory as Trajectory
 
 try:
     __version__ = importlib.metadata.version("jaxsnake")

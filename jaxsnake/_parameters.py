@@ -111,7 +111,9 @@ def parameter_leaves(trees: tuple) -> tuple[list[ParameterLeaf], jax.tree_util.P
     return leaves, treedef
 
 
-def batch_size(leaves: list[ParameterLeaf], x0: np.ndarray, state_size: int) -> tuple[int, set[str]]:
+def batch_size(
+    leaves: list[ParameterLeaf], x0: np.ndarray, state_size: int
+) -> tuple[int, set[str]]:
     """The common batch size B and the paths of the batched leaves; ValueError on mismatch."""
     first: tuple[str, int] | None = None
     batched = set()

@@ -152,7 +152,9 @@ def _timescale_order(leaves, treedef, batched, batch: int, n_links: int, t0, t1)
     their order); the identity when no leaf of the gait is batched."""
     if not any(path.startswith("gait.") for path in batched):
         return np.arange(batch)
-    gait = jax.tree_util.tree_unflatten(treedef, take_rollouts(leaves, batched, np.arange(batch)))[1]
+    gait = jax.tree_util.tree_unflatten(treedef, take_rollouts(leaves, batched, np.arange(batch)))[
+        1
+    ]
     # Rounded to single precision, so that hosts whose last bits differ agree on the order.
     rates = np.asarray(_reference_rates(gait, n_links - 1, t0, t1)).astype(np.float32)
     order = np.argsort(np.where(np.isfinite(rates), rates, np.inf), kind="stable")
@@ -205,9 +207,7 @@ def _solve_local(robot, gait, controller, x0, t0, t1, ts, options, separate):
     if separate:
 
         def one(robot, gait, controller, x0):
-            return integrate_single(
-                robot, gait, controller, x0, t0, t1, ts, options, throw=False
-            )
+            return integrate_single(robot, gait, controller, x0, t0, t1, ts, options, throw=False)
 
         mapped = eqx.if_array(0)
         trajectory = eqx.filter_vmap(one, in_axes=(mapped, mapped, mapped, 0))(

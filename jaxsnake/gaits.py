@@ -12,8 +12,8 @@ more leading axis) from an unswept one.
 from __future__ import annotations
 
 import abc
-from typing import ClassVar
 from collections.abc import Callable
+from typing import ClassVar
 
 import equinox as eqx
 import jax.numpy as jnp

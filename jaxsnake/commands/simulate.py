@@ -187,8 +187,8 @@ def describe(config: dict) -> list[str]:
 
 
 def _solver_name(config: dict) -> str:
-    from ..config import build
     from .. import default_solver
+    from ..config import build
 
     solver = config["simulation"]["solver"]
     if solver != "auto":
@@ -265,9 +265,8 @@ def simulate_and_write(
 
     **Returns:** the exit code: 0, or 1 when the simulation fails (reported on stderr).
     """
-    from .. import plot
+    from .. import plot, simulate
     from ..config import build, save_config
-    from .. import simulate
 
     stream = sys.stdout if stream is None else stream
     say = lambda text="": print(text, file=stream, flush=True)
