@@ -2,6 +2,7 @@
 frames, and sweep heatmaps show the swept grid."""
 
 import os
+import shutil
 import sys
 
 import equinox as eqx
@@ -139,7 +140,7 @@ def test_animate_refuses_what_it_cannot_write(rollout, tmp_path, monkeypatch):
         plot.animate(trajectory, tmp_path / "rollout.gif", max_frames=0)
     with pytest.raises(ValueError, match="view"):
         plot.animate(trajectory, tmp_path / "rollout.gif", view="sideways")
-    monkeypatch.setattr(plot.shutil, "which", lambda name: None)
+    monkeypatch.setattr(shutil, "which", lambda name: None)
     with pytest.raises(RuntimeError, match="ffmpeg"):
         plot.animate(trajectory, tmp_path / "rollout.mp4")
     assert os.listdir(tmp_path) == []

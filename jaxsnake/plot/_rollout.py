@@ -27,9 +27,9 @@ from matplotlib.colors import TwoSlopeNorm
 from matplotlib.figure import Figure
 from matplotlib.patches import FancyArrowPatch, Rectangle
 
-from ._files import atomic_path
-from .gaits import as_gait
-from .kinematics import friction_forces, heading, link_positions
+from .._files import atomic_path
+from ..gaits import as_gait
+from ..kinematics import friction_forces, heading, link_positions
 
 __all__ = [
     "new_figure",
