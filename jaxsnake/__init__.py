@@ -24,6 +24,8 @@ from ._grid_sweep import grid_sweep as grid_sweep
 from ._simulate import simulate as simulate
 from ._sweep import sweep as sweep
 from ._trajectory import Trajectory as Trajectory
+from ._trajectory import steady_window as steady_window
+from ._trajectory import summary_metrics as summary_metrics
 from .control import AbstractController as AbstractController
 from .control import AbstractTorqueController as AbstractTorqueController
 from .control import LinearisingPD as LinearisingPD

@@ -1,6 +1,7 @@
 r"""The result of a rollout: `Trajectory`, the state of (2.35) at the save times, with the
 locomotion measures researchers report (average forward velocity, mean power, cost of
-transport) as methods.
+transport) as methods, and `summary_metrics`, those figures of one rollout over its steady
+window (`steady_window`: the last gait periods).
 
 A `Trajectory` from a batch (`jaxsnake.sweep`) carries a leading batch axis on every
 array, and every method then returns one value per rollout.
@@ -9,10 +10,12 @@ array, and every method then returns one value per rollout.
 from __future__ import annotations
 
 import functools
+import math
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Bool, Float
 
 from .control import joint_state
@@ -22,7 +25,7 @@ from .kinematics import heading as _heading
 from .kinematics import link_positions as _link_positions
 from .robot import SnakeRobot
 
-__all__ = ["Trajectory", "STANDARD_GRAVITY"]
+__all__ = ["Trajectory", "STANDARD_GRAVITY", "steady_window", "summary_metrics"]
 
 STANDARD_GRAVITY = 9.81
 
@@ -179,3 +182,60 @@ class Trajectory(eqx.Module):
         t_start, t_end = self._window(t_start, t_end, None)
         distance = jnp.linalg.norm(self.displacement(t_start, t_end))
         return self.actuator_energy(t_start, t_end) / (self.robot.total_mass * gravity * distance)
+
+
+def _require_one_rollout(trajectory, name: str) -> None:
+    """Refuse a batch of rollouts where `name` takes one."""
+    if np.ndim(trajectory.x) != 2:
+        raise ValueError(
+            f"{name} draws one rollout, got a batch of {np.shape(trajectory.x)[0]}; select one "
+            "with jax.tree_util.tree_map(lambda a: a[i] if eqx.is_array(a) else a, trajectory)"
+        )
+
+
+def steady_window(trajectory, periods: float = 2.0):
+    """The window over which `summary_metrics` averages: the last `periods` gait periods, or
+    the whole rollout when it is shorter or the gait has no period.
+
+    **Returns:** `(t_start, t_end, description)`.
+    """
+    ts = np.asarray(trajectory.ts)
+    t0, t1 = float(ts[0]), float(ts[-1])
+    period = float(np.asarray(trajectory.period))
+    if math.isfinite(period) and periods * period < t1 - t0:
+        start = t1 - periods * period
+        return start, t1, f"last {periods:g} gait periods, t = {start:.3g}–{t1:.3g} s"
+    return t0, t1, f"whole rollout, t = {t0:.3g}–{t1:.3g} s"
+
+
+@eqx.filter_jit
+def _window_metrics(trajectory, t_start, t_end):
+    velocity = trajectory.average_forward_velocity(t_start=t_start, t_end=t_end)
+    return {
+        "average_forward_velocity": velocity,
+        "average_speed": trajectory.average_speed(t_start, t_end),
+        "actuator_energy": trajectory.actuator_energy(t_start, t_end),
+        "total_energy": trajectory.actuator_energy(),
+        "mean_power": trajectory.mean_power(t_start, t_end),
+        "cost_of_transport": trajectory.cost_of_transport(t_start, t_end),
+    }
+
+
+def summary_metrics(trajectory, periods: float = 2.0) -> dict:
+    """Figures of merit of one rollout over `steady_window(trajectory, periods)`.
+
+    **Returns:** a dict of floats: `t_start`, `t_end` and `window` (a description);
+    `average_forward_velocity` and `average_speed` (m/s); `actuator_energy` (J, absolute,
+    over the window) and `total_energy` (J, absolute, over the whole rollout); `mean_power`
+    (W, absolute) and `cost_of_transport` (dimensionless), over the window.
+    """
+    _require_one_rollout(trajectory, "summary_metrics")
+    t_start, t_end, window = steady_window(trajectory, periods)
+    dtype = trajectory.ts.dtype
+    values = _window_metrics(trajectory, jnp.asarray(t_start, dtype), jnp.asarray(t_end, dtype))
+    return {
+        "t_start": t_start,
+        "t_end": t_end,
+        "window": window,
+        **{k: float(v) for k, v in values.items()},
+    }
