@@ -265,7 +265,7 @@ def simulate_and_write(
 
     **Returns:** the exit code: 0, or 1 when the simulation fails (reported on stderr).
     """
-    from .. import plot, simulate
+    from .. import plot, simulate, summary_metrics
     from ..config import build, save_config
 
     stream = sys.stdout if stream is None else stream
@@ -291,7 +291,7 @@ def simulate_and_write(
     say(
         f"  done in {elapsed:.1f} s ({int(trajectory.num_steps)} solver steps, compilation included)"
     )
-    metrics = plot.summary_metrics(trajectory, periods=2.0)
+    metrics = summary_metrics(trajectory, periods=2.0)
     say(f"results ({metrics['window']}):")
     say(f"  average forward velocity  {metrics['average_forward_velocity']:.4g} m/s")
     say(

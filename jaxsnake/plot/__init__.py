@@ -1,6 +1,49 @@
-"""Pictures and animations of rollouts and sweeps, with Matplotlib."""
+r"""Pictures and animations of rollouts and sweeps, with Matplotlib.
 
-from ._rollout import *  # noqa: F403
-from ._rollout import PARAMETERS as PARAMETERS
-from ._rollout import VARIABLES as VARIABLES
-from ._rollout import __all__ as __all__
+Every function draws on a Matplotlib `Axes` it is given, or makes its own
+`matplotlib.figure.Figure` (rendered by the Agg backend, without `pyplot`, so that nothing
+here changes the backend of an interactive session) and returns it. `save_figure` and
+`animate` write files atomically: to a temporary file in the destination's directory, then
+`os.replace`.
+
+Angles are shown in degrees, times in s, lengths in m, torques in N m and powers in W.
+
+| name | draws |
+| --- | --- |
+| `new_figure`, `save_figure` | a figure without `pyplot`; saving it atomically |
+| `draw_snake` | the robot in one state, with its heading (2.2) and friction forces (2.16) |
+| `plot_path` | the CM path with the robot at a few instants |
+| `plot_joint_tracking` | joint angles against the gait's references |
+| `plot_torques_and_power` | joint torques and actuator power |
+| `summary_figure` | one page of the three, titled with `jaxsnake.summary_metrics` |
+| `animate` | a GIF or MP4 of a rollout |
+| `plot_sweep_heatmap`, `plot_sweep_line` | a `jaxsnake.grid_sweep` dataset |
+
+`VARIABLES` and `PARAMETERS` hold the long names and units the sweep pictures label with.
+"""
+
+from ._animation import animate as animate
+from ._common import PARAMETERS as PARAMETERS
+from ._common import VARIABLES as VARIABLES
+from ._common import new_figure as new_figure
+from ._common import save_figure as save_figure
+from ._rollout import plot_joint_tracking as plot_joint_tracking
+from ._rollout import plot_path as plot_path
+from ._rollout import plot_torques_and_power as plot_torques_and_power
+from ._rollout import summary_figure as summary_figure
+from ._snake import draw_snake as draw_snake
+from ._sweep import plot_sweep_heatmap as plot_sweep_heatmap
+from ._sweep import plot_sweep_line as plot_sweep_line
+
+__all__ = [
+    "new_figure",
+    "save_figure",
+    "draw_snake",
+    "plot_path",
+    "plot_joint_tracking",
+    "plot_torques_and_power",
+    "animate",
+    "plot_sweep_heatmap",
+    "plot_sweep_line",
+    "summary_figure",
+]
