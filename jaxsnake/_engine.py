@@ -45,7 +45,6 @@ from jaxtyping import Array, Float
 from ._checks import as_float_array, check_shape
 from ._trajectory import Trajectory
 from .control import AbstractController, joint_state
-from .friction import CoulombFriction, DirectionalCoulombFriction
 from .gaits import AbstractGait
 from .robot import SnakeRobot
 
@@ -84,7 +83,8 @@ def default_solver(robot: SnakeRobot, controller: AbstractController) -> diffrax
     - `diffrax.Kvaerno5` (implicit, L-stable, 5th order) when the controller sets the
       torques directly (`TorquePD`, `controller.is_stiff`): its gains act on the small
       link inertia $J = ml^2/3$, which makes the closed loop stiff.
-    - `diffrax.Tsit5` (explicit, 5th order) for Coulomb friction. Smoothed Coulomb friction
+    - `diffrax.Tsit5` (explicit, 5th order) for a friction law that declares itself
+      `nonsmooth` at zero slip, as the Coulomb laws do. Smoothed Coulomb friction
       is stiff near zero slip (slope $mg\mu/\varepsilon$), so an explicit solver's step is
       bounded by stability and a low-order method takes such steps with fewer evaluations
       than an 8th-order one. Its stiff region is also where the force bends sharply, so an
@@ -98,7 +98,7 @@ def default_solver(robot: SnakeRobot, controller: AbstractController) -> diffrax
     """
     if controller.is_stiff:
         return diffrax.Kvaerno5()
-    if isinstance(robot.friction, (CoulombFriction, DirectionalCoulombFriction)):
+    if robot.friction.nonsmooth:
         return diffrax.Tsit5()
     return diffrax.Dopri8()
 

@@ -15,7 +15,7 @@ import numpy as np
 from ._checkpoints import stable_repr
 from ._engine import DEFAULT_ATOL, DEFAULT_MAX_STEPS, DEFAULT_RTOL, check_times, default_solver
 from ._files import atomic_path
-from ._parameters import ROOTS, parameter_leaves, resolve_parameter_name
+from ._parameters import ROOTS, declared_parameter, parameter_leaves, resolve_parameter_name
 from ._sweep import sweep
 from .control import AbstractController
 from .gaits import as_gait
@@ -222,9 +222,15 @@ def grid_sweep(
             }
         ),
     )
-    dataset = xr.Dataset(
-        data_vars, coords={name: (name, values) for name, values in coords.items()}, attrs=attrs
-    )
+    coordinates = {}
+    for (name, values), path in zip(coords.items(), paths, strict=True):
+        root, *names = path.split(".")
+        declared = declared_parameter((robot, gait, controller)[ROOTS.index(root)], names)
+        meaning = (
+            {} if declared is None else dict(units=declared.unit, long_name=declared.description)
+        )
+        coordinates[name] = (name, values, meaning)
+    dataset = xr.Dataset(data_vars, coords=coordinates, attrs=attrs)
     if out is not None:
         _write_netcdf(dataset, os.fspath(out))
     return dataset

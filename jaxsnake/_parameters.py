@@ -28,6 +28,7 @@ __all__ = [
     "ParameterLeaf",
     "array_leaf_paths",
     "batch_size",
+    "declared_parameter",
     "parameter_leaves",
     "path_name",
     "resolve_parameter_name",
@@ -176,3 +177,15 @@ def resolve_parameter_name(names_to_paths: dict[str, int], name: str, valid: lis
         f"grid: parameter {name!r} is ambiguous ({', '.join(matches)}); use a dotted path. "
         f"Valid names are {', '.join(valid)}"
     )
+
+
+def declared_parameter(tree, names: list[str]):
+    """The `jaxsnake._schema.Parameter` that the model owning the field at the attribute
+    path `names` of `tree` declares for it (its unit and meaning), or None."""
+    owner = tree
+    for name in names[:-1]:
+        owner = getattr(owner, name, None)
+    for parameter in getattr(type(owner), "config_parameters", ()):
+        if parameter.name == names[-1]:
+            return parameter
+    return None

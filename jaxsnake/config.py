@@ -59,7 +59,14 @@ import tomllib
 from collections.abc import Mapping
 from typing import Any
 
+import tomlkit
+
 from ._files import write_text_atomic
+from ._schema import INTEGER, NUMBER, NUMBERS, REQUIRED, Parameter, config_models
+from .control import AbstractController
+from .friction import AbstractFriction
+from .gaits import AbstractGait, HeadingControl
+from .robot import SnakeRobot
 
 __all__ = [
     "ConfigError",
@@ -87,106 +94,35 @@ class ConfigError(ValueError):
 
 
 # ----------------------------------------------------------------------------------------
-# The schema: the keys of each table, their kinds, and the defaults of each model
+# The schema: derived from the models' own declarations (`jaxsnake._schema`)
 # ----------------------------------------------------------------------------------------
 
-FLOAT, INT, STR, FLOATS = "number", "integer", "string", "list of numbers"
+FLOAT, INT, STR, FLOATS = NUMBER, INTEGER, "string", NUMBERS
 
-_ROBOT_KEYS = {"n_links": INT, "half_length": FLOAT, "mass": FLOAT, "inertia": FLOAT}
-_SIMULATION_KEYS = {
-    "t1": FLOAT,
-    "t0": FLOAT,
-    "n_save": INT,
-    "rtol": FLOAT,
-    "atol": FLOAT,
-    "max_steps": INT,
-    "solver": STR,
-}
-_UNDULATION_KEYS = {
-    "amplitude": FLOAT,
-    "angular_frequency": FLOAT,
-    "phase_shift": FLOAT,
-    "offset": FLOAT,
-}
-_HEADING_KEYS = {"heading_gain": FLOAT, "heading": FLOAT}
-
-# table -> (the key naming the model, {model: {key: kind}})
-_TYPED_TABLES: dict[str, tuple[str, dict[str, dict[str, str]]]] = {
-    "friction": (
-        "model",
-        {
-            "viscous": {"ct": FLOAT, "cn": FLOAT},
-            "coulomb": {"mu_t": FLOAT, "mu_n": FLOAT, "g": FLOAT, "smoothing": FLOAT},
-            "directional_coulomb": {
-                "mu_forward": FLOAT,
-                "mu_backward": FLOAT,
-                "mu_normal": FLOAT,
-                "g": FLOAT,
-                "smoothing": FLOAT,
-            },
-        },
-    ),
-    "gait": (
-        "type",
-        {
-            "lateral_undulation": {**_UNDULATION_KEYS, **_HEADING_KEYS},
-            "eel_like": {**_UNDULATION_KEYS, **_HEADING_KEYS},
-            "joint_gait": {
-                "amplitudes": FLOATS,
-                "phases": FLOATS,
-                "angular_frequency": FLOAT,
-                "offsets": FLOATS,
-                **_HEADING_KEYS,
-            },
-        },
-    ),
-    "controller": (
-        "type",
-        {
-            "linearising_pd": {"kp": FLOAT, "kd": FLOAT},
-            "torque_pd": {"kp": FLOAT, "kd": FLOAT, "max_torque": FLOAT},
-        },
-    ),
-}
-_PLAIN_TABLES = {"robot": _ROBOT_KEYS, "simulation": _SIMULATION_KEYS}
 SECTIONS = ("robot", "friction", "gait", "controller", "simulation", "sweep")
-_REQUIRED = {("gait", "joint_gait"): ("amplitudes", "phases")}
-
-# The defaults of each model, used when a file picks a model other than the default's.
-_MODEL_DEFAULTS: dict[str, dict[str, dict[str, Any]]] = {
-    "friction": {
-        "viscous": {"ct": 1.0, "cn": 10.0},
-        "coulomb": {"mu_t": 0.1, "mu_n": 0.5, "g": 9.81},
-        "directional_coulomb": {
-            "mu_forward": 0.1,
-            "mu_backward": 0.2,
-            "mu_normal": 0.5,
-            "g": 9.81,
-        },
-    },
-    "gait": {
-        "lateral_undulation": {
-            "amplitude": math.radians(30.0),
-            "angular_frequency": math.pi,
-            "phase_shift": math.radians(30.0),
-            "offset": 0.0,
-        },
-        "eel_like": {
-            "amplitude": math.radians(30.0),
-            "angular_frequency": math.pi,
-            "phase_shift": math.radians(30.0),
-            "offset": 0.0,
-        },
-        "joint_gait": {"angular_frequency": math.pi},
-    },
-    "controller": {
-        "linearising_pd": {"kp": 20.0, "kd": 5.0},
-        "torque_pd": {"kp": 2.0, "kd": 0.2},
-    },
+# The tables whose `model` or `type` key names a class, and the family it is taken from.
+_FAMILIES = {
+    "friction": ("model", AbstractFriction),
+    "gait": ("type", AbstractGait),
+    "controller": ("type", AbstractController),
 }
 
-# Parameters whose name in a configuration differs from their constructor's.
-_PARAMETER_NAMES = {("gait", "heading_gain"): "gain"}
+_SIMULATION = (
+    Parameter("t1", "s", "final time", default=20.0),
+    Parameter("t0", "s", "initial time", default=0.0),
+    Parameter("n_save", "", "evenly spaced save times in [t0, t1]", default=401, kind=INT),
+    Parameter("rtol", "1", "relative tolerance of the adaptive step", default=1e-6),
+    Parameter("atol", "1", "absolute tolerance of the adaptive step", default=1e-8),
+    Parameter("max_steps", "", "the solver's step budget", default=65536, kind=INT),
+    Parameter(
+        "solver", "", '"auto" or a Diffrax solver: "Tsit5", "Dopri5", "Kvaerno5", ...',
+        default="auto", kind=STR,
+    ),
+)  # fmt: skip
+_SWEEP_OPTIONS = (
+    Parameter("window", "s", "averaging window at the end of the rollout (default: last half)"),
+    Parameter("chunk_size", "", "rollouts integrated together", kind=INT),
+)
 
 # Diffrax ODE solvers with an error estimate (the step size is adaptive).
 SOLVERS = (
@@ -203,56 +139,80 @@ SOLVERS = (
     "ImplicitEuler",
 )
 
-_SWEEP_OPTIONS = {"window": FLOAT, "chunk_size": INT}
 
-_UNITS = {
-    ("robot", "n_links"): "number of links N",
-    ("robot", "half_length"): "m, half the length of a link",
-    ("robot", "mass"): "kg, mass of a link",
-    ("robot", "inertia"): "kg m^2, moment of inertia of a link",
-    ("friction", "model"): '"viscous", "coulomb" or "directional_coulomb"',
-    ("friction", "ct"): "N s/m, tangential viscous coefficient",
-    ("friction", "cn"): "N s/m, normal viscous coefficient",
-    ("friction", "g"): "m/s^2",
-    ("friction", "smoothing"): "m/s, tanh smoothing of sgn(v); omit for the exact sign",
-    ("gait", "type"): '"lateral_undulation", "eel_like" or "joint_gait"',
-    ("gait", "amplitude"): "rad",
-    ("gait", "amplitudes"): "rad, one per joint",
-    ("gait", "phases"): "rad, one per joint",
-    ("gait", "offsets"): "rad, one per joint",
-    ("gait", "angular_frequency"): "rad/s",
-    ("gait", "phase_shift"): "rad, between neighbouring joints",
-    ("gait", "offset"): "rad; heading_gain (and heading, rad) add heading control",
-    ("controller", "type"): '"linearising_pd" or "torque_pd"',
-    ("controller", "kp"): "1/s^2 (linearising_pd) or N m/rad (torque_pd)",
-    ("controller", "kd"): "1/s (linearising_pd) or N m s/rad (torque_pd)",
-    ("controller", "max_torque"): "N m",
-    ("simulation", "t1"): "s, final time",
-    ("simulation", "t0"): "s, initial time",
-    ("simulation", "n_save"): "evenly spaced save times in [t0, t1]",
-    ("simulation", "solver"): '"auto" or a Diffrax solver: "Tsit5", "Dopri5", "Kvaerno5", ...',
-    ("sweep", "window"): "s, averaging window at the end of the rollout (default: last half)",
-    ("sweep", "chunk_size"): "rollouts integrated together",
-}
+def _models(section: str) -> dict[str, type]:
+    """The classes a typed table can name: `{config_name: class}`."""
+    return config_models(_FAMILIES[section][1])
+
+
+def _model_parameters(section: str, cls: type) -> tuple[Parameter, ...]:
+    """The parameters of one model's table; a gait's table also takes HeadingControl's."""
+    parameters = tuple(cls.config_parameters)
+    if section == "gait":
+        parameters += HeadingControl.config_parameters
+    return parameters
+
+
+def _parameters_of(section: str, table: Mapping | None = None) -> tuple[Parameter, ...]:
+    """The parameters of a table: of a plain table, or of the model a typed table names."""
+    if section == "robot":
+        return SnakeRobot.config_parameters
+    if section == "simulation":
+        return _SIMULATION
+    return _model_parameters(section, _models(section)[table[_FAMILIES[section][0]]])
+
+
+def _defaults(parameters) -> dict[str, Any]:
+    return {
+        p.key: p.default for p in parameters if p.default is not None and p.default is not REQUIRED
+    }
+
+
+def _model_defaults(section: str, name: str) -> dict[str, Any]:
+    """The table of a model with its defaults: what a configuration that names it starts from."""
+    cls = _models(section)[name]
+    return _defaults(cls.config_parameters)
+
+
+def _parameter_names(section: str) -> dict[str, str]:
+    """Configuration keys that differ from the constructor's argument: `{key: argument}`."""
+    if section == "gait":
+        return {p.key: p.name for p in HeadingControl.config_parameters if p.key != p.name}
+    return {}
+
+
+def _comment(section: str, key: str, table: Mapping) -> str | None:
+    """The comment `dump_config` writes beside `section.key`: its unit and meaning."""
+    if section in _FAMILIES:
+        tag = _FAMILIES[section][0]
+        names = [f'"{name}"' for name in _models(section)]
+        if key == tag:
+            return " or ".join([", ".join(names[:-1]), names[-1]]) if len(names) > 1 else names[0]
+        try:
+            parameters = _parameters_of(section, table)
+        except KeyError:
+            return None
+    elif section == "sweep":
+        parameters = _SWEEP_OPTIONS
+    elif section in ("robot", "simulation"):
+        parameters = _parameters_of(section)
+    else:
+        return None
+    for parameter in parameters:
+        if parameter.key == key:
+            return parameter.comment or None
+    return None
 
 
 def default_config() -> dict:
     """The configuration of `jaxsnake demo`: a 10-link robot on viscous ground in lateral
     undulation (30° amplitude, 0.5 Hz, 30° phase shift) under linearising PD control, 20 s."""
     return {
-        "robot": {"n_links": 10, "half_length": 0.07, "mass": 1.0},
-        "friction": {"model": "viscous", **_MODEL_DEFAULTS["friction"]["viscous"]},
-        "gait": {"type": "lateral_undulation", **_MODEL_DEFAULTS["gait"]["lateral_undulation"]},
-        "controller": {"type": "linearising_pd", **_MODEL_DEFAULTS["controller"]["linearising_pd"]},
-        "simulation": {
-            "t1": 20.0,
-            "t0": 0.0,
-            "n_save": 401,
-            "rtol": 1e-6,
-            "atol": 1e-8,
-            "max_steps": 65536,
-            "solver": "auto",
-        },
+        "robot": _defaults(SnakeRobot.config_parameters),
+        "friction": {"model": "viscous", **_model_defaults("friction", "viscous")},
+        "gait": {"type": "lateral_undulation", **_model_defaults("gait", "lateral_undulation")},
+        "controller": {"type": "linearising_pd", **_model_defaults("controller", "linearising_pd")},
+        "simulation": _defaults(_SIMULATION),
     }
 
 
@@ -314,11 +274,13 @@ def merge(defaults: Mapping, overrides: Mapping) -> dict:
             merged[section] = copy.deepcopy(table)
             continue
         base = merged[section]
-        if section in _TYPED_TABLES:
-            tag = _TYPED_TABLES[section][0]
+        if section in _FAMILIES:
+            tag = _FAMILIES[section][0]
             kind = table.get(tag, base.get(tag))
             if kind != base.get(tag):
-                base = {tag: kind, **copy.deepcopy(_MODEL_DEFAULTS[section].get(kind, {}))}
+                models = _models(section)
+                defaults = _model_defaults(section, kind) if kind in models else {}
+                base = {tag: kind, **defaults}
         merged[section] = {**base, **copy.deepcopy(dict(table))}
     return merged
 
@@ -373,9 +335,10 @@ def _check_value(name: str, value, kind: str):
 
 def _keys_of(section: str, table: Mapping) -> dict[str, str]:
     """The allowed keys of a table (for typed tables, of its model), checking the model."""
-    if section in _PLAIN_TABLES:
-        return _PLAIN_TABLES[section]
-    tag, models = _TYPED_TABLES[section]
+    if section not in _FAMILIES:
+        return {p.key: p.kind for p in _parameters_of(section)}
+    tag = _FAMILIES[section][0]
+    models = _models(section)
     name = f"{section}.{tag}"
     if tag not in table:
         raise ConfigError(f"{name} is missing; one of {', '.join(map(repr, models))}", name)
@@ -388,7 +351,7 @@ def _keys_of(section: str, table: Mapping) -> dict[str, str]:
             + _suggest(kind, models),
             name,
         )
-    return {tag: STR, **models[kind]}
+    return {tag: STR, **{p.key: p.kind for p in _model_parameters(section, models[kind])}}
 
 
 def _check_table(section: str, table) -> dict:
@@ -400,10 +363,14 @@ def _check_table(section: str, table) -> dict:
         name = f"{section}.{key}"
         if key not in keys:
             where = section
-            if section in _TYPED_TABLES:
-                tag = _TYPED_TABLES[section][0]
+            if section in _FAMILIES:
+                tag = _FAMILIES[section][0]
                 where = f"{section} {tag} {table[tag]!r}"
-                others = [m for m, ks in _TYPED_TABLES[section][1].items() if key in ks]
+                others = [
+                    name
+                    for name, cls in _models(section).items()
+                    if key in (p.key for p in _model_parameters(section, cls))
+                ]
                 if others:
                     raise ConfigError(
                         f"{name} is not a parameter of {where} (it belongs to "
@@ -416,9 +383,10 @@ def _check_table(section: str, table) -> dict:
                 name,
             )
         checked[key] = _check_value(name, value, keys[key])
-    if section in _TYPED_TABLES:
-        tag = _TYPED_TABLES[section][0]
-        for key in _REQUIRED.get((section, checked[tag]), ()):
+    if section in _FAMILIES:
+        tag = _FAMILIES[section][0]
+        parameters = _model_parameters(section, _models(section)[checked[tag]])
+        for key in (p.key for p in parameters if p.default is REQUIRED):
             if key not in checked:
                 name = f"{section}.{key}"
                 raise ConfigError(f"{name} is required by {section} {tag} {checked[tag]!r}", name)
@@ -430,7 +398,8 @@ class _Constructing:
 
     def __init__(self, section: str, table: Mapping):
         self.section = section
-        self.keys = {_PARAMETER_NAMES.get((section, k), k): k for k in table}
+        names = _parameter_names(section)
+        self.keys = {names.get(k, k): k for k in table}
 
     def __enter__(self):
         return self
@@ -457,60 +426,44 @@ def _with_parameters(table: Mapping, tag: str | None) -> dict:
 
 
 def _make_friction(table: Mapping):
-    from .friction import CoulombFriction, DirectionalCoulombFriction, ViscousFriction
-
-    cls = {
-        "viscous": ViscousFriction,
-        "coulomb": CoulombFriction,
-        "directional_coulomb": DirectionalCoulombFriction,
-    }[table["model"]]
+    cls = _models("friction")[table["model"]]
     with _Constructing("friction", table):
         return cls(**_with_parameters(table, "model"))
 
 
 def _make_robot(table: Mapping, friction):
-    from .robot import SnakeRobot
-
     with _Constructing("robot", table):
         return SnakeRobot(friction=friction, **table)
 
 
 def _make_gait(table: Mapping, n_links: int):
-    from .gaits import EelLike, HeadingControl, JointGait, LateralUndulation
-
     parameters = _with_parameters(table, "type")
-    heading = {k: parameters.pop(k) for k in _HEADING_KEYS if k in parameters}
-    if "heading" in heading and "heading_gain" not in heading:
+    heading_keys = {p.key: p.name for p in HeadingControl.config_parameters}
+    heading = {heading_keys[k]: parameters.pop(k) for k in heading_keys if k in parameters}
+    if heading and "gain" not in heading:
         raise ConfigError(
             "gait.heading needs gait.heading_gain, the gain of the heading controller",
             "gait.heading",
         )
-    kind = table["type"]
-    if kind == "joint_gait":
-        for key in ("amplitudes", "phases", "offsets"):
-            if key in parameters and len(parameters[key]) != n_links - 1:
-                name = f"gait.{key}"
-                raise ConfigError(
-                    f"{name} must have n_links - 1 = {n_links - 1} entries (one per joint), "
-                    f"got {len(parameters[key])}",
-                    name,
-                )
-    cls = {"lateral_undulation": LateralUndulation, "eel_like": EelLike, "joint_gait": JointGait}[
-        kind
-    ]
+    cls = _models("gait")[table["type"]]
+    for parameter in cls.config_parameters:
+        value = parameters.get(parameter.key)
+        if parameter.kind == NUMBERS and value is not None and len(value) != n_links - 1:
+            name = f"gait.{parameter.key}"
+            raise ConfigError(
+                f"{name} must have n_links - 1 = {n_links - 1} entries (one per joint), "
+                f"got {len(value)}",
+                name,
+            )
     with _Constructing("gait", table):
         gait = cls(**parameters)
         if heading:
-            gait = HeadingControl(
-                gait, gain=heading["heading_gain"], heading=heading.get("heading", 0.0)
-            )
+            gait = HeadingControl(gait, gain=heading["gain"], heading=heading.get("heading", 0.0))
     return gait
 
 
 def _make_controller(table: Mapping):
-    from .control import LinearisingPD, TorquePD
-
-    cls = {"linearising_pd": LinearisingPD, "torque_pd": TorquePD}[table["type"]]
+    cls = _models("controller")[table["type"]]
     with _Constructing("controller", table):
         return cls(**_with_parameters(table, "type"))
 
@@ -556,7 +509,7 @@ def _sweepable(config: Mapping) -> dict[str, tuple[str, str]]:
         table = config[section]
         for key, kind in _keys_of(section, table).items():
             if kind == FLOAT and (key in table or (section, key) == ("robot", "inertia")):
-                names[_PARAMETER_NAMES.get((section, key), key)] = (section, key)
+                names[_parameter_names(section).get(key, key)] = (section, key)
     return names
 
 
@@ -564,12 +517,13 @@ def _check_sweep(config: Mapping, table) -> dict:
     if not isinstance(table, Mapping):
         raise ConfigError(f"[sweep] must be a table, got {_describe(table)}", "sweep")
     sweepable = _sweepable(config)
-    aliases = {key: parameter for (_, key), parameter in _PARAMETER_NAMES.items()}
+    aliases = _parameter_names("gait")
+    options = {p.key: p.kind for p in _SWEEP_OPTIONS}
     checked, swept = {}, set()
     for key, value in table.items():
         name = f"sweep.{key}"
-        if key in _SWEEP_OPTIONS:
-            checked[key] = _check_value(name, value, _SWEEP_OPTIONS[key])
+        if key in options:
+            checked[key] = _check_value(name, value, options[key])
             if checked[key] <= 0:
                 raise ConfigError(f"{name} must be positive, got {value!r}", name)
             span = config["simulation"]["t1"] - config["simulation"]["t0"]
@@ -581,10 +535,10 @@ def _check_sweep(config: Mapping, table) -> dict:
             continue
         parameter = aliases.get(key, key)  # heading_gain is HeadingControl's gain
         if parameter not in sweepable:
-            choices = list(sweepable) + list(_SWEEP_OPTIONS)
+            choices = list(sweepable) + list(options)
             raise ConfigError(
                 f"{name}: not a parameter that can be swept{_suggest(key, choices)} (with this "
-                f"configuration: {', '.join(sweepable)}; options: {', '.join(_SWEEP_OPTIONS)})",
+                f"configuration: {', '.join(sweepable)}; options: {', '.join(options)})",
                 name,
             )
         if parameter in swept:
@@ -645,15 +599,57 @@ def _grid_values(values) -> list[float]:
     return list(values)
 
 
-def validate(config: Mapping) -> dict:
+class _ReadOnlyTable(dict):
+    """A table of a checked configuration: a dict that refuses changes, so that what
+    `validate` checked is what `build` builds. Copies (`copy.copy`, `copy.deepcopy`,
+    `dict(table)`) are plain, changeable dicts."""
+
+    def _refuse(self, *args, **kwargs):
+        raise TypeError(
+            "a validated configuration is read-only; change a copy (copy.deepcopy(config)) "
+            "and validate it again"
+        )
+
+    __setitem__ = __delitem__ = __ior__ = _refuse
+    clear = pop = popitem = setdefault = update = _refuse
+
+    def __copy__(self):
+        return dict(self)
+
+    def __deepcopy__(self, memo):
+        return {key: copy.deepcopy(value, memo) for key, value in self.items()}
+
+    def __reduce__(self):
+        return dict, (dict(self),)
+
+
+class CheckedConfig(_ReadOnlyTable):
+    """A configuration that `validate` (or `load_config`) has checked.
+
+    It is read-only, tables included, and `build`, `sweep_grid` and `sweep_options` use it
+    without checking it again. It compares equal to the plain dict with the same contents.
+    """
+
+
+def _read_only(table: Mapping) -> _ReadOnlyTable:
+    return _ReadOnlyTable(
+        (key, _read_only(value) if isinstance(value, Mapping) else value)
+        for key, value in table.items()
+    )
+
+
+def validate(config: Mapping) -> CheckedConfig:
     """Check a full configuration (every table present, as `default_config()` has them).
 
-    **Returns:** the configuration with integers given for numbers converted to floats.
+    **Returns:** the configuration as a read-only `CheckedConfig`, with integers given for
+    numbers converted to floats; a `CheckedConfig` is returned as it is.
 
     **Raises:** `ConfigError` naming the first offending key as `section.key`: an unknown
     table or key (with the closest known name), a value of the wrong type, or a value the
     model rejects (a negative mass, `t1 <= t0`, a joint gait of the wrong length, ...).
     """
+    if isinstance(config, CheckedConfig):
+        return config
     if not isinstance(config, Mapping):
         raise ConfigError(f"a configuration must be a table, got {_describe(config)}")
     for section in config:
@@ -667,7 +663,7 @@ def validate(config: Mapping) -> dict:
         if section not in config:
             raise ConfigError(f"[{section}] is missing", section)
     checked = {section: _check_table(section, config[section]) for section in SECTIONS[:-1]}
-    for key in _SIMULATION_KEYS:
+    for key in (p.key for p in _SIMULATION):
         if key not in checked["simulation"]:
             raise ConfigError(f"simulation.{key} is missing", f"simulation.{key}")
     if "n_links" not in checked["robot"]:
@@ -675,7 +671,7 @@ def validate(config: Mapping) -> dict:
     _build_checked(checked)
     if "sweep" in config:
         checked["sweep"] = _check_sweep(checked, config["sweep"])
-    return checked
+    return CheckedConfig(_read_only(checked))
 
 
 def _build_checked(config: Mapping):
@@ -698,7 +694,8 @@ def build(config: Mapping):
     **Returns:** `(robot, gait, controller, sim_kwargs)`, where `sim_kwargs` holds `t1`,
     `t0`, `ts` (the `n_save` evenly spaced save times), `rtol`, `atol`, `max_steps` and
     `solver` (None for `"auto"`), so that
-    `jaxsnake.simulate(robot, gait, controller, **sim_kwargs)` runs it.
+    `jaxsnake.simulate(robot, gait, controller, **sim_kwargs)` runs it. A `CheckedConfig`
+    is built as it is; anything else is validated first.
 
     **Raises:** `ConfigError` as `validate`.
     """
@@ -730,106 +727,81 @@ def sweep_grid(config: Mapping) -> dict:
     config = validate(config)
     if "sweep" not in config:
         raise ConfigError("[sweep] is missing: a sweep needs a table of values to sweep", "sweep")
-    aliases = {key: parameter for (_, key), parameter in _PARAMETER_NAMES.items()}
+    aliases = _parameter_names("gait")
+    options = {p.key for p in _SWEEP_OPTIONS}
     return {
         aliases.get(key, key): np.asarray(_grid_values(values), dtype=float)
         for key, values in config["sweep"].items()
-        if key not in _SWEEP_OPTIONS
+        if key not in options
     }
 
 
 def sweep_options(config: Mapping) -> dict:
     """The options of a sweep configuration (`window`, `chunk_size`) that it sets."""
     sweep = validate(config).get("sweep", {})
-    return {key: sweep[key] for key in _SWEEP_OPTIONS if key in sweep}
+    return {p.key: sweep[p.key] for p in _SWEEP_OPTIONS if p.key in sweep}
 
 
 # ----------------------------------------------------------------------------------------
 # Writing
 # ----------------------------------------------------------------------------------------
 
-_BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
 
+def _plain(value, name: str):
+    """`value` as the Python types tomlkit writes (NumPy scalars and arrays converted), or
+    TypeError naming `name`."""
+    import numpy as np
 
-def _toml_string(text: str) -> str:
-    out = ['"']
-    for char in text:
-        if char == '"':
-            out.append('\\"')
-        elif char == "\\":
-            out.append("\\\\")
-        elif char in "\b\t\n\f\r":
-            out.append({"\b": "\\b", "\t": "\\t", "\n": "\\n", "\f": "\\f", "\r": "\\r"}[char])
-        elif ord(char) < 0x20 or ord(char) == 0x7F:
-            out.append(f"\\u{ord(char):04X}")
-        else:
-            out.append(char)
-    out.append('"')
-    return "".join(out)
-
-
-def _toml_key(key) -> str:
-    key = str(key)
-    return key if _BARE_KEY.fullmatch(key) else _toml_string(key)
-
-
-def _toml_value(value, name: str) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, int):
-        return str(value)
-    if isinstance(value, float):
-        if math.isnan(value):
-            return "nan"
-        if math.isinf(value):
-            return "inf" if value > 0 else "-inf"
-        return repr(value)
-    if isinstance(value, str):
-        return _toml_string(value)
+    if value is None or isinstance(value, (bool, int, float, str)):
+        return value
+    if isinstance(value, np.generic) or (isinstance(value, np.ndarray) and value.ndim == 0):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
     if isinstance(value, (list, tuple)):
-        return "[" + ", ".join(_toml_value(v, name) for v in value) + "]"
+        return [_plain(v, f"{name}[{k}]") for k, v in enumerate(value)]
     if isinstance(value, Mapping):
-        items = ", ".join(
-            f"{_toml_key(k)} = {_toml_value(v, name)}" for k, v in value.items() if v is not None
-        )
-        return "{ " + items + " }" if items else "{}"
-    try:  # NumPy scalars and 0-d arrays
-        import numpy as np
-
-        if isinstance(value, np.generic) or (isinstance(value, np.ndarray) and value.ndim == 0):
-            return _toml_value(value.item(), name)
-        if isinstance(value, np.ndarray):
-            return _toml_value(value.tolist(), name)
-    except ImportError:  # pragma: no cover
-        pass
+        return {str(k): _plain(v, f"{name}.{k}") for k, v in value.items() if v is not None}
     raise TypeError(f"{name}: cannot write {type(value).__name__} {value!r} as TOML")
+
+
+def _toml_item(value):
+    if isinstance(value, Mapping):
+        table = tomlkit.inline_table()
+        table.update({k: _toml_item(v) for k, v in value.items()})
+        return table
+    if isinstance(value, list):
+        array = tomlkit.array()
+        array.extend(_toml_item(v) for v in value)
+        return array
+    return tomlkit.item(value)
 
 
 def dump_config(config: Mapping, *, comments: bool = True) -> str:
     """A configuration as TOML text; `tomllib.loads` of it gives the configuration back.
 
-    Tables are written in the order robot, friction, gait, controller, simulation, sweep;
-    None values (unset options) are left out. With `comments`, each known key carries its
-    unit as a trailing comment.
+    Tables are written in the order robot, friction, gait, controller, simulation, sweep,
+    then any others; None values (unset options) are left out. With `comments`, each known
+    key carries its unit and meaning, as the models declare them, as a trailing comment.
     """
-    lines: list[str] = []
+    document = tomlkit.document()
     tables = {k: v for k, v in config.items() if isinstance(v, Mapping)}
     for key, value in config.items():
         if key not in tables and value is not None:
-            lines.append(f"{_toml_key(key)} = {_toml_value(value, str(key))}")
-    if lines:
-        lines.append("")
+            document.add(str(key), _toml_item(_plain(value, str(key))))
     order = [s for s in SECTIONS if s in tables] + [s for s in tables if s not in SECTIONS]
     for section in order:
-        lines.append(f"[{_toml_key(section)}]")
+        table = tomlkit.table()
         for key, value in tables[section].items():
             if value is None:
                 continue
-            line = f"{_toml_key(key)} = {_toml_value(value, f'{section}.{key}')}"
-            note = _UNITS.get((section, key)) if comments else None
-            lines.append(f"{line}  # {note}" if note else line)
-        lines.append("")
-    return "\n".join(lines)
+            item = _toml_item(_plain(value, f"{section}.{key}"))
+            note = _comment(section, key, tables[section]) if comments else None
+            if note:
+                item.comment(note)
+            table.add(str(key), item)
+        document.add(str(section), table)
+    return tomlkit.dumps(document)
 
 
 def save_config(config: Mapping, path: str | os.PathLike) -> None:

@@ -17,6 +17,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from ._checks import as_float_array, check_nonnegative, check_positive
+from ._schema import Parameter
 from .dynamics import dynamics
 from .gaits import Reference
 from .joint_space import linearised_dynamics_batch_minor
@@ -85,10 +86,17 @@ class LinearisingPD(AbstractController):
     error obeys $\ddot e + k_d\dot e + k_p e = 0$ and decays for any $k_p, k_d > 0$.
     Evaluated without a linear solve (`jaxsnake.linearised_dynamics`).
 
-    **Arguments:** `kp` (1/s²) and `kd` (1/s), positive.
+    **Arguments:** `kp` (1/s²), positive, and `kd` (1/s), non-negative: with $k_d = 0$ the
+    tracking error oscillates undamped instead of decaying.
     """
 
     supports_batch_minor: ClassVar[bool] = True
+
+    config_name: ClassVar[str] = "linearising_pd"
+    config_parameters: ClassVar[tuple[Parameter, ...]] = (
+        Parameter("kp", "1/s²", "proportional gain", default=20.0),
+        Parameter("kd", "1/s", "derivative gain", default=5.0),
+    )
 
     kp: Float[Array, "*batch"]
     kd: Float[Array, "*batch"]
@@ -120,8 +128,16 @@ class TorquePD(AbstractTorqueController):
     Realistic gains against the small link inertia $J = ml^2/3$ make the closed loop
     stiff; `jaxsnake.simulate` then picks an implicit solver.
 
-    **Arguments:** `kp` (N m/rad) and `kd` (N m s/rad), positive; `max_torque` (N m) or None.
+    **Arguments:** `kp` (N m/rad), positive; `kd` (N m s/rad), non-negative; `max_torque`
+    (N m), positive, or None.
     """
+
+    config_name: ClassVar[str] = "torque_pd"
+    config_parameters: ClassVar[tuple[Parameter, ...]] = (
+        Parameter("kp", "N m/rad", "proportional gain", default=2.0),
+        Parameter("kd", "N m s/rad", "derivative gain", default=0.2),
+        Parameter("max_torque", "N m", "torque limit; omit for none"),
+    )
 
     kp: Float[Array, "*batch"]
     kd: Float[Array, "*batch"]

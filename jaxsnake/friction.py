@@ -18,6 +18,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from ._checks import as_float_array, check_nonnegative, check_positive
+from ._schema import Parameter
 from ._trig import sincos
 
 __all__ = [
@@ -30,6 +31,13 @@ __all__ = [
 
 class AbstractFriction(eqx.Module):
     """A ground friction law acting at the CM of every link (Sect. 2.5.1)."""
+
+    # The force has a kink or a steep region at zero slip (the Coulomb laws), where an
+    # explicit step is bounded by stability; `default_solver` then picks a low-order method.
+    nonsmooth: ClassVar[bool] = False
+    # What `fit_friction` identifies (gravity and smoothing are held fixed); empty for a
+    # law it cannot fit.
+    fitted_coefficients: ClassVar[tuple[str, ...]] = ()
 
     # Whether this class's code is written for trailing batch axes on its array leaves
     # (elementwise, with sums and products along the link axis only), so that the engine
@@ -84,6 +92,11 @@ def _sign(v: Array, smoothing: Array | None) -> Array:
     return jnp.tanh(v / smoothing)
 
 
+_SMOOTHING = Parameter(
+    "smoothing", "m/s", "tanh smoothing of sgn(v); omit for the exact sign", default=None
+)
+
+
 class ViscousFriction(AbstractFriction):
     r"""Anisotropic viscous friction, (2.22)–(2.25).
 
@@ -98,6 +111,13 @@ class ViscousFriction(AbstractFriction):
     """
 
     supports_batch_minor: ClassVar[bool] = True
+
+    config_name: ClassVar[str] = "viscous"
+    config_parameters: ClassVar[tuple[Parameter, ...]] = (
+        Parameter("ct", "N s/m", "tangential viscous coefficient", default=1.0),
+        Parameter("cn", "N s/m", "normal viscous coefficient", default=10.0),
+    )
+    fitted_coefficients: ClassVar[tuple[str, ...]] = ("ct", "cn")
 
     ct: Float[Array, "*batch"]
     cn: Float[Array, "*batch"]
@@ -134,6 +154,16 @@ class CoulombFriction(AbstractFriction):
     """
 
     supports_batch_minor: ClassVar[bool] = True
+
+    config_name: ClassVar[str] = "coulomb"
+    config_parameters: ClassVar[tuple[Parameter, ...]] = (
+        Parameter("mu_t", "1", "tangential Coulomb coefficient", default=0.1),
+        Parameter("mu_n", "1", "normal Coulomb coefficient", default=0.5),
+        Parameter("g", "m/s²", "gravitational acceleration", default=9.81),
+        _SMOOTHING,
+    )
+    fitted_coefficients: ClassVar[tuple[str, ...]] = ("mu_t", "mu_n")
+    nonsmooth: ClassVar[bool] = True
 
     mu_t: Float[Array, "*batch"]
     mu_n: Float[Array, "*batch"]
@@ -184,6 +214,17 @@ class DirectionalCoulombFriction(AbstractFriction):
     """
 
     supports_batch_minor: ClassVar[bool] = True
+
+    config_name: ClassVar[str] = "directional_coulomb"
+    config_parameters: ClassVar[tuple[Parameter, ...]] = (
+        Parameter("mu_forward", "1", "tangential coefficient towards the head", default=0.1),
+        Parameter("mu_backward", "1", "tangential coefficient towards the tail", default=0.2),
+        Parameter("mu_normal", "1", "normal Coulomb coefficient", default=0.5),
+        Parameter("g", "m/s²", "gravitational acceleration", default=9.81),
+        _SMOOTHING,
+    )
+    fitted_coefficients: ClassVar[tuple[str, ...]] = ("mu_forward", "mu_backward", "mu_normal")
+    nonsmooth: ClassVar[bool] = True
 
     mu_forward: Float[Array, "*batch"]
     mu_backward: Float[Array, "*batch"]

@@ -12,6 +12,7 @@ more leading axis) from an unswept one.
 from __future__ import annotations
 
 import abc
+import math
 from collections.abc import Callable
 from typing import ClassVar
 
@@ -20,6 +21,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from ._checks import as_float_array, check_nonnegative, check_positive
+from ._schema import NUMBERS, REQUIRED, Parameter
 from ._trig import sincos
 from .kinematics import heading
 from .robot import SnakeRobot
@@ -31,7 +33,6 @@ __all__ = [
     "JointGait",
     "CallableGait",
     "HeadingControl",
-    "as_gait",
 ]
 
 Reference = tuple[Float[Array, " n-1"], Float[Array, " n-1"], Float[Array, " n-1"]]
@@ -102,6 +103,14 @@ class LateralUndulation(AbstractGait):
 
     supports_batch_minor: ClassVar[bool] = True
 
+    config_name: ClassVar[str] = "lateral_undulation"
+    config_parameters: ClassVar[tuple[Parameter, ...]] = (
+        Parameter("amplitude", "rad", "amplitude of the joint wave", default=math.radians(30.0)),
+        Parameter("angular_frequency", "rad/s", "angular frequency", default=math.pi),
+        Parameter("phase_shift", "rad", "between neighbouring joints", default=math.radians(30.0)),
+        Parameter("offset", "rad", "added to every joint", default=0.0),
+    )
+
     amplitude: Float[Array, "*batch"]
     angular_frequency: Float[Array, "*batch"]
     phase_shift: Float[Array, "*batch"]
@@ -143,6 +152,8 @@ class EelLike(LateralUndulation):
 
     supports_batch_minor: ClassVar[bool] = True
 
+    config_name: ClassVar[str] = "eel_like"
+
     def _amplitudes(self, n_joints: int) -> Array:
         n = n_joints + 1
         i = _joint_axis(jnp.arange(1, n, dtype=jnp.result_type(self.amplitude)), self)
@@ -162,6 +173,14 @@ class JointGait(AbstractGait):
     - `angular_frequency`: the common $\omega$ (rad/s), positive.
     - `offsets`: $o_i$ (rad), shape `(N-1,)`; defaults to zeros.
     """
+
+    config_name: ClassVar[str] = "joint_gait"
+    config_parameters: ClassVar[tuple[Parameter, ...]] = (
+        Parameter("amplitudes", "rad", "one per joint", default=REQUIRED, kind=NUMBERS),
+        Parameter("phases", "rad", "one per joint", default=REQUIRED, kind=NUMBERS),
+        Parameter("angular_frequency", "rad/s", "angular frequency", default=math.pi),
+        Parameter("offsets", "rad", "one per joint; zeros when omitted", kind=NUMBERS),
+    )
 
     amplitudes: Float[Array, "*batch n-1"] = eqx.field(metadata={"ndim": 1})
     phases: Float[Array, "*batch n-1"] = eqx.field(metadata={"ndim": 1})
@@ -245,6 +264,14 @@ class HeadingControl(AbstractGait):
     - `heading`: the reference heading $\theta_{ref}$ (rad).
     - `max_offset`: bound on $|\phi_0|$ (rad), or None for none.
     """
+
+    # In a configuration these keys of the [gait] table wrap its gait in HeadingControl.
+    config_parameters: ClassVar[tuple[Parameter, ...]] = (
+        Parameter(
+            "gain", "1", "heading gain (adds heading control)", config_key="heading_gain"
+        ),
+        Parameter("heading", "rad", "reference heading", default=0.0),
+    )
 
     gait: AbstractGait
     gain: Float[Array, "*batch"]

@@ -39,7 +39,6 @@ __all__ = [
     "linearising_torque",
     "control_affine",
     "linearised_dynamics",
-    "linearised_dynamics_batch_minor",
 ]
 
 
@@ -238,8 +237,8 @@ def linearised_dynamics_batch_minor(
     `x` has shape `(2N+4, *batch)` and `u_bar` shape `(N-1, *batch)`; every leaf of `robot`
     (and of its friction law) has shape `batch` or broadcasts to it. The batch then lies
     along the contiguous axis of every array, so that a batch of rollouts is evaluated
-    as dense vector arithmetic: on the benchmark workload (N = 10) this costs two thirds
-    of `jax.vmap` over single rollouts. The friction law must act elementwise, as those of
+    as dense vector arithmetic rather than under `jax.vmap` over single rollouts
+    (`benchmarks/results/throughput.md` compares the two). The friction law must act elementwise, as those of
     `jaxsnake.friction` do.
     """
     n = robot.n_links

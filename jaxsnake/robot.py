@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 import equinox as eqx
 from jaxtyping import Array, Float
 
 from ._checks import as_float_array, check_positive
+from ._schema import INTEGER, Parameter
 from .friction import AbstractFriction
 
 __all__ = ["SnakeRobot"]
@@ -30,6 +33,13 @@ class SnakeRobot(eqx.Module):
     - `inertia`: the moment of inertia $J$ of each link about its CM (kg m²), positive;
       defaults to $J = m l^2 / 3$ as in Sect. 2.3.
     """
+
+    config_parameters: ClassVar[tuple[Parameter, ...]] = (
+        Parameter("n_links", "", "number of links N", default=10, kind=INTEGER),
+        Parameter("half_length", "m", "half the length of a link", default=0.07),
+        Parameter("mass", "kg", "mass of a link", default=1.0),
+        Parameter("inertia", "kg m²", "moment of inertia of a link; m l²/3 when omitted"),
+    )
 
     n_links: int = eqx.field(static=True)
     half_length: Float[Array, "*batch"]
