@@ -1,8 +1,10 @@
 """The `jaxsnake` command line: `demo`, `simulate`, `sweep`, `optimise` and `fit`.
 
 Each command lives in `jaxsnake/commands/<name>.py` and provides `HELP` (one line),
-`add_arguments(parser)` and `run(args) -> int`. A bad configuration raises
-`jaxsnake.config.ConfigError`, which is reported as one message and exit code 2.
+`add_arguments(parser)` and `run(args) -> int`; what they share is in
+`jaxsnake/commands/_common.py`. A bad configuration raises `jaxsnake.config.ConfigError`
+and a bad command line `CommandLineError`; either is reported as one message and exit
+code 2. `jaxsnake`, `python -m jaxsnake` and `python -m jaxsnake.cli` all run `main`.
 """
 
 from __future__ import annotations
@@ -11,11 +13,11 @@ import argparse
 import importlib
 import sys
 
+from .commands._common import CommandLineError
+
+__all__ = ["COMMANDS", "CommandLineError", "build_parser", "main"]
+
 COMMANDS = ("demo", "simulate", "sweep", "optimise", "fit")
-
-
-class CommandLineError(Exception):
-    """A user error on the command line or in a configuration: one message, exit code 2."""
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,5 +1,6 @@
 """The command line: help, demo, simulate and sweep end to end, and bad input reported as
-one message naming the key, exit code 2, with nothing half-written left behind."""
+one message naming the key, exit code 2, with nothing half-written left behind, however
+the command line is started."""
 
 import importlib
 import os
@@ -16,7 +17,7 @@ from PIL import Image
 
 from jaxsnake import cli
 from jaxsnake import config as C
-from jaxsnake.commands import simulate as simulate_command
+from jaxsnake.commands import _common
 from jaxsnake.commands import sweep as sweep_command
 
 COMMANDS = ("demo", "simulate", "sweep", "optimise", "fit")
@@ -52,6 +53,24 @@ def test_console_script_is_installed():
     result = subprocess.run([script, "--help"], capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr
     assert "demo" in result.stdout and "sweep" in result.stdout
+
+
+@pytest.mark.parametrize("module", ["jaxsnake.cli"])
+def test_python_dash_m_reports_a_usage_error_in_one_line(module, tmp_path):
+    # `python -m jaxsnake.cli` runs cli.py as __main__ beside the imported jaxsnake.cli: the
+    # error a command raises must still be the one main catches.
+    argv = [sys.executable, "-m", module, "sweep", "--out", "x"]
+    result = subprocess.run(argv, capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert result.returncode == 2, result.stderr
+    assert "Traceback" not in result.stderr
+    assert result.stderr.strip().splitlines() == [
+        "jaxsnake sweep: error: --config FILE and --out DIR are required (start from --print-config)"
+    ]
+    assert os.listdir(tmp_path) == []
+
+
+def test_command_line_error_is_one_class():
+    assert cli.CommandLineError is _common.CommandLineError
 
 
 def test_demo_writes_its_outputs(tmp_path, capsys):
@@ -165,16 +184,16 @@ def test_a_failed_simulation_exits_1_and_writes_nothing(tmp_path, capsys, monkey
 def test_output_directory_appears_whole_or_not_at_all(tmp_path):
     out = tmp_path / "a" / "b" / "results"
     with pytest.raises(RuntimeError):
-        with simulate_command.output_directory(str(out)) as folder:
+        with _common.output_directory(str(out)) as folder:
             open(os.path.join(folder, "half.png"), "w").close()
             assert not out.exists()  # written elsewhere until complete
             raise RuntimeError("interrupted")
     assert os.listdir(tmp_path) == []  # the parents it made are gone too
-    with simulate_command.output_directory(str(out)) as folder:
+    with _common.output_directory(str(out)) as folder:
         open(os.path.join(folder, "whole.png"), "w").close()
     assert os.listdir(out) == ["whole.png"]
     assert os.listdir(out.parent) == ["results"]
-    with simulate_command.output_directory(str(out)) as folder:  # an existing folder
+    with _common.output_directory(str(out)) as folder:  # an existing folder
         assert folder == str(out)
 
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import argparse
 
-from .simulate import _positive_float, _positive_int, add_output_arguments
+from ._common import add_output_arguments, enable_float64, positive_float, positive_int
 
 HELP = "simulate a built-in example and write its pictures, animation and data"
 
@@ -26,14 +26,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="the folder to write the results to (default: ./jaxsnake-demo)",
     )
     parser.add_argument(
-        "--t1", type=_positive_float, metavar="T", help="the final time in s (default: 20)"
+        "--t1", type=positive_float, metavar="T", help="the final time in s (default: 20)"
     )
     parser.add_argument(
-        "--n-links", type=_positive_int, metavar="N", help="the number of links (default: 10)"
+        "--n-links", type=positive_int, metavar="N", help="the number of links (default: 10)"
     )
     parser.add_argument(
         "--n-save",
-        type=_positive_int,
+        type=positive_int,
         metavar="N",
         help="the number of evenly spaced save times (default: 401)",
     )
@@ -42,7 +42,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args) -> int:
     from ..config import default_config, validate
-    from .simulate import enable_float64, simulate_and_write
+    from .simulate import simulate_and_write
 
     enable_float64()
     config = default_config()

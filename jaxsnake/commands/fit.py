@@ -38,8 +38,17 @@ import re
 import sys
 import time
 
-from .optimise import _check_kind, _suggest, read_toml, split_section
-from .simulate import _positive_float, _positive_int
+from ._common import (
+    CommandLineError,
+    add_dpi_argument,
+    check_kind,
+    enable_float64,
+    output_directory,
+    positive_int,
+    read_toml,
+    split_section,
+    suggest,
+)
 
 HELP = "fit friction coefficients to observed positions (CSV) through the rollout"
 
@@ -64,17 +73,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", metavar="DIR", help="the folder to write the results to")
     parser.add_argument(
         "--steps",
-        type=_positive_int,
+        type=positive_int,
         metavar="N",
         help="the most optimiser steps (overrides [fit])",
     )
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
-    parser.add_argument(
-        "--dpi",
-        type=_positive_float,
-        default=150.0,
-        help="resolution of fit.png in dots per inch (default: 150)",
-    )
+    add_dpi_argument(parser, "fit.png")
 
 
 def load_fit_config(path: str) -> dict:
@@ -90,14 +94,14 @@ def load_fit_config(path: str) -> dict:
             name = f"fit.{key}"
             if key not in _KEYS:
                 raise ConfigError(
-                    f"{name}: unknown key{_suggest(key, _KEYS)} (the keys are {', '.join(_KEYS)})",
+                    f"{name}: unknown key{suggest(key, _KEYS)} (the keys are {', '.join(_KEYS)})",
                     name,
                 )
             if _KEYS[key] == "boolean":
                 if not isinstance(value, bool):
                     raise ConfigError(f"{name} must be true or false, got {value!r}", name)
             else:
-                value = _check_kind(name, value, _KEYS[key])
+                value = check_kind(name, value, _KEYS[key])
             options[key] = value
         if options["steps"] < 1:
             raise ConfigError(
@@ -124,8 +128,6 @@ def read_observations(path: str, n_links: int, t0: float = 0.0) -> dict:
     **Raises:** `CommandLineError` naming the file, the column or the line at fault.
     """
     import numpy as np
-
-    from ..cli import CommandLineError
 
     try:
         with open(path, newline="", encoding="utf-8") as file:
@@ -156,7 +158,7 @@ def read_observations(path: str, n_links: int, t0: float = 0.0) -> dict:
             if match and int(match.group(2)) > n_links:
                 hints.append(f"{c!r} (the robot has {n_links} links)")
             else:
-                close = _suggest(c, sorted(known)).replace("; did you mean", " (did you mean")
+                close = suggest(c, sorted(known)).replace("; did you mean", " (did you mean")
                 hints.append(f"{c!r}{close + ')' if close else ''}")
         raise CommandLineError(
             f"{where}: unknown column{'s' if len(unknown) > 1 else ''} {', '.join(hints)}; "
@@ -225,8 +227,6 @@ def read_observations(path: str, n_links: int, t0: float = 0.0) -> dict:
 
 
 def run(args) -> int:
-    from ..cli import CommandLineError
-    from .simulate import enable_float64
 
     if not args.config or not args.data or not args.out:
         raise CommandLineError("--config FILE, --data CSV and --out DIR are required")
@@ -242,10 +242,8 @@ def fit_and_write(
     config: dict, data: dict, out: str, *, progress: bool = True, dpi: float = 150.0, stream=None
 ) -> int:
     """Fit a checked configuration to the observations, print and write the results."""
-    from ..cli import CommandLineError
+    from .._fit import fit_friction, friction_coefficients
     from ..config import build, save_config
-    from ..optimise import fit_friction, friction_coefficients
-    from .simulate import output_directory
 
     stream = sys.stdout if stream is None else stream
     say = lambda text="": print(text, file=stream, flush=True)

@@ -50,10 +50,19 @@ import math
 import os
 import sys
 import time
-import tomllib
 from collections.abc import Mapping
 
-from .simulate import _positive_float, _positive_int
+from ._common import (
+    CommandLineError,
+    add_dpi_argument,
+    check_kind,
+    enable_float64,
+    output_directory,
+    positive_int,
+    read_toml,
+    split_section,
+    suggest,
+)
 
 HELP = "optimise a gait through the differentiable rollout; write its history and best gait"
 
@@ -89,10 +98,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="the benchmark problem to solve, or to merge the configuration over",
     )
     parser.add_argument(
-        "--steps", type=_positive_int, metavar="N", help="gradient steps (overrides the file)"
+        "--steps", type=positive_int, metavar="N", help="gradient steps (overrides the file)"
     )
     parser.add_argument(
-        "--starts", type=_positive_int, metavar="K", help="starts (overrides the file)"
+        "--starts", type=positive_int, metavar="K", help="starts (overrides the file)"
     )
     parser.add_argument("--seed", type=int, metavar="S", help="seed of the starts' draws")
     parser.add_argument(
@@ -101,12 +110,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="print the configuration of the problem (G3 unless --problem) and exit",
     )
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
-    parser.add_argument(
-        "--dpi",
-        type=_positive_float,
-        default=150.0,
-        help="resolution of history.png in dots per inch (default: 150)",
-    )
+    add_dpi_argument(parser, "history.png")
 
 
 # ----------------------------------------------------------------------------------------
@@ -146,8 +150,8 @@ def gait_table(gait) -> dict:
 def problem_config(name: str = "G3") -> dict:
     """The full configuration (with `[optimise]`) of a benchmark problem, built from
     `jaxsnake.optimise.benchmark_problem(name)`."""
+    from .._optimise import benchmark_problem
     from ..config import default_config
-    from ..optimise import benchmark_problem
 
     robot, gait, controller, objective, constraints, bounds = benchmark_problem(name)
     (power,) = constraints
@@ -187,63 +191,6 @@ def problem_config(name: str = "G3") -> dict:
     return config
 
 
-def read_toml(path: str) -> dict:
-    """A TOML file's tables, or `ConfigError` beginning with the file's name."""
-    from ..config import ConfigError
-
-    try:
-        with open(path, "rb") as file:
-            return tomllib.load(file)
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: no such configuration file") from None
-    except OSError as error:
-        raise ConfigError(f"{path}: cannot read the configuration: {error.strerror}") from None
-    except tomllib.TOMLDecodeError as error:
-        raise ConfigError(f"{path}: not valid TOML: {error}") from None
-    except UnicodeDecodeError:
-        raise ConfigError(f"{path}: not valid TOML: the file is not UTF-8 text") from None
-
-
-def split_section(raw: Mapping, section: str, path: str | None) -> tuple[dict, dict]:
-    """`(the rest, raw[section])`, checking that the section is a table."""
-    from ..config import ConfigError
-
-    rest = {k: v for k, v in raw.items() if k != section}
-    table = raw.get(section, {})
-    if not isinstance(table, Mapping):
-        prefix = f"{path}: " if path else ""
-        raise ConfigError(f"{prefix}[{section}] must be a table", section)
-    return rest, dict(table)
-
-
-def _suggest(word, choices) -> str:
-    import difflib
-
-    close = difflib.get_close_matches(str(word), list(choices), n=1, cutoff=0.6)
-    return f"; did you mean {close[0]!r}?" if close else ""
-
-
-def _check_kind(name: str, value, kind: str):
-    from ..config import ConfigError
-
-    is_number = isinstance(value, (int, float)) and not isinstance(value, bool)
-    if kind == "number":
-        if not is_number or not math.isfinite(value):
-            raise ConfigError(f"{name} must be a finite number, got {value!r}", name)
-        return float(value)
-    if kind == "integer":
-        if not isinstance(value, int) or isinstance(value, bool):
-            raise ConfigError(f"{name} must be an integer, got {value!r}", name)
-        return value
-    if kind == "string":
-        if not isinstance(value, str):
-            raise ConfigError(f"{name} must be a string, got {value!r}", name)
-        return value
-    if not isinstance(value, Mapping):
-        raise ConfigError(f"{name} must be a table, got {value!r}", name)
-    return dict(value)
-
-
 def load_optimise_config(path: str | None, *, problem: str | None = None) -> dict:
     """The full, checked configuration of `jaxsnake optimise`: the file (if any) merged
     over the configuration of its problem.
@@ -256,7 +203,7 @@ def load_optimise_config(path: str | None, *, problem: str | None = None) -> dic
     rest, table = split_section(raw, SECTION, path)
     prefix = f"{path}: " if path else ""
     try:
-        name = problem or _check_kind("optimise.problem", table.get("problem", "G3"), "string")
+        name = problem or check_kind("optimise.problem", table.get("problem", "G3"), "string")
         if name not in _STEPS:
             raise ConfigError(
                 f"optimise.problem must be 'G3' or 'G19', got {name!r}", "optimise.problem"
@@ -269,11 +216,11 @@ def load_optimise_config(path: str | None, *, problem: str | None = None) -> dic
         for key, value in table.items():
             if key not in _KEYS:
                 raise ConfigError(
-                    f"optimise.{key}: unknown key{_suggest(key, _KEYS)} (the keys are "
+                    f"optimise.{key}: unknown key{suggest(key, _KEYS)} (the keys are "
                     f"{', '.join(_KEYS)})",
                     f"optimise.{key}",
                 )
-            value = _check_kind(f"optimise.{key}", value, _KEYS[key])
+            value = check_kind(f"optimise.{key}", value, _KEYS[key])
             if key == "bounds":
                 options["bounds"] = {**options["bounds"], **value}
             else:
@@ -290,14 +237,14 @@ def check_options(config: Mapping) -> None:
     """Check `[optimise]` against the rest of the configuration; `ConfigError` naming the key."""
     import numpy as np
 
+    from .._optimise import gait_leaf_names
     from ..config import ConfigError, build
-    from ..optimise import gait_leaf_names
 
     options, sim = config[SECTION], config["simulation"]
     if options["objective"] not in OBJECTIVES:
         raise ConfigError(
             f"optimise.objective must be one of {', '.join(OBJECTIVES)}, got "
-            f"{options['objective']!r}{_suggest(options['objective'], OBJECTIVES)}",
+            f"{options['objective']!r}{suggest(options['objective'], OBJECTIVES)}",
             "optimise.objective",
         )
     if sim["t0"] != 0.0:
@@ -333,7 +280,7 @@ def check_options(config: Mapping) -> None:
         name = f"optimise.bounds.{key}"
         if key not in names:
             raise ConfigError(
-                f"{name}: not a parameter of the {config['gait']['type']} gait{_suggest(key, names)} "
+                f"{name}: not a parameter of the {config['gait']['type']} gait{suggest(key, names)} "
                 f"(its parameters: {', '.join(names)})",
                 name,
             )
@@ -372,8 +319,7 @@ def getattr_path(obj, dotted: str):
 def make_problem(config: Mapping):
     """`(robot, gait, controller, objective, constraints, bounds, kwargs)` of a checked
     configuration, `kwargs` holding the solver settings for `optimise_gait`."""
-    from ..config import build
-    from ..optimise import (
+    from .._optimise import (
         AverageForwardVelocity,
         AverageSpeed,
         DistancePerEnergy,
@@ -381,6 +327,7 @@ def make_problem(config: Mapping):
         MeanPowerLimit,
         TorqueLimit,
     )
+    from ..config import build
 
     options = config[SECTION]
     robot, gait, controller, sim_kwargs = build({k: v for k, v in config.items() if k != SECTION})
@@ -422,9 +369,7 @@ _OBJECTIVE_UNITS = {
 
 
 def run(args) -> int:
-    from ..cli import CommandLineError
     from ..config import dump_config
-    from .simulate import enable_float64
 
     if args.print_config:
         sys.stdout.write(dump_config(problem_config(args.problem or "G3")))
@@ -445,8 +390,7 @@ def optimise_and_write(
     """Optimise a checked configuration, print the outcome and write the results."""
     import jax
 
-    from ..optimise import optimise_gait
-    from .simulate import output_directory
+    from .._optimise import optimise_gait
 
     stream = sys.stdout if stream is None else stream
     say = lambda text="": print(text, file=stream, flush=True)
@@ -517,7 +461,7 @@ def _gait_columns(gaits) -> list[tuple[str, object]]:
     import jax
     import numpy as np
 
-    from ..optimise import gait_leaf_names
+    from .._optimise import gait_leaf_names
 
     leaves = [np.asarray(a) for a in jax.tree_util.tree_leaves(gaits)]
     columns = []

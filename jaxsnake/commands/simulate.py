@@ -14,13 +14,12 @@ a DIR that does not exist yet appears only once all of it is written.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import math
 import os
-import shutil
 import sys
-import tempfile
 import time
+
+from ._common import CommandLineError, add_output_arguments, enable_float64, output_directory
 
 HELP = "simulate a rollout from a TOML configuration; write pictures, an animation and data"
 
@@ -36,60 +35,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_output_arguments(parser)
 
 
-def add_output_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "--no-animation", action="store_true", help="skip the animation (the slowest output)"
-    )
-    parser.add_argument(
-        "--max-frames",
-        type=_positive_int,
-        default=120,
-        metavar="N",
-        help="the most frames in the animation (default: 120)",
-    )
-    parser.add_argument(
-        "--fps",
-        type=_positive_float,
-        default=20.0,
-        help="frames per second of the animation (default: 20)",
-    )
-    parser.add_argument(
-        "--dpi",
-        type=_positive_float,
-        default=150.0,
-        help="resolution of the pictures in dots per inch (default: 150)",
-    )
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
-    return value
-
-
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
-    return value
-
-
-def enable_float64() -> None:
-    """The command line computes in float64, as the physics is checked in."""
-    import jax
-
-    jax.config.update("jax_enable_x64", True)
-
-
 def run(args) -> int:
-    from ..cli import CommandLineError
     from ..config import default_config, dump_config, load_config
 
     if args.print_config:
@@ -195,45 +141,6 @@ def _solver_name(config: dict) -> str:
         return solver
     robot, _, controller, _ = build(config)
     return f"{type(default_solver(robot, controller)).__name__} (auto)"
-
-
-@contextlib.contextmanager
-def output_directory(out: str):
-    """Yield a folder to write the results into: `out` itself when it exists, or a temporary
-    folder beside it that is renamed to `out` once everything is written (and removed if
-    anything fails, so that no half-written `out` is left behind)."""
-    from ..cli import CommandLineError
-
-    out = os.path.abspath(out)
-    if os.path.exists(out):
-        if not os.path.isdir(out):
-            raise CommandLineError(f"--out {out} exists and is not a folder")
-        yield out
-        return
-    parent = os.path.dirname(out)
-    created = []
-    probe = parent
-    while not os.path.exists(probe):
-        created.append(probe)
-        probe = os.path.dirname(probe)
-    os.makedirs(parent, exist_ok=True)
-    tmp = tempfile.mkdtemp(prefix=f".{os.path.basename(out)}.", suffix=".tmp", dir=parent)
-    try:
-        yield tmp
-        os.chmod(tmp, 0o777 & ~_umask())
-        os.rename(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        for folder in created:  # the parents this call made, innermost first
-            with contextlib.suppress(OSError):
-                os.rmdir(folder)
-        raise
-
-
-def _umask() -> int:
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return mask
 
 
 def save_trajectory(trajectory, path: str) -> None:

@@ -22,7 +22,7 @@ import shutil
 import sys
 import time
 
-from .simulate import _positive_float
+from ._common import CommandLineError, add_dpi_argument, enable_float64
 
 HELP = "sweep a grid of parameters from a TOML configuration; write a dataset and heatmaps"
 
@@ -38,12 +38,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="print an example sweep configuration (TOML) to start from, and exit",
     )
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
-    parser.add_argument(
-        "--dpi",
-        type=_positive_float,
-        default=150.0,
-        help="resolution of the pictures in dots per inch (default: 150)",
-    )
+    add_dpi_argument(parser)
 
 
 def _describe_values(values) -> str:
@@ -53,7 +48,6 @@ def _describe_values(values) -> str:
 
 
 def run(args) -> int:
-    from ..cli import CommandLineError
     from ..config import (
         ConfigError,
         build,
@@ -64,7 +58,7 @@ def run(args) -> int:
         sweep_grid,
         sweep_options,
     )
-    from .simulate import describe, enable_float64
+    from .simulate import describe
 
     if args.print_config:
         sys.stdout.write(dump_config(example_sweep_config()))
