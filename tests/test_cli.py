@@ -15,6 +15,7 @@ import pytest
 import xarray as xr
 from PIL import Image
 
+import jaxsnake
 from jaxsnake import cli
 from jaxsnake import config as C
 from jaxsnake.commands import _common
@@ -55,7 +56,7 @@ def test_console_script_is_installed():
     assert "demo" in result.stdout and "sweep" in result.stdout
 
 
-@pytest.mark.parametrize("module", ["jaxsnake.cli"])
+@pytest.mark.parametrize("module", ["jaxsnake", "jaxsnake.cli"])
 def test_python_dash_m_reports_a_usage_error_in_one_line(module, tmp_path):
     # `python -m jaxsnake.cli` runs cli.py as __main__ beside the imported jaxsnake.cli: the
     # error a command raises must still be the one main catches.
@@ -67,6 +68,13 @@ def test_python_dash_m_reports_a_usage_error_in_one_line(module, tmp_path):
         "jaxsnake sweep: error: --config FILE and --out DIR are required (start from --print-config)"
     ]
     assert os.listdir(tmp_path) == []
+
+
+def test_python_dash_m_jaxsnake_runs_the_command_line():
+    argv = [sys.executable, "-m", "jaxsnake", "--version"]
+    result = subprocess.run(argv, capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == f"jaxsnake {jaxsnake.__version__}"
 
 
 def test_command_line_error_is_one_class():
