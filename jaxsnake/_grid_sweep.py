@@ -21,7 +21,26 @@ from .control import AbstractController
 from .gaits import as_gait
 from .robot import SnakeRobot
 
-__all__ = ["grid_sweep"]
+__all__ = ["grid_sweep", "MEASURES"]
+
+# The variables of a grid sweep's Dataset: name -> (label, unit, description).
+MEASURES = {
+    "average_forward_velocity": (
+        "average forward velocity",
+        "m/s",
+        "CM displacement along the mean heading per time",
+    ),
+    "average_speed": ("average speed", "m/s", "CM distance travelled per time"),
+    "mean_power": ("mean actuator power", "W", "mean absolute actuator power"),
+    "cost_of_transport": (
+        "cost of transport",
+        "1",
+        "absolute actuator energy / (N m g distance)",
+    ),
+    "final_x": ("final CM x", "m", "CM x position at t1"),
+    "final_y": ("final CM y", "m", "CM y position at t1"),
+    "success": ("rollout succeeded", "1", "whether the rollout reached t1 with a finite state"),
+}
 
 
 def _replace(node, names: list[str], value):
@@ -181,21 +200,12 @@ def grid_sweep(
 
     values = jax.vmap(measures)(trajectory)
     values["success"] = trajectory.success
-    units = dict(
-        average_forward_velocity=("m/s", "CM displacement along the mean heading per time"),
-        average_speed=("m/s", "CM distance travelled per time"),
-        mean_power=("W", "mean absolute actuator power"),
-        cost_of_transport=("1", "absolute actuator energy / (N m g distance)"),
-        final_x=("m", "CM x position at t1"),
-        final_y=("m", "CM y position at t1"),
-        success=("1", "whether the rollout reached t1 with a finite state"),
-    )
     dims = tuple(coords)
     data_vars = {
         name: (
             dims,
             np.asarray(value).reshape(sizes),
-            dict(units=units[name][0], long_name=units[name][1]),
+            dict(units=MEASURES[name][1], long_name=MEASURES[name][2]),
         )
         for name, value in values.items()
     }

@@ -18,43 +18,37 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from .._files import atomic_path
-from ..gaits import as_gait
+from .._grid_sweep import MEASURES
+from .._schema import config_models
+from ..control import AbstractController
+from ..friction import AbstractFriction
+from ..gaits import AbstractGait, HeadingControl, as_gait
+from ..robot import SnakeRobot
 
 __all__ = ["new_figure", "save_figure"]
 
 # Long names and units of the variables of `jaxsnake.grid_sweep`.
-VARIABLES = {
-    "average_forward_velocity": ("average forward velocity", "m/s"),
-    "average_speed": ("average speed", "m/s"),
-    "mean_power": ("mean actuator power", "W"),
-    "cost_of_transport": ("cost of transport", "1"),
-    "final_x": ("final CM x", "m"),
-    "final_y": ("final CM y", "m"),
-    "success": ("rollout succeeded", "1"),
-}
+VARIABLES = {name: (label, unit) for name, (label, unit, _) in MEASURES.items()}
 
-# Units of the parameters a sweep can vary.
-PARAMETERS = {
-    "amplitude": "rad",
-    "angular_frequency": "rad/s",
-    "phase_shift": "rad",
-    "offset": "rad",
-    "ct": "N s/m",
-    "cn": "N s/m",
-    "mu_t": "1",
-    "mu_n": "1",
-    "mu_forward": "1",
-    "mu_backward": "1",
-    "mu_normal": "1",
-    "g": "m/s²",
-    "smoothing": "m/s",
-    "half_length": "m",
-    "mass": "kg",
-    "inertia": "kg m²",
-    "gain": "1",
-    "heading": "rad",
-    "max_torque": "N m",
-}
+
+def _declared_units() -> dict[str, str]:
+    """The unit of every parameter the models declare (`jaxsnake._schema`), by name; a name
+    whose unit differs between models (the gains of the two controllers) is left out."""
+    families = (AbstractFriction, AbstractGait, AbstractController)
+    classes = [SnakeRobot, HeadingControl]
+    classes += [cls for family in families for cls in config_models(family).values()]
+    units: dict[str, str] = {}
+    ambiguous = set()
+    for cls in classes:
+        for parameter in cls.config_parameters:
+            if units.setdefault(parameter.name, parameter.unit) != parameter.unit:
+                ambiguous.add(parameter.name)
+    return {name: unit for name, unit in units.items() if name not in ambiguous}
+
+
+# Units of the parameters a sweep can vary, for a Dataset whose coordinates carry none
+# (`grid_sweep` records each coordinate's unit).
+PARAMETERS = _declared_units()
 
 
 def new_figure(figsize=(6.4, 4.8), **kwargs) -> Figure:
