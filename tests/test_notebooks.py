@@ -1,15 +1,17 @@
-"""The example notebooks run from top to bottom, and the saved ones carry their outputs.
+"""The example notebooks build from their sources, run from top to bottom, and the saved
+ones match their sources and carry their outputs.
 
-Every notebook is executed by `nbclient` in quick mode (`JAXSNAKE_NOTEBOOK_QUICK=1`: short
-horizons, coarse grids, few optimisation steps), each in its own kernel process, two at a
-time: most of their time is spent compiling, which runs on one core. A cell that raises
-fails the notebook's test, with the cell's traceback in the message.
+Each notebook is built from its percent-format source `notebooks/NN_name.py` by
+`notebooks/build.py` and executed by `nbclient` in quick mode (`JAXSNAKE_NOTEBOOK_QUICK=1`:
+short horizons, coarse grids, few optimisation steps), each in its own kernel process, two
+at a time: most of their time is spent compiling, which runs on one core. A cell that
+raises fails the notebook's test, with the cell's traceback in the message.
 """
 
 from __future__ import annotations
 
 import concurrent.futures
-import json
+import importlib.util
 import os
 import pathlib
 import subprocess
@@ -21,10 +23,20 @@ import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 NOTEBOOK_DIR = ROOT / "notebooks"
-NOTEBOOKS = sorted(NOTEBOOK_DIR.glob("[0-9][0-9]_*.ipynb"))
-NAMES = [path.stem for path in NOTEBOOKS]
 CELL_TIMEOUT = 300  # s, per cell
 MAX_SIZE = 1.5e6  # bytes, per saved notebook
+
+
+def _load_build():
+    spec = importlib.util.spec_from_file_location("notebook_build", NOTEBOOK_DIR / "build.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+build = _load_build()
+SOURCES = build.source_paths()
+NAMES = list(SOURCES)
 
 # Runs in a fresh interpreter: execute one notebook, report the failing cell, if any.
 RUNNER = """
@@ -47,7 +59,7 @@ except CellExecutionError as error:
 
 
 def _execute(path: pathlib.Path) -> subprocess.CompletedProcess:
-    env = dict(os.environ, JAXSNAKE_NOTEBOOK_QUICK="1")
+    env = dict(os.environ, **{build.QUICK_VARIABLE: "1"})
     return subprocess.run(
         [sys.executable, "-c", RUNNER, str(path), str(CELL_TIMEOUT), str(NOTEBOOK_DIR)],
         env=env,
@@ -58,20 +70,36 @@ def _execute(path: pathlib.Path) -> subprocess.CompletedProcess:
 
 
 @pytest.fixture(scope="module")
-def quick_runs() -> dict[str, subprocess.CompletedProcess]:
+def quick_runs(tmp_path_factory) -> dict[str, subprocess.CompletedProcess]:
+    folder = tmp_path_factory.mktemp("notebooks")
+    paths = {}
+    for name, source in SOURCES.items():
+        paths[name] = folder / f"{name}.ipynb"
+        nbformat.write(build.notebook_from_source(source), paths[name])
     workers = max(1, min(2, os.cpu_count() or 1))
     with concurrent.futures.ThreadPoolExecutor(max_workers=workers) as pool:
-        futures = {path.stem: pool.submit(_execute, path) for path in NOTEBOOKS}
+        futures = {name: pool.submit(_execute, path) for name, path in paths.items()}
         return {name: future.result() for name, future in futures.items()}
 
 
-def test_the_four_notebooks_exist():
+def test_the_four_notebooks_have_sources_and_saved_notebooks():
     assert NAMES == [
         "01_model_tour",
         "02_gait_maps",
         "03_gait_optimisation",
         "04_friction_identification",
     ]
+    saved = sorted(path.stem for path in NOTEBOOK_DIR.glob("[0-9][0-9]_*.ipynb"))
+    assert saved == NAMES
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_saved_notebook_matches_its_source(name):
+    saved = nbformat.read(NOTEBOOK_DIR / f"{name}.ipynb", as_version=4)
+    built = build.notebook_from_source(SOURCES[name])
+    assert build.cell_sources(saved) == build.cell_sources(built), (
+        f"{name}.ipynb differs from {name}.py: run `python notebooks/build.py {name}`"
+    )
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -80,16 +108,16 @@ def test_notebook_runs_in_quick_mode(quick_runs, name):
     assert run.returncode == 0, f"{name} failed in quick mode:\n{run.stderr[-6000:]}"
 
 
-def _code_cells(path):
-    return [c for c in nbformat.read(path, as_version=4).cells if c.cell_type == "code"]
+def _code_cells(notebook):
+    return [c for c in notebook.cells if c.cell_type == "code"]
 
 
 @pytest.mark.parametrize("name", NAMES)
 def test_notebook_switches_on_float64_first_and_reads_quick_mode_once(name):
-    cells = _code_cells(NOTEBOOK_DIR / f"{name}.ipynb")
+    cells = _code_cells(build.notebook_from_source(SOURCES[name]))
     assert 'jax.config.update("jax_enable_x64", True)' in cells[0].source
-    readers = [c for c in cells if "JAXSNAKE_NOTEBOOK_QUICK" in c.source]
-    assert len(readers) == 1, f"{len(readers)} cells read JAXSNAKE_NOTEBOOK_QUICK"
+    readers = [c for c in cells if build.QUICK_VARIABLE in c.source]
+    assert len(readers) == 1, f"{len(readers)} cells read {build.QUICK_VARIABLE}"
     assert cells.index(readers[0]) <= 2, "the quick-mode switch should be near the top"
 
 
@@ -97,21 +125,12 @@ def test_notebook_switches_on_float64_first_and_reads_quick_mode_once(name):
 def test_saved_notebook_carries_full_outputs_without_errors_or_local_paths(name):
     path = NOTEBOOK_DIR / f"{name}.ipynb"
     assert path.stat().st_size < MAX_SIZE, f"{name} is {path.stat().st_size / 1e6:.2f} MB"
-    cells = _code_cells(path)
+    cells = _code_cells(nbformat.read(path, as_version=4))
     assert all(c.execution_count is not None for c in cells), f"{name} has unexecuted cells"
     outputs = [o for c in cells for o in c.outputs]
     assert not [o for o in outputs if o.output_type == "error"], f"{name} saved an error"
     assert any("image/png" in o.get("data", {}) for o in outputs), f"{name} has no figure"
-    text = "\n".join(_text(o) for o in outputs)
+    text = "\n".join(build.output_text(o) for o in outputs)
     for place in {str(ROOT), os.path.expanduser("~"), tempfile.gettempdir()}:
         if len(place) > 1:
             assert place not in text, f"{name}'s outputs mention a local path"
-
-
-def _text(output) -> str:
-    # streams, plain-text and HTML data and tracebacks; images are base64 and left out
-    parts = [output.get("text", ""), output.get("evalue", ""), *output.get("traceback", [])]
-    for mime, data in output.get("data", {}).items():
-        if not mime.startswith("image/"):
-            parts.append(data if isinstance(data, str) else json.dumps(data))
-    return "\n".join(p if isinstance(p, str) else "".join(p) for p in parts)
