@@ -113,27 +113,27 @@ def run(args) -> int:
     checkpoints = os.path.join(out, "checkpoints")
     from .. import grid_sweep
 
+    # Every argument grid_sweep checks (the grid's names and values, the window, the chunk
+    # size, the solver settings) was checked above as the configuration was loaded, each
+    # error naming its key; an error raised from here on is a failure of the run itself.
     start = time.perf_counter()
-    try:
-        dataset = grid_sweep(
-            robot,
-            gait,
-            controller,
-            sim["t1"],
-            grid,
-            window=window,
-            out=os.path.join(out, "sweep.nc"),
-            t0=sim["t0"],
-            solver=sim["solver"],
-            rtol=sim["rtol"],
-            atol=sim["atol"],
-            max_steps=sim["max_steps"],
-            chunk_size=options.get("chunk_size"),
-            progress=not args.quiet,
-            checkpoint_dir=checkpoints,
-        )
-    except ValueError as error:
-        raise ConfigError(f"{args.config}: [sweep]: {error}", "sweep") from None
+    dataset = grid_sweep(
+        robot,
+        gait,
+        controller,
+        sim["t1"],
+        grid,
+        window=window,
+        out=os.path.join(out, "sweep.nc"),
+        t0=sim["t0"],
+        solver=sim["solver"],
+        rtol=sim["rtol"],
+        atol=sim["atol"],
+        max_steps=sim["max_steps"],
+        chunk_size=options.get("chunk_size"),
+        progress=not args.quiet,
+        checkpoint_dir=checkpoints,
+    )
     elapsed = time.perf_counter() - start
     shutil.rmtree(checkpoints, ignore_errors=True)
     n_ok = int(dataset["success"].values.sum())
