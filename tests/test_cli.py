@@ -2,7 +2,6 @@
 one message naming the key, exit code 2, with nothing half-written left behind, however
 the command line is started."""
 
-import importlib
 import os
 import shutil
 import subprocess
@@ -180,7 +179,7 @@ def test_a_failed_simulation_exits_1_and_writes_nothing(tmp_path, capsys, monkey
     def fail(*args, **kwargs):
         raise eqx.EquinoxRuntimeError("the maximum number of solver steps was reached")
 
-    monkeypatch.setattr(importlib.import_module("jaxsnake._simulate"), "simulate", fail)
+    monkeypatch.setattr(jaxsnake, "simulate", fail)  # the command calls jaxsnake.simulate
     path = write_toml(tmp_path / "run.toml", tiny_config(max_steps=2, t1=0.5))
     out = tmp_path / "results"
     assert cli.main(["simulate", "--config", path, "--out", str(out)]) == 1
