@@ -16,7 +16,9 @@ from jaxsnake._files import atomic_path
 __all__ = [
     "Timing",
     "measure",
+    "per_rollout",
     "block",
+    "log",
     "machine_info",
     "atomic_write_text",
     "atomic_write_json",
@@ -112,6 +114,21 @@ def measure(
     timing = Timing(wall, cpu, first)
     timing.warmup_is_cheap = warmup_fn is not None
     return timing, result
+
+
+def per_rollout(timing: Timing, batch: int) -> dict:
+    """A batch's `Timing` as milliseconds per rollout, with the raw figures beside them."""
+    return {
+        "wall_ms": 1e3 * timing.wall_median / batch,
+        "cpu_ms": 1e3 * timing.cpu_median / batch,
+        "compile_s": timing.compile_estimate,
+        **{k: v for k, v in timing.as_dict().items() if k != "compile_s"},
+    }
+
+
+def log(message: str) -> None:
+    """Print a progress line at once (a long run is watched as it goes)."""
+    print(message, flush=True)
 
 
 def _cpu_model() -> str:

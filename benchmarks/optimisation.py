@@ -1,14 +1,14 @@
 r"""Gait optimisation: gradients through the rollout (optax Adam) against CMA-ES.
 
-The problems are `jaxsnake.optimise.benchmark_problem("G3")` and `("G19")`: a ten-link
+The problems are `jaxsnake.benchmark_problem("G3")` and `("G19")`: a ten-link
 robot on viscous ground (c_t = 1, c_n = 10) under `LinearisingPD(kp=20, kd=5)`, from rest;
 maximise the average speed v = |p(20) - p(10)| / 10 subject to a mean absolute actuator
 power over [10, 20] s of at most 1 W. G3 optimises lateral undulation (amplitude, angular
 frequency, phase shift: 3 parameters), G19 a joint gait (an amplitude and a phase per joint
 and one angular frequency: 19 parameters), both within the bounds of `benchmark_problem`.
 
-Methods, all on the same simulator (the batch engine `jaxsnake.simulate.integrate`, Tsit5,
-rtol 1e-6, atol 1e-8, float64):
+Methods, all on the same simulator (jaxsnake's batch engine, the rollouts integrated as one
+system, `workload.integrate_batch`; Tsit5, rtol 1e-6, atol 1e-8, float64):
 
 - ``adam-1``, ``adam-K``: `jaxsnake.optimise_gait` (Adam with a cosine-decayed learning
   rate, augmented Lagrangian for the power limit, bounds by a logistic reparameterisation)
@@ -51,7 +51,6 @@ import diffrax  # noqa: E402
 import equinox as eqx  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
-from jaxsnake.simulate import DEFAULT_MAX_STEPS, integrate  # noqa: E402
 
 import jaxsnake  # noqa: E402
 from benchmarks._util import (  # noqa: E402
@@ -61,7 +60,8 @@ from benchmarks._util import (  # noqa: E402
     machine_info,
     markdown_table,
 )
-from jaxsnake.optimise import benchmark_problem, gait_leaf_names, optimise_gait  # noqa: E402
+from benchmarks.workload import integrate_batch  # noqa: E402
+from jaxsnake._optimise import benchmark_problem, gait_leaf_names, optimise_gait  # noqa: E402
 
 RESULTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
 PENALTY = 1.0  # m/s per unit of relative power violation, for CMA-ES
@@ -131,29 +131,11 @@ class Coding:
         return jax.tree_util.tree_unflatten(self.treedef, [jnp.asarray(a) for a in leaves])
 
 
-def _bcast(tree, batch):
-    return jax.tree_util.tree_map(
-        lambda a: jnp.broadcast_to(a, (batch,) + jnp.shape(a)) if eqx.is_array(a) else a, tree
-    )
-
-
 @eqx.filter_jit
 def evaluate(gaits, robot, controller, objective, constraint, x0, ts):
     """Speed and power constraint g of a batch of gaits, integrated as one system."""
-    batch = x0.shape[0]
-    trajectory = integrate(
-        _bcast(robot, batch),
-        gaits,
-        _bcast(controller, batch),
-        x0,
-        jnp.zeros((), ts.dtype),
-        ts[-1],
-        ts,
-        solver=diffrax.Tsit5(),
-        max_steps=DEFAULT_MAX_STEPS,
-        adjoint=diffrax.RecursiveCheckpointAdjoint(),
-        throw=False,
-        **TOL,
+    trajectory = integrate_batch(
+        robot, gaits, controller, x0, ts[-1], ts, solver=diffrax.Tsit5(), **TOL
     )
     f = eqx.filter_vmap(lambda tr: objective(tr))(trajectory)
     g = eqx.filter_vmap(lambda tr: constraint(tr))(trajectory)
