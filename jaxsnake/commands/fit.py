@@ -114,8 +114,7 @@ def load_fit_config(path: str) -> dict:
             )
     except ConfigError as error:
         raise ConfigError(f"{path}: {error}", error.key) from None
-    config[SECTION] = options
-    return config
+    return {**config, SECTION: options}  # the checked tables stay read-only
 
 
 _LINK_COLUMN = re.compile(r"([xy])([1-9][0-9]*)")

@@ -226,7 +226,7 @@ def load_optimise_config(path: str | None, *, problem: str | None = None) -> dic
             else:
                 options[key] = value
         options["problem"] = name
-        config[SECTION] = options
+        config = {**config, SECTION: options}  # the checked tables stay read-only
         check_options(config)
     except ConfigError as error:
         raise ConfigError(f"{prefix}{error}", error.key) from None
