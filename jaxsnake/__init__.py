@@ -20,7 +20,23 @@ Modelling, Mechatronics, and Control* (Springer 2013), chapter 2, as pure functi
 import importlib.metadata
 
 from ._engine import default_solver as default_solver
+from ._fit import FitResult as FitResult
+from ._fit import fit_friction as fit_friction
 from ._grid_sweep import grid_sweep as grid_sweep
+from ._optimise import AbstractConstraint as AbstractConstraint
+from ._optimise import AbstractObjective as AbstractObjective
+from ._optimise import AugmentedLagrangian as AugmentedLagrangian
+from ._optimise import AverageForwardVelocity as AverageForwardVelocity
+from ._optimise import AverageSpeed as AverageSpeed
+from ._optimise import Constraint as Constraint
+from ._optimise import DistancePerEnergy as DistancePerEnergy
+from ._optimise import JointAngleLimit as JointAngleLimit
+from ._optimise import MeanPowerLimit as MeanPowerLimit
+from ._optimise import Objective as Objective
+from ._optimise import OptimisationResult as OptimisationResult
+from ._optimise import TorqueLimit as TorqueLimit
+from ._optimise import benchmark_problem as benchmark_problem
+from ._optimise import optimise_gait as optimise_gait
 from ._simulate import simulate as simulate
 from ._sweep import sweep as sweep
 from ._trajectory import Trajectory as Trajectory
@@ -53,22 +69,6 @@ from .kinematics import friction_forces as friction_forces
 from .kinematics import heading as heading
 from .kinematics import link_positions as link_positions
 from .kinematics import link_velocities as link_velocities
-from .optimise import AbstractConstraint as AbstractConstraint
-from .optimise import AbstractObjective as AbstractObjective
-from .optimise import AugmentedLagrangian as AugmentedLagrangian
-from .optimise import AverageForwardVelocity as AverageForwardVelocity
-from .optimise import AverageSpeed as AverageSpeed
-from .optimise import Constraint as Constraint
-from .optimise import DistancePerEnergy as DistancePerEnergy
-from .optimise import FitResult as FitResult
-from .optimise import JointAngleLimit as JointAngleLimit
-from .optimise import MeanPowerLimit as MeanPowerLimit
-from .optimise import Objective as Objective
-from .optimise import OptimisationResult as OptimisationResult
-from .optimise import TorqueLimit as TorqueLimit
-from .optimise import benchmark_problem as benchmark_problem
-from .optimise import fit_friction as fit_friction
-from .optimise import optimise_gait as optimise_gait
 from .robot import SnakeRobot as SnakeRobot
 
 try:

@@ -20,8 +20,8 @@ import pytest
 from conftest import assert_close
 
 import jaxsnake as js
+from jaxsnake import AverageForwardVelocity
 from jaxsnake._engine import integrate, resolve_options
-from jaxsnake.optimise import AverageForwardVelocity
 
 N = 5
 T1 = 10.0

@@ -24,14 +24,14 @@ from PIL import Image
 import jaxsnake as js
 from jaxsnake import cli
 from jaxsnake import config as C
-from jaxsnake.optimise import (
+from jaxsnake._fit import fit_friction
+from jaxsnake._optimise import (
     AverageSpeed,
     DistancePerEnergy,
     JointAngleLimit,
     MeanPowerLimit,
     TorqueLimit,
     benchmark_problem,
-    fit_friction,
     gait_leaf_names,
     optimise_gait,
     rollout_metrics,
@@ -187,7 +187,7 @@ def test_callback_sees_every_step_and_can_stop_early(free):
 
 
 def test_vector_leaves_take_scalar_bounds_exactly():
-    from jaxsnake.optimise import _from_unconstrained, _make_spec, _to_unconstrained
+    from jaxsnake._optimise.bounds import _from_unconstrained, _make_spec, _to_unconstrained
 
     gait = js.JointGait(np.linspace(0.1, 0.7, 5), np.linspace(0.0, 2.0, 5), 2.0, np.zeros(5))
     bounds = {"amplitudes": (0.0, 1.2), "angular_frequency": (0.5, 4.0), "offsets": None}

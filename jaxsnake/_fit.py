@@ -1,0 +1,420 @@
+r"""Friction identification through the rollout: `fit_friction`.
+
+The friction law's coefficients are fitted by least squares on the observed positions
+(CM and/or link positions), through a differentiated rollout of (2.35) as in
+`optimise_gait` (`jaxsnake._optimise.gait` on gradients through the solve). The fit is in
+the logarithms of the coefficients, so they stay positive. Its Gauss–Newton standard
+errors come from one forward-mode Jacobian (`diffrax.ForwardMode` with `jax.jacfwd`),
+which pays off for a handful of parameters and many outputs.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from collections.abc import Mapping
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from jaxtyping import Array
+
+from ._engine import broadcast_batch_axis
+from ._optimise.rollout import _make_rollout, _Rollout, _strong
+from ._trajectory import Trajectory
+from .control import AbstractController
+from .friction import (
+    AbstractFriction,
+    CoulombFriction,
+    DirectionalCoulombFriction,
+    ViscousFriction,
+)
+from .gaits import AbstractGait
+from .robot import SnakeRobot
+
+__all__ = ["FitHistory", "FitResult", "fit_friction", "friction_coefficients"]
+
+_FITTED = {
+    ViscousFriction: ("ct", "cn"),
+    CoulombFriction: ("mu_t", "mu_n"),
+    DirectionalCoulombFriction: ("mu_forward", "mu_backward", "mu_normal"),
+}
+
+
+def friction_coefficients(friction: AbstractFriction) -> tuple[str, ...]:
+    """The coefficients `fit_friction` identifies for a friction law: `(ct, cn)` for
+    `ViscousFriction`, `(mu_t, mu_n)` for `CoulombFriction`, and the three coefficients of
+    `DirectionalCoulombFriction` (gravity and smoothing are held fixed)."""
+    for cls, names in _FITTED.items():
+        if type(friction) is cls:
+            return names
+    raise TypeError(
+        "fit_friction identifies ViscousFriction, CoulombFriction or "
+        f"DirectionalCoulombFriction coefficients, got {type(friction).__name__}"
+    )
+
+
+def _with_coefficients(friction, names, values):
+    return eqx.tree_at(lambda fr: tuple(getattr(fr, n) for n in names), friction, tuple(values))
+
+
+def _observation_arrays(observe: str, observed, n_links: int, n_times: int):
+    """(cm (T,2) or None, links (T,N,2) or None), checked."""
+    if observe not in ("cm", "links", "both"):
+        raise ValueError(f"observe must be 'cm', 'links' or 'both', got {observe!r}")
+
+    def cm_array(value):
+        a = np.asarray(value, float)
+        if a.shape != (n_times, 2):
+            raise ValueError(f"observed CM positions must have shape ({n_times}, 2), got {a.shape}")
+        return a
+
+    def link_array(value):
+        if isinstance(value, (tuple, list)) and len(value) == 2:
+            a = np.stack([np.asarray(value[0], float), np.asarray(value[1], float)], -1)
+        else:
+            a = np.asarray(value, float)
+        if a.shape != (n_times, n_links, 2):
+            raise ValueError(
+                f"observed link positions must be (X, Y) each of shape ({n_times}, {n_links}) "
+                f"or one array of shape ({n_times}, {n_links}, 2), got {a.shape}"
+            )
+        return a
+
+    if observe == "cm":
+        cm, links = cm_array(observed), None
+    elif observe == "links":
+        cm, links = None, link_array(observed)
+    else:
+        try:
+            cm_value, link_value = observed
+        except (TypeError, ValueError) as error:
+            raise ValueError("observe='both' needs observed = (cm, (X, Y))") from error
+        cm, links = cm_array(cm_value), link_array(link_value)
+    for name, a in (("CM", cm), ("link", links)):
+        if a is not None and not np.all(np.isfinite(a)):
+            raise ValueError(f"observed {name} positions must be finite")
+    return cm, links
+
+
+def _predicted(trajectory: Trajectory, with_cm: bool, with_links: bool) -> Array:
+    parts = []
+    if with_cm:
+        parts.append(trajectory.position.reshape(-1))
+    if with_links:
+        x, y = trajectory.link_positions()
+        parts.append(jnp.stack([x, y], -1).reshape(-1))
+    return jnp.concatenate(parts)
+
+
+class _FitProblem(eqx.Module):
+    """The fixed parts of a friction fit: the rollout (batch of one), gait and target."""
+
+    rollout: _Rollout
+    gait: AbstractGait
+    target: Array
+    names: tuple[str, ...] = eqx.field(static=True)
+    with_cm: bool = eqx.field(static=True)
+    with_links: bool = eqx.field(static=True)
+
+    def trajectory(self, coefficients) -> Trajectory:
+        """The (unbatched) rollout with the friction coefficients `coefficients` (P,)."""
+        robot = self.rollout.robot
+        friction = _with_coefficients(robot.friction, self.names, tuple(coefficients))
+        robot = eqx.tree_at(lambda r: r.friction, robot, friction)
+        trajectory = self.rollout(broadcast_batch_axis(self.gait, 1), robot)
+        return jax.tree_util.tree_map(lambda a: a[0] if eqx.is_array(a) else a, trajectory)
+
+    def residual(self, coefficients) -> tuple[Array, Array]:
+        trajectory = self.trajectory(coefficients)
+        return _predicted(
+            trajectory, self.with_cm, self.with_links
+        ) - self.target, trajectory.success
+
+
+def _fit_loss(log_c, problem: _FitProblem):
+    residual, _ = problem.residual(jnp.exp(log_c))
+    return jnp.mean(residual**2)
+
+
+@eqx.filter_jit
+def _fit_step(log_c, opt_state, problem: _FitProblem, optimizer, uses_value: bool):
+    """One optimiser step: the loss and its gradient at `log_c`, then the update.
+
+    Optimisers that take the loss (`optax.lbfgs`, whose line search evaluates it again)
+    get `value`, `grad` and `value_fn`; the loss and gradient at the current point are
+    then read back from the line search's state where it holds them.
+    """
+    loss = lambda lc: _fit_loss(lc, problem)
+    if uses_value:
+        value, grad = optax.value_and_grad_from_state(loss)(log_c, state=opt_state)
+        updates, opt_state = optimizer.update(
+            grad, opt_state, log_c, value=value, grad=grad, value_fn=loss
+        )
+    else:
+        value, grad = jax.value_and_grad(loss)(log_c)
+        updates, opt_state = optimizer.update(grad, opt_state, log_c)
+    return value, optax.apply_updates(log_c, updates), opt_state
+
+
+@eqx.filter_jit
+def _fit_jacobian(coefficients, problem: _FitProblem):
+    """The residual, its forward-mode Jacobian in the coefficients, and the trajectory."""
+
+    def residual(c):
+        trajectory = problem.trajectory(c)
+        r = _predicted(trajectory, problem.with_cm, problem.with_links) - problem.target
+        return r, (r, trajectory)
+
+    jac, (r, trajectory) = jax.jacfwd(residual, has_aux=True)(coefficients)
+    return r, jac, trajectory
+
+
+@eqx.filter_jit
+def _fit_trajectory(coefficients, problem: _FitProblem):
+    return problem.trajectory(coefficients)
+
+
+@functools.cache
+def _default_fit_optimizer() -> optax.GradientTransformationExtraArgs:
+    # one object, so that fits of the same shape reuse one compilation of `_fit_step`
+    return optax.lbfgs()
+
+
+def _takes_value(optimizer, opt_state) -> bool:
+    if not isinstance(optimizer, optax.GradientTransformationExtraArgs):
+        return False
+    try:
+        optax.tree_utils.tree_get(opt_state, "value")
+        optax.tree_utils.tree_get(opt_state, "grad")
+    except (KeyError, ValueError):
+        return False
+    return True
+
+
+class FitHistory(eqx.Module):
+    """Per-step record of `fit_friction`: `rms` (S,) the RMS position residual (m) and
+    `coefficients` (S, P) the coefficients at each step, with `names` their names."""
+
+    rms: np.ndarray
+    coefficients: np.ndarray
+    names: tuple[str, ...] = eqx.field(static=True)
+
+
+class FitResult(eqx.Module):
+    r"""What `fit_friction` found.
+
+    **Fields:**
+
+    - `friction`: the fitted friction law; `robot`: the robot with it.
+    - `coefficients`: `{name: value}` of the fitted coefficients.
+    - `rms`: the RMS position residual at the fit (m).
+    - `standard_errors`: `{name: value}`, the Gauss–Newton standard errors
+      $\sqrt{\mathrm{diag}(\hat\sigma^2 (J^TJ)^{-1})}$ with
+      $\hat\sigma^2 = \|r\|^2/(m - p)$, or None when not requested.
+    - `history`: a `FitHistory`.
+    - `trajectory`: the rollout with the fitted friction, saved at the observation times.
+    """
+
+    friction: AbstractFriction
+    robot: SnakeRobot
+    coefficients: dict
+    rms: float
+    standard_errors: dict | None
+    history: FitHistory
+    trajectory: Trajectory
+
+
+def fit_friction(
+    robot: SnakeRobot,
+    gait: AbstractGait,
+    controller: AbstractController,
+    ts,
+    observed,
+    *,
+    observe: str = "cm",
+    steps: int = 100,
+    optimizer: optax.GradientTransformation | None = None,
+    initial: AbstractFriction | Mapping[str, float] | None = None,
+    xtol: float = 1e-9,
+    standard_errors: bool = True,
+    progress: bool = False,
+    x0=None,
+    t0=0.0,
+    solver: diffrax.AbstractSolver | None = None,
+    rtol: float = 1e-8,
+    atol: float = 1e-10,
+    max_steps: int | None = None,
+    adjoint: diffrax.AbstractAdjoint | None = None,
+) -> FitResult:
+    r"""Identify the friction coefficients from observed positions by least squares through
+    the rollout.
+
+    Minimises the mean squared position residual
+    $\frac1m\sum_k |\hat{\mathbf r}_k(c) - \mathbf r_k|^2$ over the observed positions
+    $\mathbf r_k$ (CM positions $\mathbf p(t)$, and/or link positions (2.11)) in the
+    logarithms of the coefficients $c$ (so they stay positive), by a gradient-based optax
+    optimiser, the gradient taken through the rollout in reverse mode. The friction law's
+    class, its gravity and its smoothing are those of `robot.friction` (or `initial`);
+    see `friction_coefficients` for which coefficients are fitted.
+
+    The default optimiser is `optax.lbfgs()` (limited-memory BFGS with a zoom line
+    search): the loss is a narrow curved valley, the overall friction scale being much
+    less observable than the ratio $c_n/c_t$ that propels the robot, and the curvature
+    information L-BFGS builds from successive gradients crosses it in about ten steps,
+    where Adam's diagonal scaling needs hundreds.
+
+    **Arguments:**
+
+    - `robot`, `gait`, `controller`: the closed loop that produced the observations.
+    - `ts`: the observation times (s), shape (T,), non-decreasing, in `[t0, ...]`.
+    - `observed`: for `observe="cm"` the CM positions, (T, 2); for `"links"` the link
+      positions as `(X, Y)` each (T, N) or one (T, N, 2) array; for `"both"` the pair
+      `(cm, links)`.
+    - `observe`: which positions were observed.
+    - `steps`: the most optimiser steps.
+    - `optimizer`: an optax optimiser (e.g. `optax.adam(0.05)`); default `optax.lbfgs()`.
+    - `initial`: the first guess, a friction law of the robot's class or `{name: value}`;
+      default the robot's own coefficients.
+    - `xtol`: stop once a step changes no log-coefficient by more than this.
+    - `standard_errors`: also compute the Gauss–Newton standard errors (one forward-mode
+      Jacobian with `diffrax.ForwardMode`).
+    - `progress`: show a tqdm progress bar.
+    - `x0`, `t0`, `solver`, `rtol`, `atol`, `max_steps`, `adjoint`: the rollout, as for
+      `jaxsnake.simulate` (tolerances tighter by default, so the solver's error stays
+      well below the observations' noise).
+
+    **Returns:** a `FitResult`.
+    """
+    if not isinstance(robot, SnakeRobot):
+        raise TypeError(f"robot must be a SnakeRobot, got {type(robot).__name__}")
+    if not isinstance(gait, AbstractGait):
+        raise TypeError(f"gait must be a jaxsnake gait, got {type(gait).__name__}")
+    if not isinstance(controller, AbstractController):
+        raise TypeError(
+            f"controller must be a jaxsnake controller, got {type(controller).__name__}"
+        )
+    if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
+        raise ValueError(f"steps must be a positive integer, got {steps!r}")
+    if isinstance(initial, AbstractFriction):
+        robot = eqx.tree_at(lambda r: r.friction, robot, initial)
+    elif initial is not None and not isinstance(initial, Mapping):
+        raise TypeError(
+            f"initial must be a friction law or a mapping of coefficients, got {initial!r}"
+        )
+    friction = robot.friction
+    names = friction_coefficients(friction)
+    start = {n: float(getattr(friction, n)) for n in names}
+    if isinstance(initial, Mapping):
+        unknown = sorted(set(initial) - set(names))
+        if unknown:
+            raise ValueError(
+                f"initial names {unknown} that {type(friction).__name__} does not fit; it fits {list(names)}"
+            )
+        start.update({n: float(v) for n, v in initial.items()})
+    for n, v in start.items():
+        if not (v > 0 and math.isfinite(v)):
+            raise ValueError(
+                f"initial {n} must be positive (the fit is in its logarithm), got {v!r}"
+            )
+
+    ts_np = np.atleast_1d(np.asarray(ts, float))
+    if ts_np.ndim != 1 or ts_np.size < 2:
+        raise ValueError(
+            f"ts must be a 1-d array of at least two observation times, got {ts_np.shape}"
+        )
+    if not ts_np[-1] > float(t0):
+        raise ValueError(f"ts must end after t0 = {float(t0)}")
+    dtype = jnp.result_type(float)
+    cm, links = _observation_arrays(observe, observed, robot.n_links, ts_np.size)
+    target = jnp.asarray(
+        np.concatenate([a.reshape(-1) for a in (cm, links) if a is not None]), dtype
+    )
+    rollout = _make_rollout(
+        robot,
+        controller,
+        x0,
+        1,
+        t0,
+        ts_np[-1],
+        jnp.asarray(ts_np, dtype),
+        solver,
+        rtol,
+        atol,
+        max_steps,
+        adjoint,
+    )
+    problem = _FitProblem(rollout, gait, target, names, cm is not None, links is not None)
+
+    optimizer = _default_fit_optimizer() if optimizer is None else optimizer
+    if not isinstance(optimizer, optax.GradientTransformation):
+        raise TypeError(f"optimizer must be an optax GradientTransformation, got {optimizer!r}")
+    log_c = jnp.log(jnp.asarray([start[n] for n in names], dtype))
+    opt_state = _strong(optimizer.init(log_c))
+    uses_value = _takes_value(optimizer, opt_state)
+
+    rms_rows, coefficient_rows = [], []
+    best = (np.inf, log_c)
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=steps, desc="fit", unit="step")
+    try:
+        for _ in range(steps):
+            value, new_log_c, opt_state = _fit_step(
+                log_c, opt_state, problem, optimizer, uses_value
+            )
+            value = float(value)
+            if not math.isfinite(value):
+                raise RuntimeError(
+                    "fit_friction: the rollout failed at coefficients "
+                    f"{dict(zip(names, np.exp(np.asarray(log_c)).tolist(), strict=True))}; "
+                    "try a closer initial guess or another optimizer"
+                )
+            rms = math.sqrt(value)
+            rms_rows.append(rms)
+            coefficient_rows.append(np.exp(np.asarray(log_c)))
+            if rms < best[0]:
+                best = (rms, log_c)
+            if bar is not None:
+                bar.set_postfix(rms=f"{rms:.3g}")
+                bar.update(1)
+            change = float(jnp.max(jnp.abs(new_log_c - log_c)))
+            log_c = new_log_c
+            if not math.isfinite(change):
+                break
+            if change <= xtol:
+                break
+    finally:
+        if bar is not None:
+            bar.close()
+
+    rms, log_c = best
+    coefficients = jnp.exp(log_c)
+    fitted = _with_coefficients(robot.friction, names, tuple(coefficients))
+    errors = None
+    if standard_errors:
+        forward = eqx.tree_at(lambda p: p.rollout.options.adjoint, problem, diffrax.ForwardMode())
+        r, jac, trajectory = _fit_jacobian(coefficients, forward)
+        r, jac = np.asarray(r), np.asarray(jac)
+        sigma2 = float(r @ r) / max(r.size - len(names), 1)
+        try:
+            covariance = sigma2 * np.linalg.inv(jac.T @ jac)
+            errors = {n: float(np.sqrt(max(covariance[i, i], 0.0))) for i, n in enumerate(names)}
+        except np.linalg.LinAlgError:
+            errors = {n: math.inf for n in names}
+    else:
+        trajectory = _fit_trajectory(coefficients, problem)
+    return FitResult(
+        friction=fitted,
+        robot=eqx.tree_at(lambda r: r.friction, robot, fitted),
+        coefficients={n: float(c) for n, c in zip(names, np.asarray(coefficients), strict=True)},
+        rms=float(rms),
+        standard_errors=errors,
+        history=FitHistory(np.asarray(rms_rows), np.stack(coefficient_rows), names),
+        trajectory=trajectory,
+    )
