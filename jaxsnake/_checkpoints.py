@@ -13,7 +13,7 @@ import re
 
 import numpy as np
 
-from ._files import atomic_path
+from ._files import write_npz_atomic
 
 __all__ = ["OUTPUTS", "chunk_path", "read_chunk", "stable_repr", "sweep_key", "write_chunk"]
 
@@ -68,8 +68,7 @@ def chunk_path(directory: str, index: int) -> str:
 
 def write_chunk(path: str, arrays: dict[str, np.ndarray]) -> None:
     """Write one finished chunk atomically: a temporary file in the same folder, then rename."""
-    with atomic_path(path) as tmp, open(tmp, "wb") as file:
-        np.savez(file, **arrays)
+    write_npz_atomic(path, arrays)
 
 
 def read_chunk(path: str, shapes: dict[str, tuple]) -> dict[str, np.ndarray] | None:

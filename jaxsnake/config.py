@@ -69,7 +69,12 @@ from .gaits import AbstractGait, HeadingControl
 from .robot import SnakeRobot
 
 __all__ = [
+    "CheckedConfig",
     "ConfigError",
+    "check_value",
+    "read_toml",
+    "split_table",
+    "suggest",
     "default_config",
     "example_sweep_config",
     "load_config",
@@ -97,7 +102,7 @@ class ConfigError(ValueError):
 # The schema: derived from the models' own declarations (`jaxsnake._schema`)
 # ----------------------------------------------------------------------------------------
 
-FLOAT, INT, STR, FLOATS = NUMBER, INTEGER, "string", NUMBERS
+FLOAT, INT, STR, FLOATS, TABLE = NUMBER, INTEGER, "string", NUMBERS, "table"
 
 SECTIONS = ("robot", "friction", "gait", "controller", "simulation", "sweep")
 # The tables whose `model` or `type` key names a class, and the family it is taken from.
@@ -234,6 +239,41 @@ def example_sweep_config() -> dict:
 # ----------------------------------------------------------------------------------------
 
 
+def read_toml(path: str | os.PathLike) -> dict:
+    """A TOML file's tables, as `tomllib` reads them: the one reader of every configuration,
+    the commands' own tables (`[optimise]`, `[fit]`) included.
+
+    **Raises:** `ConfigError` beginning with the file's name for a missing, unreadable or
+    malformed file.
+    """
+    path = os.fspath(path)
+    try:
+        with open(path, "rb") as file:
+            return tomllib.load(file)
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such configuration file") from None
+    except OSError as error:
+        raise ConfigError(f"{path}: cannot read the configuration: {error.strerror}") from None
+    except tomllib.TOMLDecodeError as error:
+        raise ConfigError(f"{path}: not valid TOML: {error}") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not valid TOML: the file is not UTF-8 text") from None
+
+
+def split_table(raw: Mapping, section: str, path: str | None = None) -> tuple[dict, dict]:
+    """`(the other tables, raw[section])`: a command's own table (`[optimise]`, `[fit]`)
+    taken out of a configuration before the rest is merged and validated.
+
+    **Raises:** `ConfigError` if `raw[section]` is present and not a table.
+    """
+    rest = {k: v for k, v in raw.items() if k != section}
+    table = raw.get(section, {})
+    if not isinstance(table, Mapping):
+        prefix = f"{path}: " if path else ""
+        raise ConfigError(f"{prefix}[{section}] must be a table", section)
+    return rest, dict(table)
+
+
 def load_config(path: str | os.PathLike, *, defaults: Mapping | None = None) -> dict:
     """Read a TOML configuration, merge it over `defaults` (`default_config()` unless given)
     and validate it.
@@ -244,17 +284,7 @@ def load_config(path: str | os.PathLike, *, defaults: Mapping | None = None) -> 
     the message beginning with the file's name.
     """
     path = os.fspath(path)
-    try:
-        with open(path, "rb") as file:
-            raw = tomllib.load(file)
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: no such configuration file") from None
-    except OSError as error:
-        raise ConfigError(f"{path}: cannot read the configuration: {error.strerror}") from None
-    except tomllib.TOMLDecodeError as error:
-        raise ConfigError(f"{path}: not valid TOML: {error}") from None
-    except UnicodeDecodeError:
-        raise ConfigError(f"{path}: not valid TOML: the file is not UTF-8 text") from None
+    raw = read_toml(path)
     try:
         return validate(merge(default_config() if defaults is None else defaults, raw))
     except ConfigError as error:
@@ -290,7 +320,8 @@ def merge(defaults: Mapping, overrides: Mapping) -> dict:
 # ----------------------------------------------------------------------------------------
 
 
-def _suggest(word: str, choices) -> str:
+def suggest(word: str, choices) -> str:
+    """`"; did you mean 'x'?"` for the closest of `choices` to `word`, or `""`."""
     close = difflib.get_close_matches(str(word), list(choices), n=1, cutoff=0.6)
     return f"; did you mean {close[0]!r}?" if close else ""
 
@@ -307,8 +338,10 @@ def _describe(value) -> str:
     return f"{value!r} ({kind})"
 
 
-def _check_value(name: str, value, kind: str):
-    """`value` converted to its kind (int → float for numbers), or ConfigError naming `name`."""
+def check_value(name: str, value, kind: str):
+    """`value` checked to be of `kind` (`"number"`, finite; `"integer"`; `"string"`;
+    `"list of numbers"`; `"table"`) and converted (int → float for numbers), or
+    `ConfigError` naming the key `name`."""
     is_number = isinstance(value, (int, float)) and not isinstance(value, bool)
     if kind == FLOAT:
         if not is_number:
@@ -329,7 +362,11 @@ def _check_value(name: str, value, kind: str):
             raise ConfigError(
                 f"{name} must be a non-empty list of numbers, got {_describe(value)}", name
             )
-        return [_check_value(f"{name}[{k}]", v, FLOAT) for k, v in enumerate(value)]
+        return [check_value(f"{name}[{k}]", v, FLOAT) for k, v in enumerate(value)]
+    if kind == TABLE:
+        if not isinstance(value, Mapping):
+            raise ConfigError(f"{name} must be a table, got {_describe(value)}", name)
+        return dict(value)
     raise AssertionError(kind)
 
 
@@ -348,7 +385,7 @@ def _keys_of(section: str, table: Mapping) -> dict[str, str]:
     if kind not in models:
         raise ConfigError(
             f"{name} must be one of {', '.join(map(repr, models))}, got {kind!r}"
-            + _suggest(kind, models),
+            + suggest(kind, models),
             name,
         )
     return {tag: STR, **{p.key: p.kind for p in _model_parameters(section, models[kind])}}
@@ -378,11 +415,11 @@ def _check_table(section: str, table) -> dict:
                         name,
                     )
             raise ConfigError(
-                f"{name}: unknown key{_suggest(key, keys)} (the keys of [{where}] are "
+                f"{name}: unknown key{suggest(key, keys)} (the keys of [{where}] are "
                 f"{', '.join(keys)})",
                 name,
             )
-        checked[key] = _check_value(name, value, keys[key])
+        checked[key] = check_value(name, value, keys[key])
     if section in _FAMILIES:
         tag = _FAMILIES[section][0]
         parameters = _model_parameters(section, _models(section)[checked[tag]])
@@ -493,7 +530,7 @@ def _check_simulation(table: Mapping) -> None:
     if solver != "auto" and solver not in SOLVERS:
         raise ConfigError(
             f"simulation.solver must be 'auto' or one of {', '.join(SOLVERS)}, got {solver!r}"
-            + _suggest(solver, ("auto", *SOLVERS)),
+            + suggest(solver, ("auto", *SOLVERS)),
             "simulation.solver",
         )
 
@@ -523,7 +560,7 @@ def _check_sweep(config: Mapping, table) -> dict:
     for key, value in table.items():
         name = f"sweep.{key}"
         if key in options:
-            checked[key] = _check_value(name, value, options[key])
+            checked[key] = check_value(name, value, options[key])
             if checked[key] <= 0:
                 raise ConfigError(f"{name} must be positive, got {value!r}", name)
             span = config["simulation"]["t1"] - config["simulation"]["t0"]
@@ -537,7 +574,7 @@ def _check_sweep(config: Mapping, table) -> dict:
         if parameter not in sweepable:
             choices = list(sweepable) + list(options)
             raise ConfigError(
-                f"{name}: not a parameter that can be swept{_suggest(key, choices)} (with this "
+                f"{name}: not a parameter that can be swept{suggest(key, choices)} (with this "
                 f"configuration: {', '.join(sweepable)}; options: {', '.join(options)})",
                 name,
             )
@@ -567,13 +604,13 @@ def _check_sweep_values(name: str, value):
     if isinstance(value, list):
         if not value:
             raise ConfigError(f"{name} must list at least one value", name)
-        return [_check_value(f"{name}[{k}]", v, FLOAT) for k, v in enumerate(value)]
+        return [check_value(f"{name}[{k}]", v, FLOAT) for k, v in enumerate(value)]
     if isinstance(value, Mapping):
         keys = {"start": FLOAT, "stop": FLOAT, "num": INT}
         for key in value:
             if key not in keys:
                 raise ConfigError(
-                    f"{name}.{key}: unknown key{_suggest(key, keys)} (a range has start, stop, num)",
+                    f"{name}.{key}: unknown key{suggest(key, keys)} (a range has start, stop, num)",
                     f"{name}.{key}",
                 )
         for key in keys:
@@ -581,7 +618,7 @@ def _check_sweep_values(name: str, value):
                 raise ConfigError(
                     f"{name}.{key} is missing (a range has start, stop, num)", f"{name}.{key}"
                 )
-        checked = {k: _check_value(f"{name}.{k}", value[k], keys[k]) for k in keys}
+        checked = {k: check_value(f"{name}.{k}", value[k], keys[k]) for k in keys}
         if checked["num"] < 1:
             raise ConfigError(f"{name}.num must be at least 1, got {checked['num']}", f"{name}.num")
         return checked
@@ -630,6 +667,11 @@ class CheckedConfig(_ReadOnlyTable):
     without checking it again. It compares equal to the plain dict with the same contents.
     """
 
+    def with_table(self, name: str, table: Mapping) -> CheckedConfig:
+        """This configuration with a command's own table (`[optimise]`, `[fit]`), which the
+        command has checked, added or replaced; the model's tables are not checked again."""
+        return CheckedConfig({**self, name: _read_only(table)})
+
 
 def _read_only(table: Mapping) -> _ReadOnlyTable:
     return _ReadOnlyTable(
@@ -655,7 +697,7 @@ def validate(config: Mapping) -> CheckedConfig:
     for section in config:
         if section not in SECTIONS:
             raise ConfigError(
-                f"[{section}]: unknown table{_suggest(section, SECTIONS)} (the tables are "
+                f"[{section}]: unknown table{suggest(section, SECTIONS)} (the tables are "
                 f"{', '.join(SECTIONS)})",
                 section,
             )

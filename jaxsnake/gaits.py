@@ -267,9 +267,7 @@ class HeadingControl(AbstractGait):
 
     # In a configuration these keys of the [gait] table wrap its gait in HeadingControl.
     config_parameters: ClassVar[tuple[Parameter, ...]] = (
-        Parameter(
-            "gain", "1", "heading gain (adds heading control)", config_key="heading_gain"
-        ),
+        Parameter("gain", "1", "heading gain (adds heading control)", config_key="heading_gain"),
         Parameter("heading", "rad", "reference heading", default=0.0),
     )
 

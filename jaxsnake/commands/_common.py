@@ -1,6 +1,6 @@
 """What the commands share: the usage error, the argparse types and options, float64, the
-output folder that appears whole or not at all, and the reading of a command's own table
-(`[optimise]`, `[fit]`) from a TOML configuration.
+output folder that appears whole or not at all. (Configurations, the commands' own
+tables `[optimise]` and `[fit]` included, are read by `jaxsnake.config.read_toml`.)
 
 `CommandLineError` lives here, not in `jaxsnake.cli`, so that a command raising it and
 `jaxsnake.cli.main` catching it name the same class however the command line is started
@@ -15,10 +15,8 @@ import math
 import os
 import shutil
 import tempfile
-import tomllib
-from collections.abc import Mapping
 
-from .._files import _umask
+from .._files import current_umask
 
 
 class CommandLineError(Exception):
@@ -106,7 +104,7 @@ def output_directory(out: str):
     tmp = tempfile.mkdtemp(prefix=f".{os.path.basename(out)}.", suffix=".tmp", dir=parent)
     try:
         yield tmp
-        os.chmod(tmp, 0o777 & ~_umask())
+        os.chmod(tmp, 0o777 & ~current_umask())
         os.rename(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -114,68 +112,3 @@ def output_directory(out: str):
             with contextlib.suppress(OSError):
                 os.rmdir(folder)
         raise
-
-
-# ----------------------------------------------------------------------------------------
-# A command's own table in a TOML configuration
-# ----------------------------------------------------------------------------------------
-
-
-def read_toml(path: str) -> dict:
-    """A TOML file's tables, or `ConfigError` beginning with the file's name."""
-    from ..config import ConfigError
-
-    try:
-        with open(path, "rb") as file:
-            return tomllib.load(file)
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: no such configuration file") from None
-    except OSError as error:
-        raise ConfigError(f"{path}: cannot read the configuration: {error.strerror}") from None
-    except tomllib.TOMLDecodeError as error:
-        raise ConfigError(f"{path}: not valid TOML: {error}") from None
-    except UnicodeDecodeError:
-        raise ConfigError(f"{path}: not valid TOML: the file is not UTF-8 text") from None
-
-
-def split_section(raw: Mapping, section: str, path: str | None) -> tuple[dict, dict]:
-    """`(the rest, raw[section])`, checking that the section is a table."""
-    from ..config import ConfigError
-
-    rest = {k: v for k, v in raw.items() if k != section}
-    table = raw.get(section, {})
-    if not isinstance(table, Mapping):
-        prefix = f"{path}: " if path else ""
-        raise ConfigError(f"{prefix}[{section}] must be a table", section)
-    return rest, dict(table)
-
-
-def suggest(word, choices) -> str:
-    """`"; did you mean 'x'?"` for the closest of `choices` to `word`, or `""`."""
-    import difflib
-
-    close = difflib.get_close_matches(str(word), list(choices), n=1, cutoff=0.6)
-    return f"; did you mean {close[0]!r}?" if close else ""
-
-
-def check_kind(name: str, value, kind: str):
-    """`value` checked to be a `kind` ("number", finite; "integer"; "string"; or "table"),
-    numbers as float; `ConfigError` naming the key `name` otherwise."""
-    from ..config import ConfigError
-
-    is_number = isinstance(value, (int, float)) and not isinstance(value, bool)
-    if kind == "number":
-        if not is_number or not math.isfinite(value):
-            raise ConfigError(f"{name} must be a finite number, got {value!r}", name)
-        return float(value)
-    if kind == "integer":
-        if not isinstance(value, int) or isinstance(value, bool):
-            raise ConfigError(f"{name} must be an integer, got {value!r}", name)
-        return value
-    if kind == "string":
-        if not isinstance(value, str):
-            raise ConfigError(f"{name} must be a string, got {value!r}", name)
-        return value
-    if not isinstance(value, Mapping):
-        raise ConfigError(f"{name} must be a table, got {value!r}", name)
-    return dict(value)

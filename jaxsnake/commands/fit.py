@@ -38,16 +38,13 @@ import re
 import sys
 import time
 
+from ..config import check_value, read_toml, split_table, suggest
 from ._common import (
     CommandLineError,
     add_dpi_argument,
-    check_kind,
     enable_float64,
     output_directory,
     positive_int,
-    read_toml,
-    split_section,
-    suggest,
 )
 
 HELP = "fit friction coefficients to observed positions (CSV) through the rollout"
@@ -86,7 +83,7 @@ def load_fit_config(path: str) -> dict:
     from ..config import ConfigError, default_config, merge, validate
 
     raw = read_toml(path)
-    rest, table = split_section(raw, SECTION, path)
+    rest, table = split_table(raw, SECTION, path)
     try:
         config = validate(merge(default_config(), rest))
         options = {"steps": 100, "observe": "auto", "standard_errors": True}
@@ -101,7 +98,7 @@ def load_fit_config(path: str) -> dict:
                 if not isinstance(value, bool):
                     raise ConfigError(f"{name} must be true or false, got {value!r}", name)
             else:
-                value = check_kind(name, value, _KEYS[key])
+                value = check_value(name, value, _KEYS[key])
             options[key] = value
         if options["steps"] < 1:
             raise ConfigError(
@@ -114,7 +111,7 @@ def load_fit_config(path: str) -> dict:
             )
     except ConfigError as error:
         raise ConfigError(f"{path}: {error}", error.key) from None
-    return {**config, SECTION: options}  # the checked tables stay read-only
+    return config.with_table(SECTION, options)
 
 
 _LINK_COLUMN = re.compile(r"([xy])([1-9][0-9]*)")
@@ -232,7 +229,7 @@ def run(args) -> int:
     enable_float64()
     config = load_fit_config(args.config)
     if args.steps is not None:
-        config[SECTION]["steps"] = args.steps
+        config = config.with_table(SECTION, {**config[SECTION], "steps": args.steps})
     data = read_observations(args.data, config["robot"]["n_links"], config["simulation"]["t0"])
     return fit_and_write(config, data, args.out, progress=not args.quiet, dpi=args.dpi)
 
@@ -247,8 +244,7 @@ def fit_and_write(
     stream = sys.stdout if stream is None else stream
     say = lambda text="": print(text, file=stream, flush=True)
     options = config[SECTION]
-    base = {k: v for k, v in config.items() if k != SECTION}
-    robot, gait, controller, sim_kwargs = build(base)
+    robot, gait, controller, sim_kwargs = build(config)
     observe = options["observe"]
     if observe == "auto":
         observe = {(True, False): "cm", (False, True): "links", (True, True): "both"}[
@@ -311,7 +307,7 @@ def fit_and_write(
     }
     if errors:
         report[SECTION]["standard_errors"] = errors
-    fitted_config = copy.deepcopy(base)
+    fitted_config = {k: copy.deepcopy(v) for k, v in config.items() if k != SECTION}
     fitted_config["friction"] = friction_table
     with output_directory(out) as folder:
         where = lambda name: os.path.join(folder, name)

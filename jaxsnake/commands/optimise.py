@@ -8,7 +8,7 @@ step of every start), `best_gait.toml` (the full configuration with the optimise
 which `jaxsnake simulate --config` runs as it is) and `config.toml` (the configuration
 used). It prints the best speed and its mean power.
 
-Without `--config` it solves the benchmark problem G3 (`jaxsnake.optimise.benchmark_problem`);
+Without `--config` it solves the benchmark problem G3 (`jaxsnake.benchmark_problem`);
 `--print-config` prints that configuration to start from. A configuration is merged over
 the problem named by `optimise.problem` ("G3", the default, or "G19"): a file holding only
 `[optimise]` with `steps = 50` solves G3 in 50 steps. The `[optimise]` keys:
@@ -52,16 +52,13 @@ import sys
 import time
 from collections.abc import Mapping
 
+from ..config import check_value, read_toml, split_table, suggest
 from ._common import (
     CommandLineError,
     add_dpi_argument,
-    check_kind,
     enable_float64,
     output_directory,
     positive_int,
-    read_toml,
-    split_section,
-    suggest,
 )
 
 HELP = "optimise a gait through the differentiable rollout; write its history and best gait"
@@ -149,7 +146,7 @@ def gait_table(gait) -> dict:
 
 def problem_config(name: str = "G3") -> dict:
     """The full configuration (with `[optimise]`) of a benchmark problem, built from
-    `jaxsnake.optimise.benchmark_problem(name)`."""
+    `jaxsnake.benchmark_problem(name)`."""
     from .._optimise import benchmark_problem
     from ..config import default_config
 
@@ -200,10 +197,10 @@ def load_optimise_config(path: str | None, *, problem: str | None = None) -> dic
     from ..config import ConfigError, merge, validate
 
     raw = {} if path is None else read_toml(path)
-    rest, table = split_section(raw, SECTION, path)
+    rest, table = split_table(raw, SECTION, path)
     prefix = f"{path}: " if path else ""
     try:
-        name = problem or check_kind("optimise.problem", table.get("problem", "G3"), "string")
+        name = problem or check_value("optimise.problem", table.get("problem", "G3"), "string")
         if name not in _STEPS:
             raise ConfigError(
                 f"optimise.problem must be 'G3' or 'G19', got {name!r}", "optimise.problem"
@@ -220,13 +217,13 @@ def load_optimise_config(path: str | None, *, problem: str | None = None) -> dic
                     f"{', '.join(_KEYS)})",
                     f"optimise.{key}",
                 )
-            value = check_kind(f"optimise.{key}", value, _KEYS[key])
+            value = check_value(f"optimise.{key}", value, _KEYS[key])
             if key == "bounds":
                 options["bounds"] = {**options["bounds"], **value}
             else:
                 options[key] = value
         options["problem"] = name
-        config = {**config, SECTION: options}  # the checked tables stay read-only
+        config = config.with_table(SECTION, options)
         check_options(config)
     except ConfigError as error:
         raise ConfigError(f"{prefix}{error}", error.key) from None
@@ -274,7 +271,7 @@ def check_options(config: Mapping) -> None:
                 f"optimise.{key} must be a positive integer, got {options[key]!r}",
                 f"optimise.{key}",
             )
-    _, gait, _, _ = build({k: v for k, v in config.items() if k != SECTION})
+    _, gait, _, _ = build(config)
     names = gait_leaf_names(gait)
     for key, bound in options["bounds"].items():
         name = f"optimise.bounds.{key}"
@@ -330,7 +327,7 @@ def make_problem(config: Mapping):
     from ..config import build
 
     options = config[SECTION]
-    robot, gait, controller, sim_kwargs = build({k: v for k, v in config.items() if k != SECTION})
+    robot, gait, controller, sim_kwargs = build(config)
     window = (options["t_start"], options["t_end"])
     objective = {
         "average_speed": AverageSpeed,
@@ -378,9 +375,11 @@ def run(args) -> int:
         raise CommandLineError("--out DIR is required")
     enable_float64()
     config = load_optimise_config(args.config, problem=args.problem)
-    for key in ("steps", "starts", "seed"):
-        if getattr(args, key) is not None:
-            config[SECTION][key] = getattr(args, key)
+    overrides = {
+        k: getattr(args, k) for k in ("steps", "starts", "seed") if getattr(args, k) is not None
+    }
+    if overrides:
+        config = config.with_table(SECTION, {**config[SECTION], **overrides})
     return optimise_and_write(config, args.out, progress=not args.quiet, dpi=args.dpi)
 
 

@@ -64,97 +64,90 @@ def run(args) -> int:
 
 
 def _number(value) -> str:
-    return f"{value:.4g}"
+    return f"{float(value):.4g}"
 
 
-_UNITS = {"ct": "N s/m", "cn": "N s/m", "g": "m/s²", "smoothing": "m/s", "max_torque": "N m"}
-_CONTROLLER_UNITS = {
-    "linearising_pd": {"kp": "1/s²", "kd": "1/s"},
-    "torque_pd": {"kp": "N m/rad", "kd": "N m s/rad"},
-}
+def _degrees(value) -> str:
+    return f"{math.degrees(float(value)):.3g}°"
 
 
-def describe(config: dict) -> list[str]:
-    """Lines saying what a configuration simulates (the solver "auto" resolved)."""
-    robot, friction, gait, controller, sim = (
-        config[k] for k in ("robot", "friction", "gait", "controller", "simulation")
-    )
-    inertia = robot.get("inertia")
-    inertia = (
-        f"inertia {_number(inertia)} kg m²"
-        if inertia is not None
-        else f"inertia m l²/3 = {_number(robot['mass'] * robot['half_length'] ** 2 / 3)} kg m²"
-    )
-    lines = [
-        f"robot       {robot['n_links']} links, half length {_number(robot['half_length'])} m, "
-        f"mass {_number(robot['mass'])} kg per link, {inertia}"
-    ]
+def _model_name(model) -> str:
+    name = getattr(type(model), "config_name", type(model).__name__)
+    return name.replace("_", " ").replace(" pd", " PD")
 
-    def parameters(table, tag):
-        units = dict(_UNITS, **_CONTROLLER_UNITS.get(table.get(tag), {}))
-        return ", ".join(
-            f"{k} = {_number(v) if isinstance(v, float) else v}"
-            + (f" {units[k]}" if k in units else "")
-            for k, v in table.items()
-            if k != tag
+
+def _parameters(model) -> str:
+    """`key = value unit, ...` for the parameters a model declares and holds."""
+    parts = []
+    for parameter in getattr(type(model), "config_parameters", ()):
+        value = getattr(model, parameter.name, None)
+        if value is None or parameter.kind == "list of numbers":
+            continue
+        unit = "" if parameter.unit in ("", "1") else f" {parameter.unit}"
+        parts.append(f"{parameter.key} = {_number(value)}{unit}")
+    return ", ".join(parts)
+
+
+def _gait_text(gait) -> str:
+    from ..gaits import HeadingControl, JointGait, LateralUndulation
+
+    if isinstance(gait, HeadingControl):
+        return (
+            f"{_gait_text(gait.gait)}; heading control, gain {_number(gait.gain)}, heading "
+            f"{_degrees(gait.heading)}"
         )
-
-    lines.append(
-        f"friction    {friction['model'].replace('_', ' ')}: {parameters(friction, 'model')}"
-    )
-    kind = gait["type"].replace("_", " ")
-    if gait["type"] in ("lateral_undulation", "eel_like"):
-        text = (
-            f"{kind}: amplitude {math.degrees(gait['amplitude']):.3g}°, angular frequency "
-            f"{_number(gait['angular_frequency'])} rad/s (period "
-            f"{_number(2 * math.pi / gait['angular_frequency'])} s), phase shift "
-            f"{math.degrees(gait['phase_shift']):.3g}°, offset {math.degrees(gait['offset']):.3g}°"
+    kind = _model_name(gait)
+    if isinstance(gait, LateralUndulation):
+        return (
+            f"{kind}: amplitude {_degrees(gait.amplitude)}, angular frequency "
+            f"{_number(gait.angular_frequency)} rad/s (period {_number(gait.period)} s), "
+            f"phase shift {_degrees(gait.phase_shift)}, offset {_degrees(gait.offset)}"
         )
-    else:
-        text = (
-            f"{kind}: {len(gait['amplitudes'])} joint sinusoids, angular frequency "
-            f"{_number(gait['angular_frequency'])} rad/s"
+    if isinstance(gait, JointGait):
+        return (
+            f"{kind}: {gait.amplitudes.shape[-1]} joint sinusoids, angular frequency "
+            f"{_number(gait.angular_frequency)} rad/s"
         )
-    if "heading_gain" in gait:
-        text += (
-            f"; heading control, gain {_number(gait['heading_gain'])}, heading "
-            f"{math.degrees(gait.get('heading', 0.0)):.3g}°"
-        )
-    lines.append(f"gait        {text}")
-    lines.append(
-        f"controller  {controller['type'].replace('_', ' ').replace(' pd', ' PD')}: "
-        f"{parameters(controller, 'type')}"
-    )
-    lines.append(
-        f"horizon     t = {_number(sim['t0'])}–{_number(sim['t1'])} s, {sim['n_save']} save times, "
-        f"solver {_solver_name(config)}, rtol {sim['rtol']:g}, atol {sim['atol']:g}"
-    )
-    return lines
+    return f"{kind}: {_parameters(gait)}"
 
 
-def _solver_name(config: dict) -> str:
+def describe(robot, gait, controller, sim_kwargs: dict) -> list[str]:
+    """Lines saying what the built objects of a configuration simulate (the solver "auto"
+    resolved); the units come from what each model declares."""
     from .. import default_solver
-    from ..config import build
 
-    solver = config["simulation"]["solver"]
-    if solver != "auto":
-        return solver
-    robot, _, controller, _ = build(config)
-    return f"{type(default_solver(robot, controller)).__name__} (auto)"
+    default_inertia = robot.mass * robot.half_length**2 / 3
+    inertia = (
+        f"inertia m l²/3 = {_number(default_inertia)} kg m²"
+        if math.isclose(float(robot.inertia), float(default_inertia), rel_tol=1e-12)
+        else f"inertia {_number(robot.inertia)} kg m²"
+    )
+    solver = sim_kwargs["solver"]
+    solver = (
+        f"{type(default_solver(robot, controller)).__name__} (auto)"
+        if solver is None
+        else type(solver).__name__
+    )
+    return [
+        f"robot       {robot.n_links} links, half length {_number(robot.half_length)} m, "
+        f"mass {_number(robot.mass)} kg per link, {inertia}",
+        f"friction    {_model_name(robot.friction)}: {_parameters(robot.friction)}",
+        f"gait        {_gait_text(gait)}",
+        f"controller  {_model_name(controller)}: {_parameters(controller)}",
+        f"horizon     t = {_number(sim_kwargs['t0'])}–{_number(sim_kwargs['t1'])} s, "
+        f"{len(sim_kwargs['ts'])} save times, solver {solver}, rtol {sim_kwargs['rtol']:g}, "
+        f"atol {sim_kwargs['atol']:g}",
+    ]
 
 
 def save_trajectory(trajectory, path: str) -> None:
     """`ts`, `x`, `u`, `work` and `absolute_work` of a rollout as an `.npz`, atomically."""
     import numpy as np
 
-    from .._files import atomic_path
+    from .._files import write_npz_atomic
 
-    arrays = {
-        name: np.asarray(getattr(trajectory, name))
-        for name in ("ts", "x", "u", "work", "absolute_work")
-    }
-    with atomic_path(path) as tmp, open(tmp, "wb") as file:
-        np.savez(file, **arrays)
+    fields = ("ts", "x", "u", "work", "absolute_work")
+    write_npz_atomic(path, {name: np.asarray(getattr(trajectory, name)) for name in fields})
 
 
 def simulate_and_write(
@@ -179,7 +172,7 @@ def simulate_and_write(
     say = lambda text="": print(text, file=stream, flush=True)
     robot, gait, controller, sim_kwargs = build(config)
     say("simulating")
-    for line in describe(config):
+    for line in describe(robot, gait, controller, sim_kwargs):
         say("  " + line)
     start = time.perf_counter()
     try:

@@ -95,7 +95,7 @@ def run(args) -> int:
             )
 
     print("sweeping")
-    for line in describe(config):
+    for line in describe(robot, gait, controller, sim):
         print("  " + line)
     total = 1
     for name, values in grid.items():
