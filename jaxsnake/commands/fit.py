@@ -238,7 +238,8 @@ def fit_and_write(
     config: dict, data: dict, out: str, *, progress: bool = True, dpi: float = 150.0, stream=None
 ) -> int:
     """Fit a checked configuration to the observations, print and write the results."""
-    from .._fit import fit_friction, friction_coefficients
+    from .. import fit_friction, plot
+    from .._fit import friction_coefficients
     from ..config import build, save_config
 
     stream = sys.stdout if stream is None else stream
@@ -313,52 +314,11 @@ def fit_and_write(
         where = lambda name: os.path.join(folder, name)
         save_config(report, where("fit.toml"))
         save_config(fitted_config, where("fitted_config.toml"))
-        plot_fit(result, data, where("fit.png"), dpi=dpi)
+        figure = plot.plot_fit(result, cm=data["cm"], links=data["links"])
+        plot.save_figure(figure, where("fit.png"), dpi=dpi)
     say(f"wrote {os.path.join(out, '')}: fit.toml, fitted_config.toml, fit.png")
     return 0
 
 
 def _show(coefficients: dict) -> str:
     return ", ".join(f"{k} = {v:.4g}" for k, v in coefficients.items())
-
-
-def plot_fit(result, data: dict, path: str, *, dpi: float = 150.0) -> None:
-    """fit.png: the observed positions (dots) against the fitted rollout's paths (lines)."""
-    import numpy as np
-
-    from ..plot import new_figure, save_figure
-
-    trajectory = result.trajectory
-    figure = new_figure(figsize=(7.5, 5.0))
-    ax = figure.add_subplot()
-    if data["links"] is not None:
-        X, Y = (np.asarray(a) for a in trajectory.link_positions())
-        for i in range(X.shape[1]):
-            label = "links, fitted" if i == 0 else None
-            ax.plot(X[:, i], Y[:, i], color="C0", lw=0.8, alpha=0.6, label=label)
-            label = "links, observed" if i == 0 else None
-            ax.plot(
-                data["links"][:, i, 0], data["links"][:, i, 1], ".", color="C0", ms=2, label=label
-            )
-    p = np.asarray(trajectory.position)
-    ax.plot(p[:, 0], p[:, 1], color="C3", lw=1.5, label="CM, fitted")
-    if data["cm"] is not None:
-        ax.plot(
-            data["cm"][:, 0],
-            data["cm"][:, 1],
-            "o",
-            color="C3",
-            ms=3,
-            mfc="none",
-            label="CM, observed",
-        )
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-    fitted = _show(result.coefficients)
-    ax.set_title(
-        f"observed and fitted paths: {fitted}; RMS residual {result.rms:.3g} m", fontsize=9
-    )
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    save_figure(figure, path, dpi=dpi)

@@ -147,7 +147,7 @@ def gait_table(gait) -> dict:
 def problem_config(name: str = "G3") -> dict:
     """The full configuration (with `[optimise]`) of a benchmark problem, built from
     `jaxsnake.benchmark_problem(name)`."""
-    from .._optimise import benchmark_problem
+    from .. import benchmark_problem
     from ..config import default_config
 
     robot, gait, controller, objective, constraints, bounds = benchmark_problem(name)
@@ -316,7 +316,7 @@ def getattr_path(obj, dotted: str):
 def make_problem(config: Mapping):
     """`(robot, gait, controller, objective, constraints, bounds, kwargs)` of a checked
     configuration, `kwargs` holding the solver settings for `optimise_gait`."""
-    from .._optimise import (
+    from .. import (
         AverageForwardVelocity,
         AverageSpeed,
         DistancePerEnergy,
@@ -389,7 +389,7 @@ def optimise_and_write(
     """Optimise a checked configuration, print the outcome and write the results."""
     import jax
 
-    from .._optimise import optimise_gait
+    from .. import optimise_gait, plot
 
     stream = sys.stdout if stream is None else stream
     say = lambda text="": print(text, file=stream, flush=True)
@@ -436,7 +436,8 @@ def optimise_and_write(
         where = lambda name: os.path.join(folder, name)
         write_history_csv(result, constraints, where("history.csv"))
         write_history_json(result, constraints, config, where("history.json"))
-        plot_history(result, constraints, options["objective"], where("history.png"), dpi=dpi)
+        figure = plot.plot_history(result, options["objective"], _constraint_labels(constraints))
+        plot.save_figure(figure, where("history.png"), dpi=dpi)
         from ..config import save_config
 
         save_config(best_config, where("best_gait.toml"))
@@ -551,42 +552,3 @@ def write_history_json(result, constraints, config, path: str) -> None:
         "options": config[SECTION],
     }
     write_text_atomic(path, json.dumps(data, indent=1, allow_nan=False) + "\n")
-
-
-def plot_history(result, constraints, objective_name: str, path: str, *, dpi: float = 150) -> None:
-    """history.png: objective, constraint values and gradient norm against the step."""
-    import numpy as np
-
-    from ..plot import new_figure, save_figure
-
-    h = result.history
-    panels = 3 if constraints else 2
-    figure = new_figure(figsize=(7.0, 2.4 * panels))
-    axes = figure.subplots(panels, 1, sharex=True)
-    steps = np.arange(h.objective.shape[0])
-    for k in range(h.objective.shape[1]):
-        colour = f"C{k % 10}"
-        axes[0].plot(steps, h.objective[:, k], color=colour, lw=1)
-        if constraints:
-            for j in range(len(constraints)):
-                axes[1].plot(steps, h.constraints[:, k, j], color=colour, lw=1, ls="-:--"[j % 3])
-        axes[-1].semilogy(steps, np.maximum(h.grad_norm[:, k], 1e-300), color=colour, lw=1)
-    axes[0].plot(
-        [result.best_step],
-        [result.objective],
-        "k*",
-        ms=10,
-        label="best feasible" if result.feasible else "best",
-    )
-    axes[0].legend(loc="best", fontsize=8)
-    axes[0].set_ylabel(objective_name.replace("_", " "))
-    if constraints:
-        axes[1].axhline(0.0, color="k", lw=0.8)
-        labels = ", ".join(_constraint_labels(constraints))
-        axes[1].set_ylabel(f"constraint g\n({labels}; ≤ 0)", fontsize=8)
-    axes[-1].set_ylabel("gradient norm")
-    axes[-1].set_xlabel("step")
-    for ax in axes:
-        ax.grid(alpha=0.3)
-    figure.suptitle(f"optimisation history ({h.objective.shape[1]} start(s))")
-    save_figure(figure, path, dpi=dpi)

@@ -18,6 +18,8 @@ Angles are shown in degrees, times in s, lengths in m, torques in N m and powers
 | `summary_figure` | one page of the three, titled with `jaxsnake.summary_metrics` |
 | `animate` | a GIF or MP4 of a rollout |
 | `plot_sweep_heatmap`, `plot_sweep_line` | a `jaxsnake.grid_sweep` dataset |
+| `plot_history` | the iterates of `jaxsnake.optimise_gait` |
+| `plot_fit` | observed positions against a `jaxsnake.fit_friction` result |
 
 `VARIABLES` and `PARAMETERS` hold the long names and units the sweep pictures label with.
 """
@@ -27,6 +29,8 @@ from ._common import PARAMETERS as PARAMETERS
 from ._common import VARIABLES as VARIABLES
 from ._common import new_figure as new_figure
 from ._common import save_figure as save_figure
+from ._optimisation import plot_fit as plot_fit
+from ._optimisation import plot_history as plot_history
 from ._rollout import plot_joint_tracking as plot_joint_tracking
 from ._rollout import plot_path as plot_path
 from ._rollout import plot_torques_and_power as plot_torques_and_power
