@@ -17,9 +17,9 @@ penalty continues linearly with the slope $\lambda_j + \rho w$ it has there, whi
 its gradient however far outside the feasible set a start begins. Every
 `AugmentedLagrangian.update_every` steps the multipliers are updated,
 $\lambda_j \leftarrow \max(0, \lambda_j + \rho\min(\hat g_j + m, 1))$ (the step capped at a
-100% violation), and the penalty weight
+100% violation; `AugmentedLagrangian.update_multipliers`), and the penalty weight
 grows, $\rho \leftarrow \min(\gamma\rho, \rho_{max})$, whenever the violation has not
-halved since the previous update. The multipliers
+halved since the previous update (`AugmentedLagrangian.update_penalty`). The multipliers
 converge to the Karush–Kuhn–Tucker multipliers, so the iterates settle on the constraint
 boundary rather than just outside it (as a pure quadratic penalty would leave them).
 """
@@ -36,24 +36,22 @@ __all__ = ["AugmentedLagrangian"]
 
 
 class AugmentedLagrangian(eqx.Module):
-    r"""Settings of the augmented Lagrangian constraint handling (module docstring).
+    r"""Settings of the augmented Lagrangian constraint handling (module docstring), and
+    its updates of the multipliers $\lambda$ and the penalty weight $\rho$.
 
-        **Arguments:**
+    **Arguments:**
 
-        - `weight`: the initial penalty weight $
-    ho_0 > 0$, in units of the objective per
-          squared relative violation.
-        - `growth`: the factor $\gamma \ge 1$ by which $
-    ho$ grows at a multiplier update when
-          the largest relative violation exceeds `margin` and has not halved since the
-          previous update.
-        - `max_weight`: the cap $
-    ho_{max}$.
-        - `update_every`: steps between multiplier updates (the inner iterations).
-        - `margin`: the constraints are driven to $\hat g_j \le -$`margin` rather than to
-          $\hat g_j \le 0$, so that the iterates that settle on a constraint boundary are
-          feasible rather than feasible only half the time; a relative margin of 1e-3 costs
-          about that fraction of the objective.
+    - `weight`: the initial penalty weight $\rho_0 > 0$, in units of the objective per
+      squared relative violation.
+    - `growth`: the factor $\gamma \ge 1$ by which $\rho$ grows at a multiplier update when
+      the largest relative violation exceeds `margin` and has not halved since the
+      previous update.
+    - `max_weight`: the cap $\rho_{max}$.
+    - `update_every`: steps between multiplier updates (the inner iterations).
+    - `margin`: the constraints are driven to $\hat g_j \le -$`margin` rather than to
+      $\hat g_j \le 0$, so that the iterates that settle on a constraint boundary are
+      feasible rather than feasible only half the time; a relative margin of 1e-3 costs
+      about that fraction of the objective.
     - `width`: beyond this relative violation the penalty grows linearly, its gradient
       bounded by $\lambda + \rho w$; Adam's step scaling, which remembers past
       gradients, would otherwise shrink the steps that follow a large violation.
@@ -85,6 +83,48 @@ class AugmentedLagrangian(eqx.Module):
             raise ValueError(f"penalty width must be positive, got {self.width!r}")
         if not (0 <= self.margin < 1):
             raise ValueError(f"penalty margin must be in [0, 1), got {self.margin!r}")
+
+    def updates_at(self, step: int) -> bool:
+        """Whether the multipliers and the penalty weight are updated after step `step`
+        (counted from 0): after every `update_every` steps."""
+        return (step + 1) % self.update_every == 0
+
+    def shifted_violations(self, g, scales, success) -> np.ndarray:
+        r"""$\hat g_j + m$, (K, C): each constraint's $g_j$ relative to its scale $s_j$,
+        plus the margin $m$, for K starts; a failed rollout (`success` False) counts as
+        $\hat g_j = 0$.
+
+        **Arguments:** `g` (K, C), `scales` (C,), `success` (K,).
+        """
+        return np.where(success[:, None], g / scales, 0.0) + self.margin
+
+    def update_multipliers(self, multipliers, weight, shifted) -> np.ndarray:
+        r"""The multipliers after an update,
+        $\lambda_j \leftarrow \max(0, \lambda_j + \rho\min(\hat g_j + m, 1))$.
+
+        **Arguments:** `multipliers` (K, C), $\lambda$; `weight` (K,), $\rho$ before its
+        update; `shifted` (K, C), $\hat g_j + m$ (`shifted_violations`).
+        """
+        # the step is capped at a violation of 100%, so that a start far outside
+        # the feasible set does not build a multiplier that then drives it deep inside
+        step = np.minimum(shifted, 1.0)
+        return np.maximum(0.0, multipliers + weight[:, None] * step)
+
+    def update_penalty(self, weight, shifted, last_violation) -> tuple[np.ndarray, np.ndarray]:
+        r"""The penalty weight after an update, $\rho \leftarrow \min(\gamma\rho, \rho_{max})$
+        for each start whose largest violation $\max_j \max(0, \hat g_j + m)$ exceeds
+        `margin` and has not halved since the previous update (`last_violation`).
+
+        **Arguments:** `weight` (K,), $\rho$; `shifted` (K, C), $\hat g_j + m$;
+        `last_violation` (K,), the largest violation at the previous update (inf before
+        the first, so that the first update keeps $\rho_0$).
+
+        **Returns:** `(weight, violation)`: the new $\rho$ (K,) and the largest violation
+        now (K,), the `last_violation` of the next update.
+        """
+        violation = np.max(np.maximum(shifted, 0.0), 1)
+        grow = (violation > self.margin) & (violation > 0.5 * last_violation)
+        return np.where(grow, np.minimum(weight * self.growth, self.max_weight), weight), violation
 
 
 def _penalty(g_hat, lam, rho, width):

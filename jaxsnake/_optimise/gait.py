@@ -358,20 +358,10 @@ def optimise_gait(
                 break
 
             # augmented Lagrangian: multiplier and weight updates
-            if n_con and (step + 1) % penalty.update_every == 0:
-                g_hat = (
-                    np.where(success[:, None], g / _np_scales(constraints), 0.0) + penalty.margin
-                )
-                # the step is capped at a violation of 100%, so that a start far outside
-                # the feasible set does not build a multiplier that then drives it deep inside
-                step_g = np.minimum(g_hat, 1.0)
-                multipliers = np.maximum(0.0, multipliers + weight[:, None] * step_g)
-                violation_now = np.max(np.maximum(g_hat, 0.0), 1)
-                grow = (violation_now > penalty.margin) & (violation_now > 0.5 * last_violation)
-                weight = np.where(
-                    grow, np.minimum(weight * penalty.growth, penalty.max_weight), weight
-                )
-                last_violation = violation_now
+            if n_con and penalty.updates_at(step):
+                shifted = penalty.shifted_violations(g, _np_scales(constraints), success)
+                multipliers = penalty.update_multipliers(multipliers, weight, shifted)
+                weight, last_violation = penalty.update_penalty(weight, shifted, last_violation)
 
             updates, opt_state = update(grads, opt_state, z)
             z = optax.apply_updates(z, updates)
