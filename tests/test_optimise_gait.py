@@ -1,11 +1,10 @@
-"""Gait optimisation and friction identification through the rollout, and their commands.
+"""`optimise_gait` and the `jaxsnake optimise` command.
 
 `optimise_gait` runs on a tiny problem (four links, a 4 s rollout, a few steps): it must
 improve the objective, keep the bounds exactly, report its history, return the best of
-its starts, and bring a violated power limit to feasibility. `fit_friction` must recover
-the coefficients that generated noisy observations. Every optimisation here has the same
-shape (three starts, the same objective and constraint), so one compilation serves them
-all, the command line's included.
+its starts, and bring a violated power limit to feasibility. Every optimisation here has
+the same shape (three starts, the same objective and constraint), so one compilation
+serves them all, the command line's included.
 """
 
 from __future__ import annotations
@@ -24,14 +23,9 @@ from PIL import Image
 import jaxsnake as js
 from jaxsnake import cli
 from jaxsnake import config as C
-from jaxsnake._fit import fit_friction
 from jaxsnake._optimise import (
     AverageSpeed,
-    DistancePerEnergy,
-    JointAngleLimit,
     MeanPowerLimit,
-    TorqueLimit,
-    benchmark_problem,
     gait_leaf_names,
     optimise_gait,
     rollout_metrics,
@@ -186,33 +180,6 @@ def test_callback_sees_every_step_and_can_stop_early(free):
     assert_close(result.history.objective[0], free.history.objective[0], rtol=1e-12)
 
 
-def test_vector_leaves_take_scalar_bounds_exactly():
-    from jaxsnake._optimise.bounds import _from_unconstrained, _make_spec, _to_unconstrained
-
-    gait = js.JointGait(np.linspace(0.1, 0.7, 5), np.linspace(0.0, 2.0, 5), 2.0, np.zeros(5))
-    bounds = {"amplitudes": (0.0, 1.2), "angular_frequency": (0.5, 4.0), "offsets": None}
-    spec, values = _make_spec(gait, bounds)
-    assert spec.modes == ("bounded", "free", "bounded", "frozen")
-    frozen = [values[3]]
-    z = _to_unconstrained(spec, values)
-    back = _from_unconstrained(spec, z, frozen)
-    for a, b in zip(back, values, strict=True):
-        assert_close(a, b, rtol=1e-12, atol=1e-12)
-    # any unconstrained value, however extreme, maps inside the bounds
-    for scale in (-1e3, -30.0, 0.0, 30.0, 1e3):
-        leaves = _from_unconstrained(spec, [scale * np.ones_like(a) for a in z], frozen)
-        amplitudes, _, omega, _ = (np.asarray(a) for a in leaves)
-        assert amplitudes.shape == (5,)
-        assert np.all((amplitudes >= 0.0) & (amplitudes <= 1.2))
-        assert 0.5 <= omega <= 4.0
-    assert (
-        np.asarray(_from_unconstrained(spec, [1e3 * np.ones_like(a) for a in z], frozen)[0])[0]
-        == 1.2
-    )
-    with pytest.raises(ValueError, match="amplitudes"):
-        _make_spec(gait, {"amplitudes": (0.2, 1.2)})
-
-
 def test_bad_arguments_name_the_parameter():
     robot, gait, controller = tiny_problem()
     objective = AverageSpeed(*WINDOW)
@@ -228,98 +195,6 @@ def test_bad_arguments_name_the_parameter():
         AverageSpeed(3.0, 2.0)
     with pytest.raises(ValueError, match="max_power"):
         MeanPowerLimit(-1.0, 0.0, 1.0)
-
-
-def test_objectives_and_constraints_against_the_trajectory():
-    robot, gait, controller = tiny_problem()
-    torque, angle = TorqueLimit(1.0, *WINDOW, num=21), JointAngleLimit(1.0, *WINDOW, num=21)
-    objective = AverageSpeed(*WINDOW) - 0.5 * DistancePerEnergy(*WINDOW)
-    value, g, tr = rollout_metrics(robot, gait, controller, objective, [torque, angle])
-    assert set(np.linspace(*WINDOW, 21)) <= set(np.asarray(tr.ts).tolist())
-    d = np.asarray(tr.displacement(*WINDOW))
-    speed = np.linalg.norm(d) / (WINDOW[1] - WINDOW[0])
-    energy = float(tr.actuator_energy(*WINDOW))
-    assert value == pytest.approx(speed - 0.5 * np.linalg.norm(d) / energy, rel=1e-12)
-    inside = (np.asarray(tr.ts) >= WINDOW[0]) & (np.asarray(tr.ts) <= WINDOW[1])
-    phi, _ = tr.joint_angles()
-    assert g[0] == pytest.approx(np.max(np.abs(np.asarray(tr.u)[inside])) - 1.0, rel=1e-12)
-    assert g[1] == pytest.approx(np.max(np.abs(np.asarray(phi)[inside])) - 1.0, rel=1e-12)
-    # the joint angles track the gait's amplitude closely in steady state
-    assert 0.3 < g[1] + 1.0 < 0.5
-
-
-def test_benchmark_problems():
-    for name, n_free in (("G3", 3), ("G19", 19)):
-        robot, gait, controller, objective, constraints, bounds = benchmark_problem(name)
-        assert robot.n_links == 10 and float(robot.friction.cn) == 10.0
-        assert objective.times == (10.0, 20.0)
-        assert float(constraints[0].max_power) == 1.0
-        sizes = {n: np.size(leaf) for n, leaf in leaves(gait).items()}
-        assert sum(s for n, s in sizes.items() if bounds.get(n, ()) is not None) == n_free
-    with pytest.raises(ValueError, match="G4"):
-        benchmark_problem("G4")
-
-
-# ----------------------------------------------------------------------------------------
-# fit_friction
-# ----------------------------------------------------------------------------------------
-
-FIT_N = 5
-FIT_TS = np.linspace(0.0, 4.0, 41)
-FIT_GAIT = dict(amplitude=0.6, angular_frequency=3.0, phase_shift=0.7)
-NOISE = 1e-3
-
-
-def fit_problem(ct, cn):
-    robot = js.SnakeRobot(FIT_N, 0.07, 1.0, js.ViscousFriction(ct, cn))
-    return robot, js.LateralUndulation(**FIT_GAIT), js.LinearisingPD(20.0, 5.0)
-
-
-@pytest.fixture(scope="module")
-def observations():
-    """Link positions of the true robot (ct = 1, cn = 10), with 1 mm Gaussian noise."""
-    robot, gait, controller = fit_problem(1.0, 10.0)
-    tr = js.simulate(robot, gait, controller, FIT_TS[-1], ts=FIT_TS, rtol=1e-10, atol=1e-12)
-    x, y = (np.asarray(a) for a in tr.link_positions())
-    clean = np.stack([x, y], -1)
-    rng = np.random.default_rng(2013)
-    return clean + NOISE * rng.normal(size=clean.shape)
-
-
-@pytest.fixture(scope="module")
-def fitted(observations):
-    robot, gait, controller = fit_problem(2.0, 5.0)
-    return fit_friction(robot, gait, controller, FIT_TS, observations, observe="links", steps=40)
-
-
-def test_fit_recovers_viscous_coefficients(fitted):
-    assert fitted.coefficients["ct"] == pytest.approx(1.0, rel=0.02)
-    assert fitted.coefficients["cn"] == pytest.approx(10.0, rel=0.02)
-    assert isinstance(fitted.friction, js.ViscousFriction)
-    assert float(fitted.robot.friction.cn) == fitted.coefficients["cn"]
-    # the residual left is the noise put in
-    assert 0.85 * NOISE < fitted.rms < 1.15 * NOISE
-    assert fitted.history.rms[0] > 10 * fitted.rms
-    assert fitted.history.coefficients[0] == pytest.approx([2.0, 5.0])
-
-
-def test_fit_standard_errors_cover_the_error(fitted):
-    errors = fitted.standard_errors
-    for name, truth in (("ct", 1.0), ("cn", 10.0)):
-        assert 0 < errors[name] < 0.02 * truth
-        assert abs(fitted.coefficients[name] - truth) < 4 * errors[name]
-
-
-def test_fit_rejects_bad_observations(observations):
-    robot, gait, controller = fit_problem(2.0, 5.0)
-    with pytest.raises(ValueError, match="link positions"):
-        fit_friction(robot, gait, controller, FIT_TS, observations[:, :3], observe="links")
-    with pytest.raises(ValueError, match="observe"):
-        fit_friction(robot, gait, controller, FIT_TS, observations, observe="head")
-    with pytest.raises(ValueError, match="ct"):
-        fit_friction(
-            robot, gait, controller, FIT_TS, observations, observe="links", initial={"ct": -1.0}
-        )
 
 
 # ----------------------------------------------------------------------------------------
@@ -418,72 +293,3 @@ def test_cli_optimise_prints_the_default_problem(capsys):
     assert config["optimise"]["problem"] == "G3"
     assert config["optimise"]["bounds"]["amplitude"] == [0.0, 1.2]
     assert config["gait"]["type"] == "lateral_undulation"
-
-
-def write_observations(path, ts, links=None, cm=None, columns=None):
-    header, values = ["t"], [ts[:, None]]
-    if cm is not None:
-        header += ["px", "py"]
-        values.append(cm)
-    if links is not None:
-        n = links.shape[1]
-        header += [f"x{i}" for i in range(1, n + 1)] + [f"y{i}" for i in range(1, n + 1)]
-        values += [links[..., 0], links[..., 1]]
-    table = np.concatenate(values, axis=1)
-    header = columns or header
-    path.write_text(
-        ",".join(header) + "\n" + "\n".join(",".join(repr(float(v)) for v in row) for row in table)
-    )
-    return str(path)
-
-
-def fit_config(tmp_path):
-    config = C.default_config()
-    config["robot"]["n_links"] = FIT_N
-    config["friction"].update(ct=2.0, cn=5.0)
-    config["gait"].update(FIT_GAIT, offset=0.0)
-    config["simulation"].update(t1=float(FIT_TS[-1]), n_save=41)
-    config["fit"] = {"steps": 40}
-    return write_toml(tmp_path / "fit.toml", config)
-
-
-def test_cli_fit_end_to_end(tmp_path, capsys, observations, fitted):
-    data = write_observations(tmp_path / "observed.csv", FIT_TS, links=observations)
-    out = tmp_path / "fit"
-    argv = ["fit", "--config", fit_config(tmp_path), "--data", data, "--out", str(out)]
-    assert cli.main([*argv, "--quiet"]) == 0
-    assert "RMS position residual" in capsys.readouterr().out
-    assert sorted(os.listdir(out)) == ["fit.png", "fit.toml", "fitted_config.toml"]
-    report = tomllib.loads((out / "fit.toml").read_text())
-    assert report["friction"]["ct"] == pytest.approx(1.0, rel=0.02)
-    assert report["friction"]["cn"] == pytest.approx(10.0, rel=0.02)
-    # the same fit as through the API
-    assert report["friction"]["cn"] == pytest.approx(fitted.coefficients["cn"], rel=1e-9)
-    assert report["fit"]["rms_residual_m"] == pytest.approx(fitted.rms, rel=1e-9)
-    assert report["fit"]["standard_errors"]["ct"] > 0
-    robot, _, _, _ = C.build(C.load_config(out / "fitted_config.toml"))
-    assert float(robot.friction.ct) == pytest.approx(report["friction"]["ct"], rel=1e-12)
-    with Image.open(out / "fit.png") as image:
-        assert image.size[0] > 300
-
-
-@pytest.mark.parametrize(
-    "columns, rows, message",
-    [
-        (["time", "px", "py"], None, "no 't' column"),
-        (["t", "px", "pz"], None, "unknown column 'pz'"),
-        (["t", "px", "py", "x9"], None, "unknown column 'x9'"),
-        (["t", "px"], None, "px and py"),
-        (["t", "px", "py"], [[0.0, 0, 0], [1.0, 0, 0], [0.5, 0, 0]], "strictly increasing"),
-        (["t", "px", "py"], [[0.0, 0, 0], [1.0, "a", 0]], "not a number"),
-    ],
-)
-def test_cli_fit_bad_csv_exits_2(tmp_path, capsys, columns, rows, message):
-    rows = rows or [[0.0] + [0.0] * (len(columns) - 1), [1.0] + [0.0] * (len(columns) - 1)]
-    path = tmp_path / "bad.csv"
-    path.write_text(",".join(columns) + "\n" + "\n".join(",".join(map(str, r)) for r in rows))
-    out = tmp_path / "out"
-    argv = ["fit", "--config", fit_config(tmp_path), "--data", str(path), "--out", str(out)]
-    assert cli.main(argv) == 2
-    assert message in capsys.readouterr().err
-    assert not out.exists()
