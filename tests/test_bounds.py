@@ -1,4 +1,6 @@
-"""The bounds on a gait's leaves: the reparameterisation keeps them exactly."""
+"""The bounds on a gait's leaves: the reparameterisation keeps them exactly, and the leaves
+are named by their paths within the gait.
+"""
 
 from __future__ import annotations
 
@@ -7,6 +9,7 @@ import pytest
 from conftest import assert_close
 
 import jaxsnake as js
+from jaxsnake._optimise import gait_leaf_names
 from jaxsnake._optimise.bounds import _from_unconstrained, _make_spec, _to_unconstrained
 
 
@@ -33,3 +36,17 @@ def test_vector_leaves_take_scalar_bounds_exactly():
     )
     with pytest.raises(ValueError, match="amplitudes"):
         _make_spec(gait, {"amplitudes": (0.2, 1.2)})
+
+
+def test_gait_leaves_are_named_by_their_path_within_the_gait():
+    lateral = js.LateralUndulation(0.4, 2.0, 0.6, 0.0)
+    assert gait_leaf_names(lateral) == ("amplitude", "angular_frequency", "phase_shift", "offset")
+    steered = js.HeadingControl(lateral, gain=1.0, heading=0.0)
+    assert gait_leaf_names(steered)[:4] == (
+        "gait.amplitude",
+        "gait.angular_frequency",
+        "gait.phase_shift",
+        "gait.offset",
+    )
+    joint = js.JointGait.from_lateral_undulation(lateral, 3)
+    assert gait_leaf_names(joint) == ("amplitudes", "phases", "angular_frequency", "offsets")

@@ -164,6 +164,27 @@ def test_a_violated_power_limit_is_driven_to_feasibility(limited):
     assert float(trajectory.mean_power(*WINDOW)) <= limit * (1 + 1e-6)
 
 
+def test_multiplier_and_penalty_updates_follow_the_augmented_lagrangian(limited):
+    limit, result = limited
+    h = result.history
+    penalty = js.AugmentedLagrangian(weight=10.0)  # what optimise_gait's penalty=10.0 means
+    multipliers, weight = h.multipliers[0], h.penalty_weight[0]
+    assert np.all(multipliers == 0) and np.all(weight == penalty.weight)
+    last_violation = np.full((STARTS,), np.inf)
+    for step in range(h.steps - 1):
+        if (step + 1) % penalty.update_every == 0:
+            g_hat = np.where(h.success[step][:, None], h.constraints[step] / limit, 0.0)
+            g_hat = g_hat + penalty.margin
+            multipliers = np.maximum(0.0, multipliers + weight[:, None] * np.minimum(g_hat, 1.0))
+            violation = np.max(np.maximum(g_hat, 0.0), 1)
+            grow = (violation > penalty.margin) & (violation > 0.5 * last_violation)
+            weight = np.where(grow, np.minimum(weight * penalty.growth, penalty.max_weight), weight)
+            last_violation = violation
+        assert_close(h.multipliers[step + 1], multipliers, rtol=1e-12, atol=0)
+        assert_close(h.penalty_weight[step + 1], weight, rtol=0, atol=0)
+    assert np.any(multipliers > 0), "the power limit was active and built a multiplier"
+
+
 def test_callback_sees_every_step_and_can_stop_early(free):
     seen = []
 
