@@ -28,33 +28,24 @@ from ._trajectory import Trajectory
 from .control import AbstractController
 from .friction import (
     AbstractFriction,
-    CoulombFriction,
-    DirectionalCoulombFriction,
-    ViscousFriction,
 )
 from .gaits import AbstractGait
 from .robot import SnakeRobot
 
 __all__ = ["FitHistory", "FitResult", "fit_friction", "friction_coefficients"]
 
-_FITTED = {
-    ViscousFriction: ("ct", "cn"),
-    CoulombFriction: ("mu_t", "mu_n"),
-    DirectionalCoulombFriction: ("mu_forward", "mu_backward", "mu_normal"),
-}
-
-
 def friction_coefficients(friction: AbstractFriction) -> tuple[str, ...]:
-    """The coefficients `fit_friction` identifies for a friction law: `(ct, cn)` for
-    `ViscousFriction`, `(mu_t, mu_n)` for `CoulombFriction`, and the three coefficients of
-    `DirectionalCoulombFriction` (gravity and smoothing are held fixed)."""
-    for cls, names in _FITTED.items():
-        if type(friction) is cls:
-            return names
-    raise TypeError(
-        "fit_friction identifies ViscousFriction, CoulombFriction or "
-        f"DirectionalCoulombFriction coefficients, got {type(friction).__name__}"
-    )
+    """The coefficients `fit_friction` identifies for a friction law: those its class
+    declares as `fitted_coefficients` (`(ct, cn)` for `ViscousFriction`, `(mu_t, mu_n)`
+    for `CoulombFriction`, the three coefficients of `DirectionalCoulombFriction`; gravity
+    and smoothing are held fixed)."""
+    names = tuple(getattr(type(friction), "fitted_coefficients", ()))
+    if not names:
+        raise TypeError(
+            "fit_friction identifies the coefficients a friction law declares as "
+            f"fitted_coefficients; {type(friction).__name__} declares none"
+        )
+    return names
 
 
 def _with_coefficients(friction, names, values):
