@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import assert_close
+from helpers import assert_close
 
 import jaxsnake as js
 from jaxsnake._optimise import gait_leaf_names

@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import reference as ref
-from conftest import assert_close, make_pair, random_states
+from helpers import assert_close, make_pair, random_states
 
 import jaxsnake
 

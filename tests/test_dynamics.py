@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import reference as ref
-from conftest import (
+from helpers import (
     FRICTION_NAMES,
     FRICTION_PARAMS,
     FRICTION_SPECS,

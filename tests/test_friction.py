@@ -6,7 +6,7 @@ import jax
 import numpy as np
 import pytest
 import reference as ref
-from conftest import (
+from helpers import (
     FRICTION_NAMES,
     FRICTION_SPECS,
     MASS,

@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import assert_close
+from helpers import assert_close
 
 import jaxsnake as js
 from jaxsnake import AverageForwardVelocity

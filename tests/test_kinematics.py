@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import reference as ref
-from conftest import (
+from helpers import (
     HALF_LENGTH,
     N_VALUES,
     assert_close,

@@ -17,7 +17,7 @@ import tomllib
 import jax
 import numpy as np
 import pytest
-from conftest import assert_close
+from helpers import assert_close
 from PIL import Image
 
 import jaxsnake as js

@@ -9,7 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import (
+from helpers import (
     FRICTION_NAMES,
     FRICTION_PARAMS,
     FRICTION_SPECS,

@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import reference as ref
-from conftest import assert_close
+from helpers import assert_close
 from scipy.integrate import solve_ivp
 
 import jaxsnake
