@@ -91,8 +91,8 @@ def default_solver(robot: SnakeRobot, controller: AbstractController) -> diffrax
       implicit solver must take small steps there as well, each with Newton iterations.
       For much smaller $\varepsilon$ pass `solver=diffrax.Kvaerno5()`.
     - `diffrax.Dopri8` (explicit, 8th order) otherwise: the closed loop under viscous
-      friction is smooth, and at the default tolerances an 8th-order method takes several
-      times fewer steps than a 5th-order one and is more accurate.
+      friction is smooth, and at the default tolerances an 8th-order method takes fewer
+      steps than a 5th-order one and is more accurate.
 
     The measurements behind this rule are in `benchmarks/results/throughput.md`.
     """

@@ -255,8 +255,8 @@ def fit_friction(
     The default optimiser is `optax.lbfgs()` (limited-memory BFGS with a zoom line
     search): the loss is a narrow curved valley, the overall friction scale being much
     less observable than the ratio $c_n/c_t$ that propels the robot, and the curvature
-    information L-BFGS builds from successive gradients crosses it in about ten steps,
-    where Adam's diagonal scaling needs hundreds.
+    information L-BFGS builds from successive gradients crosses it in far fewer steps
+    than Adam's diagonal scaling can.
 
     **Arguments:**
 
