@@ -46,8 +46,12 @@ How the batch is run:
   atomically under a key hashed from everything that determines the result (the leaves'
   values and the structure of robot, gait and controller, the initial states, the times,
   the tolerances, the solver and the chunk size). An interrupted sweep (Ctrl-C, a job time
-  limit) that is started again with the same arguments loads the finished chunks and
-  computes only the rest.
+  limit, a killed process) that is started again with the same arguments loads the
+  finished chunks and computes only the rest, with the same result as a sweep that was
+  never interrupted. Every chunk file carries the sweep's key and a SHA-256 checksum of
+  its arrays; a file that is unreadable (truncated, overwritten), fails its checksum,
+  has the wrong shapes or belongs to another sweep is named in one `RuntimeWarning`,
+  computed again and rewritten.
 - **Devices.** Each chunk is sharded over a one-dimensional `jax.sharding.Mesh` of all
   devices (or of `devices`) along the batch axis, with the chunk size rounded up to a
   multiple of the device count. Under `jax.shard_map` every device integrates its share
@@ -262,6 +266,39 @@ def _compute_chunk(
     return out
 
 
+def _finished_chunks(directory: str, key: str, shapes: list[dict]) -> list[dict | None]:
+    """The chunks of the sweep `key` already in `directory` (None for each one to compute).
+
+    One `RuntimeWarning` names every chunk file that is there but cannot be trusted
+    (unreadable, failing its checksum, of another sweep, of the wrong shapes): it is
+    computed again and rewritten. With several processes, a chunk that any of them lacks
+    is computed by all of them, since every chunk is computed by the whole mesh.
+    """
+    pieces, unusable = [], []
+    for index, chunk_shapes in enumerate(shapes):
+        path = _checkpoints.chunk_path(directory, index)
+        arrays, problem = _checkpoints.read_chunk(path, key, chunk_shapes)
+        pieces.append(arrays)
+        if problem is not None:
+            unusable.append(f"{path} ({problem})")
+    if unusable:
+        warnings.warn(
+            f"sweep: {len(unusable)} checkpoint file(s) cannot be used and are recomputed: "
+            + "; ".join(unusable),
+            RuntimeWarning,
+            stacklevel=3,
+        )
+    if jax.process_count() > 1:
+        from jax.experimental import multihost_utils
+
+        missing = np.array([arrays is None for arrays in pieces], np.int32)
+        missing = np.asarray(multihost_utils.process_allgather(missing)).any(axis=0)
+        pieces = [
+            None if lacking else arrays for arrays, lacking in zip(pieces, missing, strict=True)
+        ]
+    return pieces
+
+
 # ----------------------------------------------------------------------------------------
 # sweep
 # ----------------------------------------------------------------------------------------
@@ -394,7 +431,7 @@ def sweep(
     )
     sharding = NamedSharding(Mesh(np.asarray(devices), ("batch",)), PartitionSpec("batch"))
 
-    directory = None
+    directory = key = None
     if checkpoint_dir is not None:
         key = _checkpoints.sweep_key(
             leaves,
@@ -432,22 +469,22 @@ def sweep(
 
     from tqdm.auto import tqdm
 
-    pieces = []
+    n_valid = lambda index: min(chunk, batch - index * chunk)
+    pieces = [None] * n_chunks
+    if directory is not None:
+        pieces = _finished_chunks(directory, key, [shapes(n_valid(i)) for i in range(n_chunks)])
     with tqdm(total=n_chunks, desc="sweep", unit="chunk", disable=not progress) as bar:
         for index in range(n_chunks):
-            start = index * chunk
-            n_valid = min(chunk, batch - start)
-            path = None if directory is None else _checkpoints.chunk_path(directory, index)
-            arrays = None if path is None else _checkpoints.read_chunk(path, shapes(n_valid))
-            if arrays is None:
+            if pieces[index] is None:
+                start = index * chunk
                 rows = order[np.minimum(np.arange(start, start + chunk), batch - 1)]
                 parts = jax.tree_util.tree_unflatten(treedef, take_rollouts(leaves, batched, rows))
                 args = _place((*parts, x0[rows]), sharding) + (t0, t1, ts, options)
                 out = _compute_chunk(args, separate=separate, fallback=True, mesh=sharding.mesh)
-                arrays = {name: out[name][:n_valid] for name in OUTPUTS}
-                if path is not None:
-                    _checkpoints.write_chunk(path, arrays)
-            pieces.append(arrays)
+                pieces[index] = {name: out[name][: n_valid(index)] for name in OUTPUTS}
+                if directory is not None:
+                    path = _checkpoints.chunk_path(directory, index)
+                    _checkpoints.write_chunk(path, _checkpoints.seal(pieces[index], key))
             bar.update(1)
 
     # Back from the order of integration to the batch's own order.
