@@ -247,17 +247,23 @@ def test_a_config_without_a_sweep_table_is_refused(tmp_path, capsys):
     assert sorted(os.listdir(tmp_path)) == ["run.toml"]
 
 
-def test_an_error_inside_a_sweep_is_not_reported_as_a_bad_config(tmp_path, monkeypatch):
+def test_an_error_inside_a_sweep_is_not_reported_as_a_bad_config(tmp_path, monkeypatch, capsys):
     # The configuration is checked before the sweep runs; a ValueError from inside the
-    # rollouts is a failure of the run, not a usage error (exit code 2).
+    # rollouts is a bug, not a usage error (exit code 2): exit code 1, and --debug lets the
+    # error through.
     def fail(*args, **kwargs):
         raise ValueError("raised inside the rollouts")
 
     monkeypatch.setattr(jaxsnake, "grid_sweep", fail)
     path = write_toml(tmp_path / "sweep.toml", sweep_config())
     argv = ["sweep", "--config", path, "--out", str(tmp_path / "sweep"), "--quiet"]
+    assert cli.main(argv) == 1
+    assert capsys.readouterr().err.splitlines() == [
+        "jaxsnake sweep: error: unexpected ValueError: raised inside the rollouts "
+        "(a bug; rerun with --debug to see the traceback)"
+    ]
     with pytest.raises(ValueError, match="raised inside the rollouts"):
-        cli.main(argv)
+        cli.main(["--debug", *argv])
 
 
 @pytest.mark.parametrize("dims", [{"amplitude": 3}, {"amplitude": 3, "phase_shift": 2, "kp": 2}])
