@@ -23,8 +23,10 @@ positions must be given in that frame. An optional `[fit]` table sets `steps` (t
 optimiser steps, default 100), `observe` ("auto", the default, fits every position the file
 holds; or "cm", "links") and `standard_errors` (true). The rollouts use the configuration's
 solver and step budget, with the tighter tolerances of `fit_friction` (rtol 1e-8, atol
-1e-10), so that the solver's error stays well below the observations' noise. A bad configuration or data file is
-reported as one message naming the key or column (exit code 2).
+1e-10), so that the solver's error stays well below the observations' noise. A bad
+configuration or data file is reported as one message naming the key or column (exit code
+2); a fit that fails (a rollout that cannot finish) as one line with the reason (exit code
+1), and DIR is not written.
 """
 
 from __future__ import annotations
@@ -41,8 +43,10 @@ import time
 from ..config import check_value, read_toml, split_table, suggest
 from ._common import (
     CommandLineError,
+    RunError,
     add_dpi_argument,
     enable_float64,
+    failure_reason,
     output_directory,
     positive_int,
 )
@@ -237,7 +241,10 @@ def run(args) -> int:
 def fit_and_write(
     config: dict, data: dict, out: str, *, progress: bool = True, dpi: float = 150.0, stream=None
 ) -> int:
-    """Fit a checked configuration to the observations, print and write the results."""
+    """Fit a checked configuration to the observations, print and write the results.
+
+    **Raises:** `RunError` with the reason, in one line, when the fit fails.
+    """
     from .. import fit_friction, plot
     from .._fit import friction_coefficients
     from ..config import build, save_config
@@ -265,52 +272,52 @@ def fit_and_write(
         f"{len(data['ts'])} observations ({observe}) over "
         f"[{data['ts'][0]:g}, {data['ts'][-1]:g}] s, from {_show(initial)}"
     )
-    started = time.perf_counter()
-    try:
-        result = fit_friction(
-            robot,
-            gait,
-            controller,
-            data["ts"],
-            observed,
-            observe=observe,
-            steps=options["steps"],
-            standard_errors=options["standard_errors"],
-            progress=progress,
-            t0=sim_kwargs["t0"],
-            solver=sim_kwargs["solver"],
-            max_steps=sim_kwargs["max_steps"],
-        )
-    except RuntimeError as error:
-        print(f"error: {str(error).strip().splitlines()[0]}", file=sys.stderr)
-        return 1
-    elapsed = time.perf_counter() - started
-    say(f"  done in {elapsed:.1f} s, {len(result.history.rms)} steps (compilation included)")
-    errors = result.standard_errors or {}
-    for n in names:
-        text = f"  {n} = {result.coefficients[n]:.6g}"
-        if n in errors:
-            text += f" ± {errors[n]:.2g}"
-        say(text + f"  (from {initial[n]:.6g})")
-    say(f"  RMS position residual {result.rms:.4g} m")
-
-    friction_table = copy.deepcopy(config["friction"])
-    friction_table.update(result.coefficients)
-    report = {
-        SECTION: {
-            "rms_residual_m": result.rms,
-            "observe": observe,
-            "observations": int(len(data["ts"])),
-            "steps": int(len(result.history.rms)),
-            "initial": initial,
-        },
-        "friction": friction_table,
-    }
-    if errors:
-        report[SECTION]["standard_errors"] = errors
-    fitted_config = {k: copy.deepcopy(v) for k, v in config.items() if k != SECTION}
-    fitted_config["friction"] = friction_table
+    # The output folder is claimed first: one that cannot be written fails before the fit.
     with output_directory(out) as folder:
+        started = time.perf_counter()
+        try:
+            result = fit_friction(
+                robot,
+                gait,
+                controller,
+                data["ts"],
+                observed,
+                observe=observe,
+                steps=options["steps"],
+                standard_errors=options["standard_errors"],
+                progress=progress,
+                t0=sim_kwargs["t0"],
+                solver=sim_kwargs["solver"],
+                max_steps=sim_kwargs["max_steps"],
+            )
+        except RuntimeError as error:
+            raise RunError(f"the fit failed: {failure_reason(error)}") from error
+        elapsed = time.perf_counter() - started
+        say(f"  done in {elapsed:.1f} s, {len(result.history.rms)} steps (compilation included)")
+        errors = result.standard_errors or {}
+        for n in names:
+            text = f"  {n} = {result.coefficients[n]:.6g}"
+            if n in errors:
+                text += f" ± {errors[n]:.2g}"
+            say(text + f"  (from {initial[n]:.6g})")
+        say(f"  RMS position residual {result.rms:.4g} m")
+
+        friction_table = copy.deepcopy(config["friction"])
+        friction_table.update(result.coefficients)
+        report = {
+            SECTION: {
+                "rms_residual_m": result.rms,
+                "observe": observe,
+                "observations": int(len(data["ts"])),
+                "steps": int(len(result.history.rms)),
+                "initial": initial,
+            },
+            "friction": friction_table,
+        }
+        if errors:
+            report[SECTION]["standard_errors"] = errors
+        fitted_config = {k: copy.deepcopy(v) for k, v in config.items() if k != SECTION}
+        fitted_config["friction"] = friction_table
         where = lambda name: os.path.join(folder, name)
         save_config(report, where("fit.toml"))
         save_config(fitted_config, where("fitted_config.toml"))

@@ -36,7 +36,8 @@ offset = "fixed"
 ```
 
 A bad configuration is reported as one message naming the key (exit code 2). A run that
-finds no feasible gait writes its results, says so, and exits with code 1.
+finds no feasible gait writes its results, says so in one line, and exits with code 1; a
+run whose every rollout fails writes nothing and says why (exit code 1).
 """
 
 from __future__ import annotations
@@ -55,8 +56,10 @@ from collections.abc import Mapping
 from ..config import check_value, read_toml, split_table, suggest
 from ._common import (
     CommandLineError,
+    RunError,
     add_dpi_argument,
     enable_float64,
+    failure_reason,
     output_directory,
     positive_int,
 )
@@ -386,7 +389,11 @@ def run(args) -> int:
 def optimise_and_write(
     config: dict, out: str, *, progress: bool = True, dpi: float = 150.0, stream=None
 ) -> int:
-    """Optimise a checked configuration, print the outcome and write the results."""
+    """Optimise a checked configuration, print the outcome and write the results.
+
+    **Raises:** `RunError` with the reason, in one line, when every rollout fails (nothing
+    is written), or when no iterate is feasible (after the results are written).
+    """
     import jax
 
     from .. import optimise_gait, plot
@@ -401,38 +408,42 @@ def optimise_and_write(
         f"of a {config['gait']['type']} gait on {robot.n_links} links: {options['steps']} steps, "
         f"{options['starts']} start(s); bounded: {', '.join(free) or 'none'}"
     )
-    started = time.perf_counter()
-    result = optimise_gait(
-        robot,
-        gait,
-        controller,
-        objective,
-        constraints=constraints,
-        bounds=bounds,
-        steps=options["steps"],
-        starts=options["starts"],
-        key=jax.random.PRNGKey(options["seed"]),
-        learning_rate=options["learning_rate"],
-        penalty=options["penalty"],
-        progress=progress,
-        **kwargs,
-    )
-    elapsed = time.perf_counter() - started
-    unit = _OBJECTIVE_UNITS[options["objective"]]
-    say(f"  done in {elapsed:.1f} s (compilation included)")
-    status = "best feasible" if result.feasible else "no feasible gait found; least violating"
-    say(
-        f"{status}: {options['objective']} {result.objective:.6g} {unit} "
-        f"(start {result.best_start}, step {result.best_step})"
-    )
-    for c, g in zip(constraints, result.constraints, strict=True):
-        label, c_unit = _CONSTRAINT_NAMES.get(type(c).__name__, (type(c).__name__, ""))
-        limit = float(c.limit)
-        say(f"  {label} {g + limit:.6g} {c_unit} (limit {limit:.6g} {c_unit})")
-
-    best_config = {k: copy.deepcopy(v) for k, v in config.items() if k != SECTION}
-    best_config["gait"] = gait_table(result.gait)
+    # The output folder is claimed first: one that cannot be written fails before the run.
     with output_directory(out) as folder:
+        started = time.perf_counter()
+        try:
+            result = optimise_gait(
+                robot,
+                gait,
+                controller,
+                objective,
+                constraints=constraints,
+                bounds=bounds,
+                steps=options["steps"],
+                starts=options["starts"],
+                key=jax.random.PRNGKey(options["seed"]),
+                learning_rate=options["learning_rate"],
+                penalty=options["penalty"],
+                progress=progress,
+                **kwargs,
+            )
+        except RuntimeError as error:  # every rollout failed
+            raise RunError(f"the optimisation failed: {failure_reason(error)}") from error
+        elapsed = time.perf_counter() - started
+        unit = _OBJECTIVE_UNITS[options["objective"]]
+        say(f"  done in {elapsed:.1f} s (compilation included)")
+        status = "best feasible" if result.feasible else "no feasible gait found; least violating"
+        say(
+            f"{status}: {options['objective']} {result.objective:.6g} {unit} "
+            f"(start {result.best_start}, step {result.best_step})"
+        )
+        for c, g in zip(constraints, result.constraints, strict=True):
+            label, c_unit = _CONSTRAINT_NAMES.get(type(c).__name__, (type(c).__name__, ""))
+            limit = float(c.limit)
+            say(f"  {label} {g + limit:.6g} {c_unit} (limit {limit:.6g} {c_unit})")
+
+        best_config = {k: copy.deepcopy(v) for k, v in config.items() if k != SECTION}
+        best_config["gait"] = gait_table(result.gait)
         where = lambda name: os.path.join(folder, name)
         write_history_csv(result, constraints, where("history.csv"))
         write_history_json(result, constraints, config, where("history.json"))
@@ -447,12 +458,10 @@ def optimise_and_write(
         "best_gait.toml, config.toml"
     )
     if not result.feasible:
-        print(
-            "warning: no iterate met every constraint; try more steps, more starts or a "
-            "larger penalty",
-            file=sys.stderr,
+        raise RunError(
+            f"no iterate met every constraint (the least violating one is written to {out}); "
+            "try more steps, more starts or a larger penalty"
         )
-        return 1
     return 0
 
 

@@ -7,8 +7,10 @@ arrays `ts`, `x`, `u`, `work`, `absolute_work`) and `config.toml` (the full conf
 used, defaults included). Start from `jaxsnake simulate --print-config > run.toml`.
 
 The configuration is checked before anything is simulated or written; a bad one is
-reported as one message naming the key (exit code 2). Every file is written atomically, and
-a DIR that does not exist yet appears only once all of it is written.
+reported as one message naming the key (exit code 2). A simulation that cannot finish (the
+step budget `simulation.max_steps` runs out, the state becomes non-finite) is reported as
+one line with the reason (exit code 1). Every file is written atomically, and a DIR that
+does not exist yet appears only once all of it is written.
 """
 
 from __future__ import annotations
@@ -19,7 +21,14 @@ import os
 import sys
 import time
 
-from ._common import CommandLineError, add_output_arguments, enable_float64, output_directory
+from ._common import (
+    CommandLineError,
+    RunError,
+    add_output_arguments,
+    enable_float64,
+    failure_reason,
+    output_directory,
+)
 
 HELP = "simulate a rollout from a TOML configuration; write pictures, an animation and data"
 
@@ -150,6 +159,26 @@ def save_trajectory(trajectory, path: str) -> None:
     write_npz_atomic(path, {name: np.asarray(getattr(trajectory, name)) for name in fields})
 
 
+_HINT = "raise simulation.max_steps, loosen rtol/atol, or check the parameters"
+
+
+def run_simulation(robot, gait, controller, sim_kwargs: dict):
+    """`jaxsnake.simulate` of the built objects of a configuration.
+
+    **Raises:** `RunError` with the reason, in one line, when the rollout cannot finish.
+    """
+    from .. import simulate
+
+    try:
+        trajectory = simulate(robot, gait, controller, **sim_kwargs)
+        trajectory.x.block_until_ready()
+    except RuntimeError as error:
+        reason = failure_reason(error)
+        hint = "" if ";" in reason else f" ({_HINT})"  # a reason with advice of its own
+        raise RunError(f"the simulation failed: {reason}{hint}") from error
+    return trajectory
+
+
 def simulate_and_write(
     config: dict,
     out: str,
@@ -163,9 +192,12 @@ def simulate_and_write(
 ) -> int:
     """Simulate a validated configuration, print what and how it went, write the results.
 
-    **Returns:** the exit code: 0, or 1 when the simulation fails (reported on stderr).
+    **Returns:** the exit code, 0.
+
+    **Raises:** `RunError` with the reason (in one line) when the simulation fails;
+    `CommandLineError` when `out` is not a folder.
     """
-    from .. import plot, simulate, summary_metrics
+    from .. import plot, summary_metrics
     from ..config import build, save_config
 
     stream = sys.stdout if stream is None else stream
@@ -174,35 +206,27 @@ def simulate_and_write(
     say("simulating")
     for line in describe(robot, gait, controller, sim_kwargs):
         say("  " + line)
-    start = time.perf_counter()
-    try:
-        trajectory = simulate(robot, gait, controller, **sim_kwargs)
-        trajectory.x.block_until_ready()
-    except RuntimeError as error:
-        message = str(error).strip().splitlines()
-        print(
-            "error: the simulation failed: "
-            + (message[0] if message else type(error).__name__)
-            + "\n(raise simulation.max_steps, loosen rtol/atol, or check the parameters)",
-            file=sys.stderr,
-        )
-        return 1
-    elapsed = time.perf_counter() - start
-    say(
-        f"  done in {elapsed:.1f} s ({int(trajectory.num_steps)} solver steps, compilation included)"
-    )
-    metrics = summary_metrics(trajectory, periods=2.0)
-    say(f"results ({metrics['window']}):")
-    say(f"  average forward velocity  {metrics['average_forward_velocity']:.4g} m/s")
-    say(
-        f"  actuator energy           {metrics['actuator_energy']:.4g} J "
-        f"({metrics['total_energy']:.4g} J over the whole rollout)"
-    )
-    say(f"  mean power                {metrics['mean_power']:.4g} W")
-    say(f"  cost of transport         {metrics['cost_of_transport']:.4g}")
-
-    written = []
+    # The output folder is claimed first, so that one that cannot be written fails before
+    # the simulation; it appears only once everything is written.
     with output_directory(out) as folder:
+        start = time.perf_counter()
+        trajectory = run_simulation(robot, gait, controller, sim_kwargs)
+        elapsed = time.perf_counter() - start
+        say(
+            f"  done in {elapsed:.1f} s ({int(trajectory.num_steps)} solver steps, "
+            "compilation included)"
+        )
+        metrics = summary_metrics(trajectory, periods=2.0)
+        say(f"results ({metrics['window']}):")
+        say(f"  average forward velocity  {metrics['average_forward_velocity']:.4g} m/s")
+        say(
+            f"  actuator energy           {metrics['actuator_energy']:.4g} J "
+            f"({metrics['total_energy']:.4g} J over the whole rollout)"
+        )
+        say(f"  mean power                {metrics['mean_power']:.4g} W")
+        say(f"  cost of transport         {metrics['cost_of_transport']:.4g}")
+
+        written = []
         where = lambda name: os.path.join(folder, name)
         plot.save_figure(plot.plot_path(trajectory), where("path.png"), dpi=dpi)
         plot.save_figure(plot.plot_joint_tracking(trajectory, gait), where("tracking.png"), dpi=dpi)

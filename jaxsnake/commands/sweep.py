@@ -12,6 +12,10 @@ Start from `jaxsnake sweep --print-config > sweep.toml`.
 Finished chunks are kept in DIR/checkpoints while the sweep runs: a sweep that is
 interrupted (Ctrl-C, a time limit) resumes where it stopped when run again with the same
 configuration and DIR. The checkpoints are removed once sweep.nc is written.
+
+A bad configuration is reported as one message naming the key (exit code 2). Rollouts that
+fail are recorded in `success` (and their values are NaN); a sweep none of whose rollouts
+succeeded writes its results and exits with code 1.
 """
 
 from __future__ import annotations
@@ -21,8 +25,15 @@ import os
 import shutil
 import sys
 import time
+import warnings
 
-from ._common import CommandLineError, add_dpi_argument, enable_float64
+from ._common import (
+    CommandLineError,
+    RunError,
+    add_dpi_argument,
+    check_output_path,
+    enable_float64,
+)
 
 HELP = "sweep a grid of parameters from a TOML configuration; write a dataset and heatmaps"
 
@@ -81,8 +92,7 @@ def run(args) -> int:
 
     out = os.path.abspath(args.out)
     saved = os.path.join(out, "config.toml")
-    if os.path.exists(out) and not os.path.isdir(out):
-        raise CommandLineError(f"--out {args.out} exists and is not a folder")
+    check_output_path(args.out)
     if os.path.exists(saved):
         try:
             previous = load_config(saved)
@@ -117,30 +127,41 @@ def run(args) -> int:
     # size, the solver settings) was checked above as the configuration was loaded, each
     # error naming its key; an error raised from here on is a failure of the run itself.
     start = time.perf_counter()
-    dataset = grid_sweep(
-        robot,
-        gait,
-        controller,
-        sim["t1"],
-        grid,
-        window=window,
-        out=os.path.join(out, "sweep.nc"),
-        t0=sim["t0"],
-        solver=sim["solver"],
-        rtol=sim["rtol"],
-        atol=sim["atol"],
-        max_steps=sim["max_steps"],
-        chunk_size=options.get("chunk_size"),
-        progress=not args.quiet,
-        checkpoint_dir=checkpoints,
-    )
+    with warnings.catch_warnings(record=True) as caught:  # shown below, unless all failed
+        dataset = grid_sweep(
+            robot,
+            gait,
+            controller,
+            sim["t1"],
+            grid,
+            window=window,
+            out=os.path.join(out, "sweep.nc"),
+            t0=sim["t0"],
+            solver=sim["solver"],
+            rtol=sim["rtol"],
+            atol=sim["atol"],
+            max_steps=sim["max_steps"],
+            chunk_size=options.get("chunk_size"),
+            progress=not args.quiet,
+            checkpoint_dir=checkpoints,
+        )
     elapsed = time.perf_counter() - start
     shutil.rmtree(checkpoints, ignore_errors=True)
     n_ok = int(dataset["success"].values.sum())
     print(f"  done in {elapsed:.1f} s; {n_ok} of {total} rollouts succeeded")
+    if n_ok:  # when none did, the error below says it instead
+        for warning in caught:
+            warnings.showwarning(
+                warning.message, warning.category, warning.filename, warning.lineno
+            )
     _report_best(dataset)
     written = ["sweep.nc", *_plot(dataset, out, dpi=args.dpi), "config.toml"]
     print(f"wrote {os.path.join(args.out, '')}: {', '.join(written)}")
+    if not n_ok:
+        raise RunError(
+            f"all {total} rollouts failed (the step budget simulation.max_steps ran out or the "
+            f"state became non-finite: check the parameters); the results in {args.out} are NaN"
+        )
     return 0
 
 
