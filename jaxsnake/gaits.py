@@ -20,7 +20,7 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from ._checks import as_float_array, check_nonnegative, check_positive
+from ._checks import as_float_array, check_finite, check_nonnegative, check_positive
 from ._schema import NUMBERS, REQUIRED, Parameter
 from ._trig import sincos
 from .kinematics import heading
@@ -125,6 +125,8 @@ class LateralUndulation(AbstractGait):
     def __check_init__(self):
         check_nonnegative("amplitude", self.amplitude)
         check_positive("angular_frequency", self.angular_frequency)
+        check_finite("phase_shift", self.phase_shift)
+        check_finite("offset", self.offset)
 
     def _amplitudes(self, n_joints: int) -> Array:
         return self.amplitude * _joint_axis(
@@ -208,6 +210,8 @@ class JointGait(AbstractGait):
     def __check_init__(self):
         check_nonnegative("amplitudes", self.amplitudes)
         check_positive("angular_frequency", self.angular_frequency)
+        check_finite("phases", self.phases)
+        check_finite("offsets", self.offsets)
 
     def __call__(self, t, n_joints):
         if self.amplitudes.shape[-1] != n_joints:
@@ -284,6 +288,7 @@ class HeadingControl(AbstractGait):
 
     def __check_init__(self):
         check_nonnegative("gain", self.gain)
+        check_finite("heading", self.heading)
         if self.max_offset is not None:
             check_positive("max_offset", self.max_offset)
 

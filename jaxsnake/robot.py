@@ -5,9 +5,10 @@ from __future__ import annotations
 from typing import ClassVar
 
 import equinox as eqx
+import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from ._checks import as_float_array, check_positive
+from ._checks import as_count, as_float_array, check_positive, is_traced, largest_integer
 from ._schema import INTEGER, Parameter
 from .friction import AbstractFriction
 
@@ -48,16 +49,8 @@ class SnakeRobot(eqx.Module):
     friction: AbstractFriction
 
     def __init__(self, n_links, half_length, mass, friction, inertia=None):
-        if isinstance(n_links, bool) or not isinstance(n_links, int):
-            try:
-                is_whole = int(n_links) == n_links
-            except (TypeError, ValueError):
-                is_whole = False
-            if isinstance(n_links, bool) or not is_whole:
-                raise TypeError(f"n_links must be an integer, got {n_links!r}")
-            n_links = int(n_links)
-        if n_links < 2:
-            raise ValueError(f"n_links must be at least 2, got {n_links}")
+        # The state of 2N + 4 entries must be indexable by JAX's default integer.
+        n_links = as_count("n_links", n_links, minimum=2, maximum=(largest_integer() - 4) // 2)
         if not isinstance(friction, AbstractFriction):
             raise TypeError(
                 "friction must be a jaxsnake friction law (ViscousFriction, CoulombFriction, "
@@ -70,7 +63,13 @@ class SnakeRobot(eqx.Module):
         if inertia is None:
             check_positive("half_length", self.half_length)
             check_positive("mass", self.mass)
+            _check_batch_shapes(self.half_length, self.mass)
             self.inertia = self.mass * self.half_length**2 / 3
+            if not is_traced(self.inertia) and not jnp.all(jnp.isfinite(self.inertia)):
+                raise ValueError(
+                    "half_length and mass are too large: the inertia m l²/3 they give "
+                    "overflows; give inertia or smaller values"
+                )
         else:
             self.inertia = as_float_array("inertia", inertia)
 
@@ -78,6 +77,7 @@ class SnakeRobot(eqx.Module):
         check_positive("half_length", self.half_length)
         check_positive("mass", self.mass)
         check_positive("inertia", self.inertia)
+        _check_batch_shapes(self.half_length, self.mass, self.inertia)
 
     @property
     def state_size(self) -> int:
@@ -93,3 +93,17 @@ class SnakeRobot(eqx.Module):
     def total_length(self) -> Float[Array, "*batch"]:
         """Length 2 N l of the straightened robot."""
         return 2 * self.n_links * self.half_length
+
+
+def _check_batch_shapes(*leaves) -> None:
+    """ValueError naming the leaves unless their batch shapes broadcast together."""
+    names = ("half_length", "mass", "inertia")[: len(leaves)]
+    shapes = [jnp.shape(leaf) for leaf in leaves]
+    try:
+        jnp.broadcast_shapes(*shapes)
+    except ValueError:
+        described = ", ".join(f"{n} {s}" for n, s in zip(names, shapes, strict=True))
+        raise ValueError(
+            f"{', '.join(names[:-1])} and {names[-1]} must have batch shapes that broadcast "
+            f"together, got {described}"
+        ) from None
