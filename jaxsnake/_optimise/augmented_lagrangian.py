@@ -27,10 +27,13 @@ boundary rather than just outside it (as a pure quadratic penalty would leave th
 from __future__ import annotations
 
 import math
+import numbers
 
 import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
+
+from .._checks import as_count
 
 __all__ = ["AugmentedLagrangian"]
 
@@ -65,20 +68,23 @@ class AugmentedLagrangian(eqx.Module):
     width: float = eqx.field(static=True, default=0.1)
 
     def __check_init__(self):
+        for name in ("weight", "growth", "max_weight", "margin", "width"):
+            value = getattr(self, name)
+            if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+                raise TypeError(f"penalty {name} must be a number, got {value!r}")
+            try:
+                finite = math.isfinite(value)
+            except OverflowError:  # a Python integer beyond any float
+                finite = False
+            if not finite:
+                raise ValueError(f"penalty {name} must be finite, got {value!r}")
+        as_count("penalty update_every", self.update_every)
         if not (self.weight > 0 and math.isfinite(self.weight)):
             raise ValueError(f"penalty weight must be positive and finite, got {self.weight!r}")
         if not self.growth >= 1:
             raise ValueError(f"penalty growth must be >= 1, got {self.growth!r}")
         if not self.max_weight >= self.weight:
             raise ValueError("penalty max_weight must be at least its initial weight")
-        if isinstance(self.update_every, bool) or int(self.update_every) != self.update_every:
-            raise ValueError(
-                f"penalty update_every must be a positive integer, got {self.update_every!r}"
-            )
-        if self.update_every < 1:
-            raise ValueError(
-                f"penalty update_every must be a positive integer, got {self.update_every!r}"
-            )
         if not (self.width > 0):
             raise ValueError(f"penalty width must be positive, got {self.width!r}")
         if not (0 <= self.margin < 1):

@@ -17,9 +17,9 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from .._checks import as_float_array, check_positive
+from .._checks import as_count, as_float_array, check_finite, check_positive, check_scalar
 from .._trajectory import Trajectory
-from .objectives import _time, _window
+from .objectives import _time, _times, _window
 
 __all__ = [
     "AbstractConstraint",
@@ -81,7 +81,11 @@ class Constraint(AbstractConstraint):
             raise TypeError(f"fn must be a function of a Trajectory, got {type(fn).__name__}")
         self.fn = fn
         self._limit = as_float_array("limit", limit)
-        self._times = tuple(_time("times", t) for t in np.atleast_1d(np.asarray(times, float)))
+        self._times = _times(times)
+
+    def __check_init__(self):
+        check_scalar("limit", self._limit)
+        check_finite("limit", self._limit)
 
     def value(self, trajectory):
         return self.fn(trajectory)
@@ -112,6 +116,7 @@ class MeanPowerLimit(AbstractConstraint):
         self.t_start, self.t_end = _window(t_start, t_end)
 
     def __check_init__(self):
+        check_scalar("max_power", self.max_power)
         check_positive("max_power", self.max_power)
 
     def value(self, trajectory):
@@ -132,9 +137,8 @@ def _grid(t_start, t_end, num) -> tuple[float, ...]:
     if t_start is None or t_end is None:
         raise ValueError("num save times need both t_start and t_end")
     t_start, t_end = _window(t_start, t_end)
-    if isinstance(num, bool) or int(num) != num or num < 2:
-        raise ValueError(f"num must be an integer >= 2, got {num!r}")
-    return tuple(float(t) for t in np.linspace(t_start, t_end, int(num)))
+    num = as_count("num", num, minimum=2)
+    return tuple(float(t) for t in np.linspace(t_start, t_end, num))
 
 
 class _PeakLimit(AbstractConstraint):
@@ -145,7 +149,7 @@ class _PeakLimit(AbstractConstraint):
     def _init_window(self, t_start, t_end, num):
         self.t_start = None if t_start is None else _time("t_start", t_start)
         self.t_end = None if t_end is None else _time("t_end", t_end)
-        self.num = None if num is None else int(num)
+        self.num = None if num is None else as_count("num", num, minimum=2)
         _grid(self.t_start, self.t_end, self.num)
 
     def _peak(self, trajectory, values):
@@ -182,6 +186,7 @@ class TorqueLimit(_PeakLimit):
         self._init_window(t_start, t_end, num)
 
     def __check_init__(self):
+        check_scalar("max_torque", self.max_torque)
         check_positive("max_torque", self.max_torque)
 
     def value(self, trajectory):
@@ -203,6 +208,7 @@ class JointAngleLimit(_PeakLimit):
         self._init_window(t_start, t_end, num)
 
     def __check_init__(self):
+        check_scalar("max_angle", self.max_angle)
         check_positive("max_angle", self.max_angle)
 
     def value(self, trajectory):

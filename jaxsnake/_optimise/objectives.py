@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from .._checks import as_float_array
+from .._checks import as_float_array, check_finite
 from .._trajectory import Trajectory
 
 __all__ = [
@@ -31,15 +31,29 @@ __all__ = [
 
 
 def _time(name: str, value) -> float:
-    if value is None:
-        raise TypeError(f"{name} must be a number (s), got None")
+    if value is None or isinstance(value, (bool, np.bool_, str, bytes)):
+        raise TypeError(f"{name} must be a number (s), got {value!r}")
     try:
         out = float(value)
+    except OverflowError:  # a Python integer beyond any float
+        out = math.inf
     except (TypeError, ValueError) as error:
         raise TypeError(f"{name} must be a number (s), got {value!r}") from error
     if not math.isfinite(out) or out < 0:
         raise ValueError(f"{name} must be a finite, non-negative time (s), got {out!r}")
     return out
+
+
+def _times(times) -> tuple[float, ...]:
+    if isinstance(times, (str, bytes)):
+        raise TypeError(f"times must be a sequence of numbers (s), got {times!r}")
+    try:
+        values = np.atleast_1d(np.asarray(times))
+    except (TypeError, ValueError) as error:
+        raise TypeError(f"times must be a sequence of numbers (s), got {times!r}") from error
+    if values.ndim != 1:
+        raise ValueError(f"times must be a sequence of numbers (s), got shape {values.shape}")
+    return tuple(_time("times", t) for t in values.tolist())
 
 
 def _window(t_start, t_end) -> tuple[float, float]:
@@ -108,6 +122,9 @@ class _ScaledObjective(AbstractObjective):
     weight: Float[Array, ""]
     term: AbstractObjective
 
+    def __check_init__(self):
+        check_finite("weight", self.weight)
+
     def __call__(self, trajectory):
         return self.weight * self.term(trajectory)
 
@@ -132,7 +149,7 @@ class Objective(AbstractObjective):
         if not callable(fn):
             raise TypeError(f"fn must be a function of a Trajectory, got {type(fn).__name__}")
         self.fn = fn
-        self._times = tuple(_time("times", t) for t in np.atleast_1d(np.asarray(times, float)))
+        self._times = _times(times)
         if not self._times:
             raise ValueError("times must name at least one save time")
 
