@@ -42,7 +42,15 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from ._checks import as_float_array, check_shape
+from ._checks import (
+    as_count,
+    as_float_array,
+    as_positive_float,
+    check_finite,
+    check_positive,
+    check_scalar,
+    check_shape,
+)
 from ._trajectory import Trajectory
 from .control import AbstractController, joint_state
 from .gaits import AbstractGait
@@ -54,6 +62,7 @@ __all__ = [
     "add_batch_axis",
     "broadcast_batch_axis",
     "check_controller",
+    "check_robot",
     "check_times",
     "default_solver",
     "drop_batch_axis",
@@ -135,8 +144,10 @@ def resolve_options(
 ) -> SolveOptions:
     """The checked `SolveOptions` of a rollout, with every default filled in.
 
-    **Raises:** `TypeError` for a solver or adjoint that is not Diffrax's, `ValueError`
-    for a `max_steps` that is not a positive integer.
+    **Raises:** `TypeError` for a solver or adjoint that is not Diffrax's, or for a
+    tolerance, step budget or initial step that is not a number; `ValueError` for a
+    tolerance that is not positive and finite, a `max_steps` that is not a positive integer
+    (within JAX's default integer type) or a `dt0` that is not positive and finite.
     """
     solver = default_solver(robot, controller) if solver is None else solver
     if not isinstance(solver, diffrax.AbstractSolver):
@@ -144,17 +155,27 @@ def resolve_options(
     adjoint = diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint
     if not isinstance(adjoint, diffrax.AbstractAdjoint):
         raise TypeError(f"adjoint must be a Diffrax adjoint, got {type(adjoint).__name__}")
-    max_steps = DEFAULT_MAX_STEPS if max_steps is None else int(max_steps)
-    if max_steps < 1:
-        raise ValueError(f"max_steps must be a positive integer, got {max_steps}")
+    max_steps = DEFAULT_MAX_STEPS if max_steps is None else as_count("max_steps", max_steps)
+    if dt0 is not None:
+        # Checked, not converted: a number given stays a number (static under `jit`).
+        checked = as_float_array("dt0", dt0)
+        check_scalar("dt0", checked)
+        check_positive("dt0", checked)
     return SolveOptions(
         solver=solver,
         adjoint=adjoint,
-        rtol=float(rtol),
-        atol=float(atol),
+        rtol=as_positive_float("rtol", rtol),
+        atol=as_positive_float("atol", atol),
         max_steps=max_steps,
         dt0=dt0,
     )
+
+
+def check_robot(robot) -> SnakeRobot:
+    """`robot`, or TypeError if it is not a `SnakeRobot`."""
+    if not isinstance(robot, SnakeRobot):
+        raise TypeError(f"robot must be a jaxsnake SnakeRobot, got {type(robot).__name__}")
+    return robot
 
 
 def check_controller(controller) -> AbstractController:
@@ -174,12 +195,16 @@ def check_times(t0, t1, ts):
     """
     t1 = as_float_array("t1", t1)
     t0 = as_float_array("t0", t0)
+    for name, value in (("t0", t0), ("t1", t1)):
+        check_scalar(name, value)
+        check_finite(name, value)
     if not isinstance(t1, jax.core.Tracer) and not isinstance(t0, jax.core.Tracer):
         if not np.all(np.asarray(t1) > np.asarray(t0)):
             raise ValueError(f"t1 must be greater than t0 = {float(t0)}, got {float(t1)}")
     ts = jnp.reshape(t1, (1,)) if ts is None else as_float_array("ts", ts)
     if ts.ndim != 1 or ts.shape[0] == 0:
         raise ValueError(f"ts must be a non-empty 1-d array of save times, got shape {ts.shape}")
+    check_finite("ts", ts)
     if not any(isinstance(a, jax.core.Tracer) for a in (ts, t0, t1)):
         ts_np = np.asarray(ts)
         if np.any(np.diff(ts_np) < 0):
@@ -194,7 +219,14 @@ def initial_state(robot: SnakeRobot, x0, dtype) -> Array:
     n = robot.n_links
     if x0 is None:
         return jnp.zeros(2 * n + 4, dtype)
-    return check_shape("x0", x0, (2 * n + 4,), f"the state [theta, p, theta_dot, p_dot] of N={n}")
+    x0 = check_shape(
+        "x0",
+        as_float_array("x0", x0),
+        (2 * n + 4,),
+        f"the state [theta, p, theta_dot, p_dot] of N={n}",
+    )
+    check_finite("x0", x0)
+    return x0
 
 
 # ----------------------------------------------------------------------------------------

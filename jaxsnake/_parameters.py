@@ -129,6 +129,8 @@ def batch_size(
                 f"on a leaf of {natural} dimension(s)"
             )
         size = value.shape[0]
+        if size == 0:
+            raise ValueError(f"{path} has batch size 0: a sweep needs at least one rollout")
         if first is None:
             first = (path, size)
         elif size != first[1]:

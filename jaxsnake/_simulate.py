@@ -5,16 +5,20 @@ from __future__ import annotations
 
 import diffrax
 import equinox as eqx
+import jax
+import jax.numpy as jnp
 
 from ._engine import (
     DEFAULT_ATOL,
     DEFAULT_RTOL,
     check_controller,
+    check_robot,
     check_times,
     initial_state,
     integrate_single,
     resolve_options,
 )
+from ._parameters import ROOTS, _natural_ndim, path_name
 from ._trajectory import Trajectory
 from .control import AbstractController
 from .gaits import as_gait
@@ -69,8 +73,10 @@ def simulate(
     non-finite. Never returns silent NaNs. Works under `jax.jit`, `jax.vmap` and `jax.grad`;
     `jaxsnake.sweep` reports failures per rollout instead.
     """
+    check_robot(robot)
     gait = as_gait(gait)
     check_controller(controller)
+    _check_one_rollout(robot, gait, controller)
     t0, t1, ts = check_times(t0, t1, ts)
     x0 = initial_state(robot, x0, ts.dtype)
     options = resolve_options(
@@ -84,6 +90,41 @@ def simulate(
         dt0=dt0,
     )
     return _simulate_one(robot, gait, controller, x0, t0, t1, ts, options)
+
+
+def _check_one_rollout(robot, gait, controller) -> None:
+    """ValueError naming the first parameter with a batch axis: `simulate` runs one rollout.
+
+    Only fields that jaxsnake's own classes declare are checked, since their natural
+    number of dimensions (`eqx.field(metadata={"ndim": ...})`) is known.
+    """
+    for root, tree in zip(ROOTS, (robot, gait, controller), strict=True):
+        for keys, leaf in jax.tree_util.tree_flatten_with_path(tree)[0]:
+            if not eqx.is_array(leaf) or not _declared_by_jaxsnake(tree, keys):
+                continue
+            if jnp.ndim(leaf) > _natural_ndim(tree, keys):
+                raise ValueError(
+                    f"{path_name(keys, root)} has shape {jnp.shape(leaf)}, with a batch axis: "
+                    "simulate runs one rollout; use jaxsnake.sweep (or jax.vmap) for a batch"
+                )
+
+
+def _declared_by_jaxsnake(tree, keys) -> bool:
+    """Whether the leaf at `keys` is a field, declared by a class of jaxsnake, of a Module."""
+    owner = tree
+    for key in keys[:-1]:
+        if isinstance(key, jax.tree_util.GetAttrKey):
+            owner = getattr(owner, key.name)
+        elif isinstance(key, (jax.tree_util.SequenceKey, jax.tree_util.DictKey)):
+            owner = owner[key.idx if isinstance(key, jax.tree_util.SequenceKey) else key.key]
+        else:
+            return False
+    if not (isinstance(owner, eqx.Module) and isinstance(keys[-1], jax.tree_util.GetAttrKey)):
+        return False
+    for cls in type(owner).__mro__:
+        if keys[-1].name in cls.__dict__.get("__annotations__", {}):
+            return cls.__module__.split(".")[0] == "jaxsnake"
+    return False
 
 
 @eqx.filter_jit

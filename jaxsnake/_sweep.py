@@ -102,11 +102,13 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from . import _checkpoints
 from ._checkpoints import OUTPUTS
+from ._checks import as_count, as_float_array, check_finite
 from ._engine import (
     DEFAULT_ATOL,
     DEFAULT_RTOL,
     SolveOptions,
     check_controller,
+    check_robot,
     check_times,
     integrate,
     integrate_single,
@@ -378,20 +380,24 @@ def sweep(
     argument when an argument is out of range; `TypeError` for a controller that is not a
     jaxsnake controller.
     """
+    check_robot(robot)
     gait = as_gait(gait)
-    if not isinstance(robot, SnakeRobot):
-        raise TypeError(f"robot must be a jaxsnake SnakeRobot, got {type(robot).__name__}")
     check_controller(controller)
     t0, t1, ts = check_times(t0, t1, ts)
     t0, t1, ts = np.asarray(t0), np.asarray(t1), np.asarray(ts)
     state_size = robot.state_size
-    x0 = np.zeros(state_size, ts.dtype) if x0 is None else np.asarray(x0)
-    if not np.issubdtype(x0.dtype, np.floating):
-        x0 = x0.astype(ts.dtype)
+    x0 = np.zeros(state_size, ts.dtype) if x0 is None else np.asarray(as_float_array("x0", x0))
     if x0.ndim not in (1, 2):
         raise ValueError(
             f"x0 must have shape ({state_size},) or (B, {state_size}), got shape {x0.shape}"
         )
+    check_finite("x0", x0)
+    if not isinstance(progress, (bool, np.bool_)):
+        raise TypeError(f"progress must be True or False, got {progress!r}")
+    if checkpoint_dir is not None and (
+        not isinstance(checkpoint_dir, (str, os.PathLike)) or not os.fspath(checkpoint_dir)
+    ):
+        raise TypeError(f"checkpoint_dir must be None or a folder's path, got {checkpoint_dir!r}")
     options = resolve_options(
         robot,
         controller,
@@ -402,12 +408,19 @@ def sweep(
         adjoint=adjoint,
         dt0=dt0,
     )
-    devices = list(jax.devices() if devices is None else devices)
+    try:
+        devices = list(jax.devices() if devices is None else devices)
+    except TypeError:
+        raise TypeError(f"devices must be a sequence of JAX devices, got {devices!r}") from None
     if not devices:
         raise ValueError("devices must name at least one device")
-    chunk_size = DEFAULT_CHUNK_SIZE * len(devices) if chunk_size is None else chunk_size
-    if isinstance(chunk_size, bool) or int(chunk_size) != chunk_size or chunk_size < 1:
-        raise ValueError(f"chunk_size must be a positive integer, got {chunk_size!r}")
+    if not all(isinstance(device, jax.Device) for device in devices):
+        raise TypeError(f"devices must be JAX devices (from jax.devices()), got {devices!r}")
+    chunk_size = (
+        DEFAULT_CHUNK_SIZE * len(devices)
+        if chunk_size is None
+        else as_count("chunk_size", chunk_size)
+    )
 
     trees = (robot, gait, controller)
     leaves, treedef = parameter_leaves(trees)
@@ -418,7 +431,7 @@ def sweep(
     n_devices = len(devices)
     chunk = math.ceil(min(int(chunk_size), batch) / n_devices) * n_devices
     n_chunks = math.ceil(batch / chunk)
-    if engine not in ("per_rollout", "shared"):
+    if not isinstance(engine, str) or engine not in ("per_rollout", "shared"):
         raise ValueError(f"engine must be 'per_rollout' or 'shared', got {engine!r}")
     separate = engine == "per_rollout" or options.is_implicit
     if not isinstance(group_by_timescale, bool):
