@@ -309,7 +309,9 @@ def merge(defaults: Mapping, overrides: Mapping) -> dict:
             kind = table.get(tag, base.get(tag))
             if kind != base.get(tag):
                 models = _models(section)
-                defaults = _model_defaults(section, kind) if kind in models else {}
+                # A kind that is not a string (a list, a table) is left for `validate` to name.
+                known = isinstance(kind, str) and kind in models
+                defaults = _model_defaults(section, kind) if known else {}
                 base = {tag: kind, **defaults}
         merged[section] = {**base, **copy.deepcopy(dict(table))}
     return merged
