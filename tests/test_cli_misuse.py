@@ -206,9 +206,12 @@ FORKED_DEBUG = ("debug-failing-run",)
 # as `jaxsnake` would. Reads [[case id, argv], ...], the log folder and how many children
 # to run at a time from stdin; prints {case id: exit status}.
 FORKING_RUNNER = """
-import json, os, sys, traceback
+import json, os, sys, threading, traceback
 import jaxsnake.cli
 
+# Forking is safe only while this process runs one thread: importing jaxsnake must not
+# start JAX's runtime (each child starts its own).
+assert threading.active_count() == 1, "importing jaxsnake started threads; fork is unsafe"
 cases, logs, at_once = json.load(sys.stdin)
 running, codes = {}, {}
 
