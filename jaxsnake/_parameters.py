@@ -28,6 +28,7 @@ __all__ = [
     "ParameterLeaf",
     "array_leaf_paths",
     "batch_size",
+    "batched_parameters",
     "declared_parameter",
     "parameter_leaves",
     "path_name",
@@ -116,10 +117,32 @@ def batch_size(
     leaves: list[ParameterLeaf], x0: np.ndarray, state_size: int
 ) -> tuple[int, set[str]]:
     """The common batch size B and the paths of the batched leaves; ValueError on mismatch."""
+    candidates = [(leaf.path, leaf.value, leaf.natural_ndim) for leaf in leaves if leaf.is_array]
+    size, batched = _common_batch(candidates, x0, state_size)
+    return (1 if size is None else size), batched
+
+
+def batched_parameters(trees: tuple, x0, state_size: int) -> tuple[int | None, set[str]]:
+    """`batch_size` of `(robot, gait, controller)` and `x0` (an array of shape `(2N+4,)` or
+    `(B, 2N+4)`, or anything with `shape` and `ndim`), read from the leaves' shapes alone,
+    so that it works on traced arrays too. B is None when nothing is batched."""
+    flat, _ = jax.tree_util.tree_flatten_with_path(trees)
+    candidates = [
+        (
+            path_name(keys[1:], ROOTS[keys[0].idx]),
+            value,
+            _natural_ndim(trees[keys[0].idx], keys[1:]),
+        )
+        for keys, value in flat
+        if eqx.is_array(value)
+    ]
+    return _common_batch(candidates, x0, state_size)
+
+
+def _common_batch(candidates, x0, state_size: int) -> tuple[int | None, set[str]]:
     first: tuple[str, int] | None = None
     batched = set()
-    candidates = [(leaf.path, leaf.value, leaf.natural_ndim) for leaf in leaves if leaf.is_array]
-    candidates.append(("x0", x0, 1))
+    candidates = list(candidates) + [("x0", x0, 1)]
     for path, value, natural in candidates:
         if value.ndim <= natural:
             continue
@@ -130,7 +153,7 @@ def batch_size(
             )
         size = value.shape[0]
         if size == 0:
-            raise ValueError(f"{path} has batch size 0: a sweep needs at least one rollout")
+            raise ValueError(f"{path} has batch size 0: a batch needs at least one rollout")
         if first is None:
             first = (path, size)
         elif size != first[1]:
@@ -144,7 +167,7 @@ def batch_size(
             f"x0 must have shape ({state_size},) or (B, {state_size}) (the state "
             f"[theta, p, theta_dot, p_dot]), got shape {x0.shape}"
         )
-    return (1 if first is None else first[1]), batched
+    return (None if first is None else first[1]), batched
 
 
 def take_rollouts(leaves, batched, index: np.ndarray) -> list:

@@ -1,5 +1,5 @@
-"""`simulate`: one rollout of the closed loop, as a pure function that `jax.jit`,
-`jax.vmap` and `jax.grad` transform."""
+"""`simulate`: one rollout of the closed loop, or a batch of them integrated as one system,
+as a pure function that `jax.jit`, `jax.vmap` and `jax.grad` transform."""
 
 from __future__ import annotations
 
@@ -8,6 +8,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
+from ._checks import as_float_array, check_finite
 from ._engine import (
     DEFAULT_ATOL,
     DEFAULT_RTOL,
@@ -15,10 +16,11 @@ from ._engine import (
     check_robot,
     check_times,
     initial_state,
+    integrate,
     integrate_single,
     resolve_options,
 )
-from ._parameters import ROOTS, _natural_ndim, path_name
+from ._parameters import ROOTS, batched_parameters, path_name
 from ._trajectory import Trajectory
 from .control import AbstractController
 from .gaits import as_gait
@@ -43,7 +45,20 @@ def simulate(
     adjoint: diffrax.AbstractAdjoint | None = None,
     dt0=None,
 ) -> Trajectory:
-    r"""Simulate the robot under a gait and a joint controller from `t0` to `t1`.
+    r"""Simulate the robot under a gait and a joint controller from `t0` to `t1`: one
+    rollout, or a batch of B rollouts in one call.
+
+    **A batch.** Give any array leaf of the robot, its friction law, the gait or the
+    controller one more leading axis than it naturally has, exactly as for
+    `jaxsnake.sweep` (a `JointGait` with `amplitudes` of shape `(B, N-1)`, a robot with
+    `mass` of shape `(B,)`), or `x0` the shape `(B, 2N+4)`. The rollouts are then
+    integrated together as one system on the shared engine (one adaptive step that every
+    rollout's error norm must accept), and a `Trajectory` whose arrays lead with B comes
+    back. Unlike `sweep` this is one call that works under `jax.jit`, `jax.vmap` and
+    `jax.grad` (a batch's gradient, for multi-start or population-averaged objectives);
+    `sweep` adds chunks, grouping by gait rate, checkpoints, devices, progress and
+    per-rollout failure reports around the same engine, for batches too large for one
+    system.
 
     **Arguments:**
 
@@ -52,7 +67,8 @@ def simulate(
       or any callable `fn(t) -> (phi_ref, phi_ref_dot, phi_ref_ddot)`.
     - `controller`: `LinearisingPD`, `TorquePD` or another `AbstractController`.
     - `t1`: the final time (s).
-    - `x0`: initial state of (2.35); defaults to the robot at rest, straight, at the origin.
+    - `x0`: initial state of (2.35), shape `(2N+4,)` or `(B, 2N+4)`; defaults to the robot
+      at rest, straight, at the origin.
     - `ts`: save times in `[t0, t1]`; defaults to `(t1,)`.
     - `solver`: a Diffrax solver; defaults to `default_solver(robot, controller)`
       (Dopri8; Tsit5 under Coulomb friction; Kvaerno5 for torque controllers such as
@@ -65,10 +81,11 @@ def simulate(
       pass `diffrax.ForwardMode()` for `jax.jacfwd` with few parameters.
     - `dt0`: initial step; chosen automatically when None.
 
-    **Returns:** a `Trajectory`.
+    **Returns:** a `Trajectory` (batched when the arguments are).
 
-    **Raises:** `equinox.EquinoxRuntimeError` naming the reason when the rollout cannot be
-    completed: the step budget `max_steps` is exhausted, the step size falls below
+    **Raises:** `ValueError` naming the leaves when batched leaves disagree on B;
+    `equinox.EquinoxRuntimeError` naming the reason when the rollout (any rollout of a
+    batch) cannot be completed: the step budget `max_steps` is exhausted, the step size falls below
     `1e-12 * (t1 - t0)` (what a non-finite vector field leads to), or the state becomes
     non-finite. Never returns silent NaNs. Works under `jax.jit`, `jax.vmap` and `jax.grad`;
     `jaxsnake.sweep` reports failures per rollout instead.
@@ -76,9 +93,21 @@ def simulate(
     check_robot(robot)
     gait = as_gait(gait)
     check_controller(controller)
-    _check_one_rollout(robot, gait, controller)
     t0, t1, ts = check_times(t0, t1, ts)
-    x0 = initial_state(robot, x0, ts.dtype)
+    state_size = robot.state_size
+    if x0 is not None:
+        x0 = as_float_array("x0", x0)
+        if x0.ndim not in (1, 2):
+            raise ValueError(
+                f"x0 must have shape ({state_size},) or (B, {state_size}) (the state "
+                f"[theta, p, theta_dot, p_dot]), got shape {x0.shape}"
+            )
+    x0_shape = jax.ShapeDtypeStruct((state_size,) if x0 is None else x0.shape, ts.dtype)
+    batch, batched = batched_parameters((robot, gait, controller), x0_shape, state_size)
+    if batch is None:
+        x0 = initial_state(robot, x0, ts.dtype)
+    else:
+        x0 = _initial_states(robot, x0, batch, ts.dtype)
     options = resolve_options(
         robot,
         controller,
@@ -89,42 +118,34 @@ def simulate(
         adjoint=adjoint,
         dt0=dt0,
     )
-    return _simulate_one(robot, gait, controller, x0, t0, t1, ts, options)
+    if batch is None:
+        return _simulate_one(robot, gait, controller, x0, t0, t1, ts, options)
+    robot, gait, controller = _broadcast_unbatched((robot, gait, controller), batched, batch)
+    return _simulate_batch(robot, gait, controller, x0, t0, t1, ts, options)
 
 
-def _check_one_rollout(robot, gait, controller) -> None:
-    """ValueError naming the first parameter with a batch axis: `simulate` runs one rollout.
-
-    Only fields that jaxsnake's own classes declare are checked, since their natural
-    number of dimensions (`eqx.field(metadata={"ndim": ...})`) is known.
-    """
-    for root, tree in zip(ROOTS, (robot, gait, controller), strict=True):
-        for keys, leaf in jax.tree_util.tree_flatten_with_path(tree)[0]:
-            if not eqx.is_array(leaf) or not _declared_by_jaxsnake(tree, keys):
-                continue
-            if jnp.ndim(leaf) > _natural_ndim(tree, keys):
-                raise ValueError(
-                    f"{path_name(keys, root)} has shape {jnp.shape(leaf)}, with a batch axis: "
-                    "simulate runs one rollout; use jaxsnake.sweep (or jax.vmap) for a batch"
-                )
+def _initial_states(robot: SnakeRobot, x0, batch: int, dtype):
+    """`x0` as a batch of B initial states, shape `(B, 2N+4)`."""
+    if x0 is None:
+        return jnp.zeros((batch, robot.state_size), dtype)
+    if jnp.ndim(x0) == 1:
+        x0 = initial_state(robot, x0, dtype)
+        return jnp.broadcast_to(x0, (batch,) + x0.shape)
+    x0 = as_float_array("x0", x0)  # its shape (B, 2N+4) is checked with the batch
+    check_finite("x0", x0)
+    return x0
 
 
-def _declared_by_jaxsnake(tree, keys) -> bool:
-    """Whether the leaf at `keys` is a field, declared by a class of jaxsnake, of a Module."""
-    owner = tree
-    for key in keys[:-1]:
-        if isinstance(key, jax.tree_util.GetAttrKey):
-            owner = getattr(owner, key.name)
-        elif isinstance(key, (jax.tree_util.SequenceKey, jax.tree_util.DictKey)):
-            owner = owner[key.idx if isinstance(key, jax.tree_util.SequenceKey) else key.key]
-        else:
-            return False
-    if not (isinstance(owner, eqx.Module) and isinstance(keys[-1], jax.tree_util.GetAttrKey)):
-        return False
-    for cls in type(owner).__mro__:
-        if keys[-1].name in cls.__dict__.get("__annotations__", {}):
-            return cls.__module__.split(".")[0] == "jaxsnake"
-    return False
+def _broadcast_unbatched(trees, batched: set[str], batch: int):
+    """`trees` with every array leaf that is not in `batched` repeated along a new leading
+    axis of size `batch`, so that every array leaf leads with the batch."""
+    flat, treedef = jax.tree_util.tree_flatten_with_path(trees)
+    leaves = []
+    for keys, value in flat:
+        if eqx.is_array(value) and path_name(keys[1:], ROOTS[keys[0].idx]) not in batched:
+            value = jnp.broadcast_to(value, (batch,) + jnp.shape(value))
+        leaves.append(value)
+    return jax.tree_util.tree_unflatten(treedef, leaves)
 
 
 @eqx.filter_jit
@@ -135,5 +156,18 @@ def _simulate_one(robot, gait, controller, x0, t0, t1, ts, options) -> Trajector
         ~trajectory.success,
         "simulate: the state became non-finite (NaN or inf) during the rollout; "
         "check the robot's parameters, the gains and the initial state, or tighten rtol/atol",
+    )
+    return eqx.tree_at(lambda tr: tr.x, trajectory, x)
+
+
+@eqx.filter_jit
+def _simulate_batch(robot, gait, controller, x0, t0, t1, ts, options) -> Trajectory:
+    trajectory = integrate(robot, gait, controller, x0, t0, t1, ts, options, throw=True)
+    x = eqx.error_if(
+        trajectory.x,
+        ~jnp.all(trajectory.success),
+        "simulate: the state of a rollout of the batch became non-finite (NaN or inf); "
+        "check the parameters, the gains and the initial states, or tighten rtol/atol "
+        "(jaxsnake.sweep reports which rollouts fail)",
     )
     return eqx.tree_at(lambda tr: tr.x, trajectory, x)

@@ -434,9 +434,9 @@ def _solve_started(*args, **kwargs):
 def no_solve():
     """Replace the solves of `simulate` and `sweep` by a failure of the test."""
     with pytest.MonkeyPatch.context() as patch:
-        patch.setattr(
-            importlib.import_module("jaxsnake._simulate"), "_simulate_one", _solve_started
-        )
+        simulate_module = importlib.import_module("jaxsnake._simulate")
+        patch.setattr(simulate_module, "_simulate_one", _solve_started)
+        patch.setattr(simulate_module, "_simulate_batch", _solve_started)
         sweep_module = importlib.import_module("jaxsnake._sweep")
         patch.setattr(sweep_module, "_compute_chunk", _solve_started)
         patch.setattr(sweep_module, "_timescale_order", _solve_started)
@@ -609,13 +609,28 @@ def test_sweep_refuses_more_than_one_batch_axis(path, shape):
         refused(lambda: js.sweep(*_problem({path: np.full(shape, 0.5)}), T1), path)
 
 
+@CHEAP
+@given(
+    paths=st.lists(st.sampled_from([*BATCHABLE, "x0"]), min_size=2, max_size=2, unique=True),
+    sizes=st.lists(st.integers(1, 5), min_size=2, max_size=2, unique=True),
+)
+def test_simulate_refuses_mismatched_batch_sizes(paths, sizes):
+    """A batch given to `simulate` is checked as `sweep` checks it: the error names both."""
+    TRIED["simulate"] += 1
+    batched = {p: np.full(n, 0.5) for p, n in zip(paths, sizes, strict=True) if p != "x0"}
+    x0 = {p: np.zeros((n, STATE)) for p, n in zip(paths, sizes, strict=True)}.get("x0")
+    with no_solve():
+        refused(
+            lambda: js.simulate(*_problem(batched), T1, x0=x0), *[p.split(".")[-1] for p in paths]
+        )
+
+
 @FEW
-@given(path=st.sampled_from(BATCHABLE), size=st.integers(1, 4))
-def test_simulate_refuses_a_batched_parameter(path, size):
-    """`simulate` runs one rollout: a parameter with a batch axis is named."""
+@given(path=st.sampled_from(BATCHABLE), shape=st.sampled_from([(2, 2), (1, 3), (2, 1, 1)]))
+def test_simulate_refuses_more_than_one_batch_axis(path, shape):
     TRIED["simulate"] += 1
     with no_solve():
-        refused(lambda: js.simulate(*_problem({path: np.full(size, 0.5)}), T1), path)
+        refused(lambda: js.simulate(*_problem({path: np.full(shape, 0.5)}), T1), path)
 
 
 @pytest.mark.parametrize("n_entries", [1, 4])
