@@ -17,12 +17,13 @@ from ._trig import sincos
 from .kinematics import (
     _addition,
     _difference,
-    _k_matrix,
     _v_matrix,
     check_state,
     constant,
     friction_forces,
+    k_products,
     split_state,
+    v_products,
 )
 from .robot import SnakeRobot
 
@@ -70,10 +71,10 @@ def friction_torques(
 ) -> Float[Array, " n"]:
     r"""The friction terms of (2.33a) moved to the right-hand side:
     $l\mathbf S_\theta\mathbf K\mathbf f_{R,x} - l\mathbf C_\theta\mathbf K\mathbf f_{R,y}$."""
-    k = constant(_k_matrix(robot.n_links), theta)
     l = robot.half_length
     s, c = sincos(theta)
-    return l * (s * (k @ f_x) - c * (k @ f_y))
+    k_f_x, k_f_y = k_products(f_x, f_y)
+    return l * (s * k_f_x - c * k_f_y)
 
 
 def _joint_torque_terms(u: Float[Array, " n-1"]) -> Float[Array, " n"]:
@@ -82,17 +83,44 @@ def _joint_torque_terms(u: Float[Array, " n-1"]) -> Float[Array, " n"]:
     return jnp.concatenate([u, zero]) - jnp.concatenate([zero, u])
 
 
+# The most links for which (2.33a) is solved with the dense N x N mass matrix: above it the
+# matrix and its factorisation alone would take gigabytes (8 N² bytes each in float64).
+DENSE_SOLVE_MAX_LINKS = 4000
+
+
+def check_dense_solve(robot: SnakeRobot, what: str) -> None:
+    """Refuse a robot too large for the dense N × N solve of (2.33a), before allocating it."""
+    n = robot.n_links
+    if n > DENSE_SOLVE_MAX_LINKS:
+        gib = 8 * n**2 / 2**30
+        raise ValueError(
+            f"n_links = {n} is more than {DENSE_SOLVE_MAX_LINKS}, the most links for which "
+            f"{what} solves (2.33a) with the dense N x N mass matrix M_theta ({gib:.3g} GiB in "
+            "float64, and O(N³) time per evaluation); for a robot this large control the "
+            "joints with LinearisingPD, whose closed loop (2.45) costs O(N) memory and time"
+        )
+
+
 def link_accelerations(
     robot: SnakeRobot, x: Float[Array, " 2*n+4"], u: Float[Array, " n-1"]
 ) -> tuple[Float[Array, " n"], Float[Array, " 2"]]:
-    r"""$(\ddot\theta, \ddot{\mathbf p})$ from (2.33a)–(2.33b), solving the N × N system."""
+    r"""$(\ddot\theta, \ddot{\mathbf p})$ from (2.33a)–(2.33b), solving the N × N system.
+
+    **Raises:** `ValueError` for a robot of more than `DENSE_SOLVE_MAX_LINKS` links, whose
+    mass matrix would not fit in memory.
+    """
+    check_dense_solve(robot, "the link-angle model (jaxsnake.dynamics, as under TorquePD)")
     x = check_state(robot, x)
     u = check_torque(robot, u)
     theta, _, theta_dot, _ = split_state(robot, x)
     f_x, f_y = friction_forces(robot, x)
+    # W theta_dot^2 (2.34b) as products with V, without building W.
+    s, c = sincos(theta)
+    v_c2, v_s2 = v_products(c * theta_dot**2, s * theta_dot**2)
+    ml2 = robot.mass * robot.half_length**2
     rhs = (
         _joint_torque_terms(u)
-        - coriolis_matrix(robot, theta) @ theta_dot**2
+        - ml2 * (s * v_c2 - c * v_s2)
         + friction_torques(robot, theta, f_x, f_y)
     )
     theta_ddot = jnp.linalg.solve(mass_matrix(robot, theta), rhs)
@@ -114,6 +142,10 @@ def dynamics(
 
     **Returns:** $\dot{\mathbf x} = [\dot\theta, \dot{\mathbf p}, \ddot\theta, \ddot{\mathbf p}]$,
     shape `(2N+4,)`.
+
+    **Raises:** `ValueError` for more than `DENSE_SOLVE_MAX_LINKS` links: $\ddot\theta$ is
+    solved for with the dense N × N matrix $\mathbf M_\theta$. The closed loop under
+    `LinearisingPD` (`jaxsnake.linearised_dynamics`) needs no such solve.
     """
     x = check_state(robot, x)
     theta_ddot, p_ddot = link_accelerations(robot, x, u)
@@ -131,7 +163,11 @@ def constraint_forces(
     $\mathbf h_y$; $(h_{x,i}, h_{y,i})$ is the force on link i from link i + 1.
 
     **Returns:** `(h_x, h_y)`, each of shape `(N-1,)`.
+
+    **Raises:** `ValueError` for more than `DENSE_SOLVE_MAX_LINKS` links (the solve for
+    $\ddot\theta$ is dense).
     """
+    check_dense_solve(robot, "constraint_forces (and Trajectory.constraint_forces)")
     x = check_state(robot, x)
     theta, _, theta_dot, _ = split_state(robot, x)
     theta_ddot, _ = link_accelerations(robot, x, u)

@@ -21,14 +21,17 @@ from .dynamics import (
     mass_matrix,
 )
 from .kinematics import (
-    _difference,
+    DENSE_PRODUCT_MAX_LINKS,
     _h_matrix,
     _k_matrix,
-    _v_matrix,
     check_state,
     constant,
+    cumulative_sum,
     friction_forces,
+    k_products,
+    k_transpose_products,
     split_state,
+    v_products,
 )
 from .robot import SnakeRobot
 
@@ -64,8 +67,9 @@ def to_joint_coordinates(robot: SnakeRobot, x: Float[Array, " 2*n+4"]) -> Float[
     """
     x = check_state(robot, x)
     theta, p, theta_dot, p_dot = split_state(robot, x)
-    d = constant(_difference(robot.n_links), x)
-    return jnp.concatenate([d @ theta, theta[-1:], p, d @ theta_dot, theta_dot[-1:], p_dot])
+    # D theta as differences of neighbours (2.1): no N x N matrix.
+    phi, phi_dot = theta[:-1] - theta[1:], theta_dot[:-1] - theta_dot[1:]
+    return jnp.concatenate([phi, theta[-1:], p, phi_dot, theta_dot[-1:], p_dot])
 
 
 def from_joint_coordinates(robot: SnakeRobot, z: Float[Array, " 2*n+4"]) -> Float[Array, " 2*n+4"]:
@@ -73,10 +77,11 @@ def from_joint_coordinates(robot: SnakeRobot, z: Float[Array, " 2*n+4"]) -> Floa
     with $\theta = \mathbf H\bar\phi$ (2.37)."""
     z = _check_joint_state(robot, z)
     n = robot.n_links
-    h = constant(_h_matrix(n), z)
     phi_bar, p = z[:n], z[n : n + 2]
     phi_bar_dot, p_dot = z[n + 2 : 2 * n + 2], z[2 * n + 2 :]
-    return jnp.concatenate([h @ phi_bar, p, h @ phi_bar_dot, p_dot])
+    # H phi_bar, theta_i = sum_{j >= i} phi_bar_j, as a reversed cumulative sum.
+    suffix_sum = lambda v: jnp.cumsum(v[::-1])[::-1]
+    return jnp.concatenate([suffix_sum(phi_bar), p, suffix_sum(phi_bar_dot), p_dot])
 
 
 def _link_state(robot: SnakeRobot, z: Array) -> Array:
@@ -204,7 +209,8 @@ def linearised_dynamics(
     + \mathbf e^T(l\mathbf S_\theta\mathbf K\mathbf f_{R,x} - l\mathbf C_\theta\mathbf K
     \mathbf f_{R,y})$ with $\ddot\theta = \mathbf H[\bar{\mathbf u}; 0] + \mathbf e\ddot\theta_N$.
     The torques then follow from (2.33a) by a cumulative sum, since
-    $(\mathbf D^T\mathbf u)_i = u_i - u_{i-1}$. The cost is a few N × N products.
+    $(\mathbf D^T\mathbf u)_i = u_i - u_{i-1}$. The cost is a few products with
+    $\mathbf K$ and $\mathbf K^T$: O(N) in time and memory for a large robot.
     The result equals `dynamics(robot, x, linearising_torque(robot, z, u_bar))`.
 
     **Arguments:** `robot`, the state `x` of (2.35) and the joint accelerations `u_bar`.
@@ -213,20 +219,6 @@ def linearised_dynamics(
     torques (2.44) that produce it, shape `(N-1,)`.
     """
     return linearised_dynamics_batch_minor(robot, check_state(robot, x), _check_u_bar(robot, u_bar))
-
-
-def _matrix_products(matrix: Array, *vectors: Array) -> tuple[Array, ...]:
-    """`matrix @ v` for every v of shape `(N, *batch)`, as one matrix product.
-
-    For one rollout the product is written row-wise, `(r, N) @ matrix.T`, so that under
-    `jax.vmap` the batch leads every operand and XLA needs no transposes; for trailing
-    batch axes it is one `(N, N) @ (N, r * batch)` product.
-    """
-    if vectors[0].ndim == 1:
-        return tuple(jnp.stack(vectors) @ matrix.T)
-    stacked = jnp.stack(vectors, axis=1)  # (N, r, *batch)
-    products = matrix @ stacked.reshape(stacked.shape[0], -1)
-    return tuple(jnp.moveaxis(products.reshape(stacked.shape), 1, 0))
 
 
 def linearised_dynamics_batch_minor(
@@ -241,30 +233,32 @@ def linearised_dynamics_batch_minor(
     (`benchmarks/results/throughput.md` compares the two). The friction law must act elementwise, as those of
     `jaxsnake.friction` do.
     """
-    n = robot.n_links
     theta, _, theta_dot, p_dot = split_state(robot, x)
     s, c = sincos(theta)
     l = robot.half_length
     ml2 = robot.mass * l**2
-    k = constant(_k_matrix(n), x)
-    v = constant(_v_matrix(n), x)
-
-    # Link velocities (2.12) and friction (2.16): K^T S theta_dot and K^T C theta_dot.
-    k_t_s, k_t_c = _matrix_products(k.T, s * theta_dot, c * theta_dot)
-    x_dot_links = l * k_t_s + p_dot[0]
-    y_dot_links = -l * k_t_c + p_dot[1]
-    f_x, f_y = robot.friction(robot.mass, theta, x_dot_links, y_dot_links)
-    k_f_x, k_f_y = _matrix_products(k, f_x, f_y)
 
     # theta_ddot = H [u_bar; 0] + e theta_N_ddot; H [u_bar; 0] is a reversed cumulative sum.
     zero = jnp.zeros((1,) + u_bar.shape[1:], x.dtype)
-    actuated = jnp.concatenate([jnp.cumsum(u_bar[::-1], axis=0)[::-1], zero])
-    # Every product with V at once: W theta_dot^2 (2.34b) needs V C theta_dot^2 and
-    # V S theta_dot^2; M_theta w = J w + m l^2 (S V S w + C V C w) (2.34a) is needed for
-    # w = H [u_bar; 0] and w = e, and is linear in w.
-    v_c2, v_s2, v_sa, v_ca, v_s, v_c = _matrix_products(
-        v, c * theta_dot**2, s * theta_dot**2, s * actuated, c * actuated, s, c
+    actuated = jnp.concatenate([cumulative_sum(u_bar, reverse=True), zero])
+    # The link velocities (2.12) need K^T S theta_dot and K^T C theta_dot, and friction
+    # (2.16) K f_R. W theta_dot^2 (2.34b) needs V C theta_dot^2 and V S theta_dot^2;
+    # M_theta w = J w + m l^2 (S V S w + C V C w) (2.34a) is needed for w = H [u_bar; 0] and
+    # w = e, and is linear in w. For a small robot V is one dense product; for a large one
+    # V = K K^T, so its products with K^T join those of the velocities and its products
+    # with K those of friction: two O(N) passes along the chain in all.
+    v_inputs = (c * theta_dot**2, s * theta_dot**2, s * actuated, c * actuated, s, c)
+    dense = robot.n_links <= DENSE_PRODUCT_MAX_LINKS
+    k_t_s, k_t_c, *k_t_v = k_transpose_products(
+        s * theta_dot, c * theta_dot, *(() if dense else v_inputs)
     )
+    x_dot_links = l * k_t_s + p_dot[0]
+    y_dot_links = -l * k_t_c + p_dot[1]
+    f_x, f_y = robot.friction(robot.mass, theta, x_dot_links, y_dot_links)
+    k_f_x, k_f_y, *v_products_ = k_products(f_x, f_y, *k_t_v)
+    if dense:
+        v_products_ = v_products(*v_inputs)
+    v_c2, v_s2, v_sa, v_ca, v_s, v_c = v_products_
     bias = ml2 * (s * v_c2 - c * v_s2) - l * (s * k_f_x - c * k_f_y)
     mass_actuated = robot.inertia * actuated + ml2 * (s * v_sa + c * v_ca)
     mass_ones = robot.inertia + ml2 * (s * v_s + c * v_c)
@@ -274,6 +268,6 @@ def linearised_dynamics_batch_minor(
     theta_ddot = actuated + theta_n_ddot
     p_ddot = jnp.stack([jnp.sum(f_x, axis=0), jnp.sum(f_y, axis=0)]) / robot.total_mass
     # (2.33a): D^T u = M_theta theta_ddot + W theta_dot^2 - friction torques.
-    u = jnp.cumsum(mass_actuated + theta_n_ddot * mass_ones + bias, axis=0)[:-1]
+    u = cumulative_sum(mass_actuated + theta_n_ddot * mass_ones + bias)[:-1]
     x_dot = jnp.concatenate([theta_dot, p_dot, theta_ddot, p_ddot])
     return x_dot, u

@@ -6,12 +6,18 @@ in NumPy and enter traced code as constants. Everything that depends on the stat
 pure JAX function of `(robot, x)`, with `x` the state of (2.35):
 
 $$\mathbf x = [\theta^T, \mathbf p^T, \dot\theta^T, \dot{\mathbf p}^T]^T \in \mathbb R^{2N+4}.$$
+
+The state-dependent functions multiply by $\mathbf K$, $\mathbf K^T$ and $\mathbf V$
+through `k_products`, `k_transpose_products` and `v_products`: dense products with the
+cached matrices for a small robot, and for a large one O(N) recurrences (cumulative sums
+along the chain) that never build an N × N matrix, so that memory grows as N.
 """
 
 from __future__ import annotations
 
 import functools
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
@@ -141,6 +147,118 @@ def constant(matrix: np.ndarray, like: Array) -> Array:
 
 
 # ---------------------------------------------------------------------------------------
+# Products with K and its transpose, without N x N matrices
+# ---------------------------------------------------------------------------------------
+
+# Up to this many links the products with K and K^T are dense matrix products, which are the
+# faster form for small robots; above it, they are the O(N) recurrences below, so that no
+# N x N matrix is ever built (the comparison is in `benchmarks/results/throughput.md`).
+DENSE_PRODUCT_MAX_LINKS = 64
+
+
+def cumulative_sum(v: Array, *, reverse: bool = False) -> Array:
+    """The cumulative sum of `v` along axis 0 (the links or joints), trailing axes kept.
+
+    `jnp.cumsum` for a small robot; above `DENSE_PRODUCT_MAX_LINKS` links a sequential
+    `jax.lax.scan`, which is O(N) in time and memory on every backend and in every layout,
+    where XLA's CPU cumulative sum over a leading axis can cost O(N²).
+    """
+    if v.shape[0] <= DENSE_PRODUCT_MAX_LINKS:
+        return jnp.cumsum(v[::-1] if reverse else v, axis=0)[:: -1 if reverse else 1]
+
+    def step(total, item):
+        total = total + item
+        return total, total
+
+    _, sums = jax.lax.scan(step, jnp.zeros_like(v[0]), v, reverse=reverse)
+    return sums
+
+
+def _k_transpose_columns(c: Array) -> Array:
+    r"""$\mathbf K^T\mathbf c$ along axis 0, in O(N).
+
+    $\mathbf w = \mathbf K^T\mathbf c = \mathbf D^T(\mathbf D\mathbf D^T)^{-1}\mathbf A\mathbf c$
+    is the one vector with $\mathbf D\mathbf w = \mathbf A\mathbf c$ and
+    $\mathbf e^T\mathbf w = 0$, the chain walk of (2.6)–(2.8): $w_{i+1} = w_i - (c_i + c_{i+1})$,
+    a cumulative sum, less its mean.
+    """
+    walk = -cumulative_sum(c[:-1] + c[1:])
+    walk = jnp.concatenate([jnp.zeros_like(c[:1]), walk], axis=0)
+    return walk - jnp.mean(walk, axis=0)
+
+
+def _k_columns(f: Array) -> Array:
+    r"""$\mathbf K\mathbf f$ along axis 0, in O(N).
+
+    $\mathbf y = (\mathbf D\mathbf D^T)^{-1}\mathbf D\mathbf f$ solves
+    $\mathbf D^T\mathbf y = \mathbf f - \bar f\mathbf e$, since
+    $\mathbf D^T(\mathbf D\mathbf D^T)^{-1}\mathbf D$ projects onto the complement of
+    $\mathbf e$; with $(\mathbf D^T\mathbf y)_i = y_i - y_{i-1}$ that is a cumulative sum
+    (the joint forces of (2.32) that balance the forces $\mathbf f$). Then
+    $\mathbf K\mathbf f = \mathbf A^T\mathbf y$, $(\mathbf A^T\mathbf y)_i = y_{i-1} + y_i$.
+    """
+    y = cumulative_sum(f - jnp.mean(f, axis=0))[:-1]
+    zero = jnp.zeros_like(f[:1])
+    return jnp.concatenate([y, zero], axis=0) + jnp.concatenate([zero, y], axis=0)
+
+
+def _dense_products(matrix: np.ndarray, vectors: tuple[Array, ...]) -> tuple[Array, ...]:
+    """`matrix @ v` for every v of shape `(N, *batch)`, as one matrix product.
+
+    For one rollout the product is written row-wise, `(r, N) @ matrix.T`, so that under
+    `jax.vmap` the batch leads every operand and XLA needs no transposes; for trailing
+    batch axes it is one `(N, N) @ (N, r * batch)` product.
+    """
+    if vectors[0].ndim == 1:
+        rows = jnp.stack(vectors)
+        return tuple(rows @ constant(matrix.T, rows))
+    stacked = jnp.stack(vectors, axis=1)  # (N, r, *batch)
+    products = constant(matrix, stacked) @ stacked.reshape(stacked.shape[0], -1)
+    return tuple(jnp.moveaxis(products.reshape(stacked.shape), 1, 0))
+
+
+def _columnwise_products(operator, vectors: tuple[Array, ...]) -> tuple[Array, ...]:
+    # All vectors side by side, (N, r, *batch), so that one cumulative sum serves them all.
+    stacked = operator(jnp.stack(vectors, axis=1))
+    return tuple(jnp.moveaxis(stacked, 1, 0))
+
+
+def k_products(*vectors: Array) -> tuple[Array, ...]:
+    r"""$\mathbf K\mathbf v$ (2.34d) for every `v` of shape `(N, *batch)` (batch axes trailing).
+
+    Dense for at most `DENSE_PRODUCT_MAX_LINKS` links, O(N) in time and memory above
+    (`_k_columns`); the two agree to rounding.
+    """
+    n = vectors[0].shape[0]
+    if n <= DENSE_PRODUCT_MAX_LINKS:
+        return _dense_products(_k_matrix(n), vectors)
+    return _columnwise_products(_k_columns, vectors)
+
+
+def k_transpose_products(*vectors: Array) -> tuple[Array, ...]:
+    r"""$\mathbf K^T\mathbf v$ for every `v` of shape `(N, *batch)`, as `k_products` does
+    $\mathbf K\mathbf v$ (O(N) above `DENSE_PRODUCT_MAX_LINKS` links: `_k_transpose_columns`)."""
+    n = vectors[0].shape[0]
+    if n <= DENSE_PRODUCT_MAX_LINKS:
+        return _dense_products(_k_matrix(n).T, vectors)
+    return _columnwise_products(_k_transpose_columns, vectors)
+
+
+def v_products(*vectors: Array) -> tuple[Array, ...]:
+    r"""$\mathbf V\mathbf v$ (2.34c) for every `v` of shape `(N, *batch)`.
+
+    Dense for at most `DENSE_PRODUCT_MAX_LINKS` links; above, as
+    $\mathbf K(\mathbf K^T\mathbf v)$, since
+    $\mathbf K\mathbf K^T = \mathbf A^T(\mathbf D\mathbf D^T)^{-1}\mathbf D\mathbf D^T
+    (\mathbf D\mathbf D^T)^{-1}\mathbf A = \mathbf V$.
+    """
+    n = vectors[0].shape[0]
+    if n <= DENSE_PRODUCT_MAX_LINKS:
+        return _dense_products(_v_matrix(n), vectors)
+    return k_products(*k_transpose_products(*vectors))
+
+
+# ---------------------------------------------------------------------------------------
 # State-dependent kinematics
 # ---------------------------------------------------------------------------------------
 
@@ -173,10 +291,10 @@ def link_positions(
     """
     x = check_state(robot, x)
     theta, p, _, _ = split_state(robot, x)
-    k_t = constant(_k_matrix(robot.n_links).T, x)
     l = robot.half_length
     s, c = sincos(theta)
-    return -l * (k_t @ c) + p[0], -l * (k_t @ s) + p[1]
+    k_t_c, k_t_s = k_transpose_products(c, s)
+    return -l * k_t_c + p[0], -l * k_t_s + p[1]
 
 
 def link_velocities(
@@ -191,10 +309,10 @@ def link_velocities(
     """
     x = check_state(robot, x)
     theta, _, theta_dot, p_dot = split_state(robot, x)
-    k_t = constant(_k_matrix(robot.n_links).T, x)
     l = robot.half_length
     s, c = sincos(theta)
-    return l * (k_t @ (s * theta_dot)) + p_dot[0], -l * (k_t @ (c * theta_dot)) + p_dot[1]
+    k_t_s, k_t_c = k_transpose_products(s * theta_dot, c * theta_dot)
+    return l * k_t_s + p_dot[0], -l * k_t_c + p_dot[1]
 
 
 def link_velocities_sigma(
