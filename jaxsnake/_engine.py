@@ -53,7 +53,9 @@ from ._checks import (
 )
 from ._trajectory import Trajectory
 from .control import AbstractController, joint_state
+from .dynamics import DENSE_SOLVE_MAX_LINKS
 from .gaits import AbstractGait
+from .kinematics import DENSE_PRODUCT_MAX_LINKS
 from .robot import SnakeRobot
 
 __all__ = [
@@ -147,11 +149,13 @@ def resolve_options(
     **Raises:** `TypeError` for a solver or adjoint that is not Diffrax's, or for a
     tolerance, step budget or initial step that is not a number; `ValueError` for a
     tolerance that is not positive and finite, a `max_steps` that is not a positive integer
-    (within JAX's default integer type) or a `dt0` that is not positive and finite.
+    (within JAX's default integer type) or a `dt0` that is not positive and finite, and for
+    an implicit solver on a robot of more than `DENSE_SOLVE_MAX_LINKS` links.
     """
     solver = default_solver(robot, controller) if solver is None else solver
     if not isinstance(solver, diffrax.AbstractSolver):
         raise TypeError(f"solver must be a Diffrax solver, got {type(solver).__name__}")
+    _check_implicit_size(robot, solver)
     adjoint = diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint
     if not isinstance(adjoint, diffrax.AbstractAdjoint):
         raise TypeError(f"adjoint must be a Diffrax adjoint, got {type(adjoint).__name__}")
@@ -169,6 +173,21 @@ def resolve_options(
         max_steps=max_steps,
         dt0=dt0,
     )
+
+
+def _check_implicit_size(robot: SnakeRobot, solver: diffrax.AbstractSolver) -> None:
+    """Refuse an implicit solver on a robot too large for its dense Jacobian."""
+    n = robot.n_links
+    if isinstance(solver, diffrax.AbstractImplicitSolver) and n > DENSE_SOLVE_MAX_LINKS:
+        size = 2 * n + 6
+        raise ValueError(
+            f"n_links = {n} is more than {DENSE_SOLVE_MAX_LINKS}, the most links for an "
+            f"implicit solver ({type(solver).__name__}, the default for torque controllers "
+            f"such as TorquePD): its Newton iterations factorise the dense {size} x {size} "
+            f"Jacobian of the closed loop ({8 * size**2 / 2**30:.3g} GiB in float64); for a "
+            "robot this large use an explicit solver with LinearisingPD, whose closed loop "
+            "(2.45) costs O(N) memory and time"
+        )
 
 
 def check_robot(robot) -> SnakeRobot:
@@ -315,6 +334,19 @@ def _batch_rms_max(error: Array) -> Array:
 # ----------------------------------------------------------------------------------------
 
 
+def _torques_at_save_times(robot, gait, controller, ts, xs):
+    """The joint torques of one rollout at its save times, shape `(T, N-1)`.
+
+    Vectorised over the save times for a small robot; for a large one (more than
+    `DENSE_PRODUCT_MAX_LINKS` links) one save time after another, so that the working
+    memory is that of one evaluation of the closed loop, O(N), not of T at once.
+    """
+    torque = lambda t, x: _closed_loop(robot, gait, controller, t, x)[1]
+    if robot.n_links <= DENSE_PRODUCT_MAX_LINKS:
+        return jax.vmap(torque)(ts, xs)
+    return jax.lax.map(lambda time_and_state: torque(*time_and_state), (ts, xs))
+
+
 def integrate(
     robot: SnakeRobot,
     gait: AbstractGait,
@@ -363,10 +395,9 @@ def integrate(
     xs = ys[..., :size]
     finite = jnp.all(jnp.isfinite(ys), axis=(1, 2))
     success = finite & (solution.result == diffrax.RESULTS.successful)
-    us = eqx.filter_vmap(
-        lambda r, g, c, x: jax.vmap(lambda t, xt: _closed_loop(r, g, c, t, xt)[1])(ts, x),
-        in_axes=(_MAPPED, _MAPPED, _MAPPED, 0),
-    )(robot, gait, controller, xs)
+    us = eqx.filter_vmap(_torques_at_save_times, in_axes=(_MAPPED, _MAPPED, _MAPPED, None, 0))(
+        robot, gait, controller, ts, xs
+    )
     period = gait.period
     batch = x0.shape[0]
     period = (
