@@ -84,6 +84,26 @@ def _body_colours(n: int):
     return _colormap("viridis")(np.linspace(0.0, 0.9, n))
 
 
+# The most joints a picture draws a curve for; a longer robot is shown by this many joints,
+# evenly spaced from tail to head, so that a picture costs the same whatever N.
+MAX_JOINT_CURVES = 100
+
+
+def _drawn_joints(n_joints: int) -> np.ndarray:
+    """The joints a per-joint panel draws: all of them, or `MAX_JOINT_CURVES` evenly spaced
+    ones (the first and last included) on a longer robot."""
+    if n_joints <= MAX_JOINT_CURVES:
+        return np.arange(n_joints)
+    return np.unique(np.round(np.linspace(0, n_joints - 1, MAX_JOINT_CURVES)).astype(int))
+
+
+def _joints_phrase(drawn: np.ndarray, n_joints: int) -> str:
+    """'all 9 joints' or '100 of 99999 joints, evenly spaced'."""
+    if len(drawn) == n_joints:
+        return f"all {n_joints} joints"
+    return f"{len(drawn)} of {n_joints} joints, evenly spaced"
+
+
 @eqx.filter_jit
 def _rollout_data(trajectory, gait):
     X, Y = trajectory.link_positions()

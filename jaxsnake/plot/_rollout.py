@@ -12,7 +12,15 @@ import numpy as np
 
 from .._trajectory import _require_one_rollout, summary_metrics
 from ..kinematics import friction_forces
-from ._common import _body_colours, _colormap, _rollout_arrays, _snapshot_indices, new_figure
+from ._common import (
+    _body_colours,
+    _colormap,
+    _drawn_joints,
+    _joints_phrase,
+    _rollout_arrays,
+    _snapshot_indices,
+    new_figure,
+)
 from ._snake import _force_scale, _link_ends, _SnakeArtists
 
 __all__ = ["plot_path", "plot_joint_tracking", "plot_torques_and_power", "summary_figure"]
@@ -99,7 +107,7 @@ def plot_joint_tracking(trajectory, gait, ax=None, *, joints: Sequence[int] | No
     r"""Joint angles $\phi_i$ (solid) against the gait's references $\phi_{i,ref}$ (dashed).
 
     Without `ax`, a second panel below shows the tracking error $\phi_i - \phi_{i,ref}$ of
-    every joint.
+    every joint (of 100 evenly spaced ones on a longer robot).
 
     **Arguments:**
 
@@ -132,12 +140,15 @@ def plot_joint_tracking(trajectory, gait, ax=None, *, joints: Sequence[int] | No
     ax.grid(True, alpha=0.3)
     ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small", frameon=False)
     if ax_error is not None:
-        error = phi - phi_ref
-        for j, colour in enumerate(_body_colours(n_joints)):
-            ax_error.plot(ts, error[:, j], color=colour, lw=0.9)
+        drawn = _drawn_joints(n_joints)
+        error = phi[:, drawn] - phi_ref[:, drawn]
+        for k, colour in enumerate(_body_colours(n_joints)[drawn]):
+            ax_error.plot(ts, error[:, k], color=colour, lw=0.9)
         ax_error.set_ylabel("φ − φref (deg)")
         ax_error.set_xlabel("time (s)")
-        ax_error.set_title(f"Tracking error of all {n_joints} joints (tail → head: dark → light)")
+        ax_error.set_title(
+            f"Tracking error of {_joints_phrase(drawn, n_joints)} (tail → head: dark → light)"
+        )
         ax_error.grid(True, alpha=0.3)
     else:
         ax.set_xlabel("time (s)")
@@ -146,7 +157,9 @@ def plot_joint_tracking(trajectory, gait, ax=None, *, joints: Sequence[int] | No
 
 def plot_torques_and_power(trajectory, axes=None):
     r"""The joint torques $u_i$ and the actuator power, net $\mathbf u^T\dot\phi$ and absolute
-    $\sum_i|u_i\dot\phi_i|$, with the mean absolute power over the rollout.
+    $\sum_i|u_i\dot\phi_i|$, with the mean absolute power over the rollout. The torques of
+    every joint are drawn (of 100 evenly spaced ones on a longer robot); the
+    power sums over all of them.
 
     **Arguments:** `trajectory`, one rollout; `axes`, two `Axes` (torques, power) or None.
 
@@ -162,10 +175,12 @@ def plot_torques_and_power(trajectory, axes=None):
     data = _rollout_arrays(trajectory)
     ts, u, phi_dot = data["ts"], data["u"], data["phi_dot"]
     n_joints = u.shape[1]
-    for j, colour in enumerate(_body_colours(n_joints)):
+    drawn = _drawn_joints(n_joints)
+    for j, colour in zip(drawn, _body_colours(n_joints)[drawn], strict=True):
         ax_u.plot(ts, u[:, j], color=colour, lw=1.0, label=f"joint {j + 1}")
     ax_u.set_ylabel("joint torque u (N m)")
-    ax_u.set_title("Joint torques (tail → head: dark → light)")
+    shown = "" if len(drawn) == n_joints else f", {_joints_phrase(drawn, n_joints)}"
+    ax_u.set_title(f"Joint torques (tail → head: dark → light{shown})")
     ax_u.grid(True, alpha=0.3)
     if n_joints <= 10:
         ax_u.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small", frameon=False)
