@@ -8,7 +8,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from ._checks import as_float_array, check_finite
+from ._checks import as_count, as_float_array, check_finite
 from ._engine import (
     DEFAULT_ATOL,
     DEFAULT_RTOL,
@@ -21,12 +21,18 @@ from ._engine import (
     resolve_options,
 )
 from ._parameters import ROOTS, batched_parameters, path_name
+from ._timescales import rate_order, reference_rates
 from ._trajectory import Trajectory
 from .control import AbstractController
 from .gaits import as_gait
 from .robot import SnakeRobot
 
 __all__ = ["simulate"]
+
+# Rollouts integrated together on a CPU device: small enough that a chunk's arrays stay in
+# cache (`benchmarks/results/throughput.md` has the measurements behind this choice).
+DEFAULT_CHUNK_SIZE = 128
+_OUTPUTS = ("x", "u", "work", "absolute_work", "period", "success", "num_steps")
 
 
 def simulate(
@@ -44,6 +50,7 @@ def simulate(
     max_steps: int | None = None,
     adjoint: diffrax.AbstractAdjoint | None = None,
     dt0=None,
+    chunk_size: int | None = None,
 ) -> Trajectory:
     r"""Simulate the robot under a gait and a joint controller from `t0` to `t1`: one
     rollout, or a batch of B rollouts in one call.
@@ -54,7 +61,9 @@ def simulate(
     `mass` of shape `(B,)`), or `x0` the shape `(B, 2N+4)`. The rollouts are then
     integrated together as one system on the shared engine (one adaptive step that every
     rollout's error norm must accept), and a `Trajectory` whose arrays lead with B comes
-    back. Unlike `sweep` this is one call that works under `jax.jit`, `jax.vmap` and
+    back. A batch larger than `chunk_size` is integrated chunk after chunk, the rollouts
+    grouped by how fast their gaits move (as `sweep` groups them), since a chunk's
+    shared step is the smallest any of its rollouts needs. Unlike `sweep` this is one call that works under `jax.jit`, `jax.vmap` and
     `jax.grad` (a batch's gradient, for multi-start or population-averaged objectives);
     `sweep` adds chunks, grouping by gait rate, checkpoints, devices, progress and
     per-rollout failure reports around the same engine, for batches too large for one
@@ -80,6 +89,8 @@ def simulate(
       memory and exact gradients of the discretised solve, suited to many parameters;
       pass `diffrax.ForwardMode()` for `jax.jacfwd` with few parameters.
     - `dt0`: initial step; chosen automatically when None.
+    - `chunk_size`: for a batch, the rollouts integrated together as one system (default
+      128, `jaxsnake.sweep`'s default per device).
 
     **Returns:** a `Trajectory` (batched when the arguments are).
 
@@ -118,10 +129,12 @@ def simulate(
         adjoint=adjoint,
         dt0=dt0,
     )
+    chunk = DEFAULT_CHUNK_SIZE if chunk_size is None else as_count("chunk_size", chunk_size)
     if batch is None:
         return _simulate_one(robot, gait, controller, x0, t0, t1, ts, options)
+    group = any(path.startswith("gait.") for path in batched)
     robot, gait, controller = _broadcast_unbatched((robot, gait, controller), batched, batch)
-    return _simulate_batch(robot, gait, controller, x0, t0, t1, ts, options)
+    return _simulate_batch(robot, gait, controller, x0, t0, t1, ts, options, chunk, group)
 
 
 def _initial_states(robot: SnakeRobot, x0, batch: int, dtype):
@@ -161,8 +174,36 @@ def _simulate_one(robot, gait, controller, x0, t0, t1, ts, options) -> Trajector
 
 
 @eqx.filter_jit
-def _simulate_batch(robot, gait, controller, x0, t0, t1, ts, options) -> Trajectory:
-    trajectory = integrate(robot, gait, controller, x0, t0, t1, ts, options, throw=True)
+def _simulate_batch(
+    robot, gait, controller, x0, t0, t1, ts, options, chunk: int, group: bool
+) -> Trajectory:
+    """The batch (every array leaf leading with B) in chunks of `chunk` rollouts, one
+    after another; with `group`, cut in the order of the gaits' rates."""
+    batch = x0.shape[0]
+    if batch <= chunk:
+        trajectory = integrate(robot, gait, controller, x0, t0, t1, ts, options, throw=True)
+    else:
+        n_chunks = -(-batch // chunk)
+        if group:
+            order = rate_order(reference_rates(gait, robot.n_links - 1, t0, t1))
+        else:
+            order = jnp.arange(batch)
+        # The last chunk is padded by repeating the last rollout in that order.
+        rows = order[jnp.minimum(jnp.arange(n_chunks * chunk), batch - 1)]
+        arrays, static = eqx.partition((robot, gait, controller, x0), eqx.is_array)
+        arrays = jax.tree_util.tree_map(
+            lambda a: a[rows].reshape((n_chunks, chunk) + a.shape[1:]), arrays
+        )
+
+        def one_chunk(chunk_arrays):
+            r, g, c, x = eqx.combine(chunk_arrays, static)
+            part = integrate(r, g, c, x, t0, t1, ts, options, throw=True)
+            return {name: getattr(part, name) for name in _OUTPUTS}
+
+        parts = jax.lax.map(one_chunk, arrays)
+        position = jnp.argsort(order)  # where each rollout of the batch was integrated
+        out = {name: a.reshape((-1,) + a.shape[2:])[position] for name, a in parts.items()}
+        trajectory = Trajectory(ts=jnp.broadcast_to(ts, (batch, ts.shape[0])), robot=robot, **out)
     x = eqx.error_if(
         trajectory.x,
         ~jnp.all(trajectory.success),

@@ -115,6 +115,8 @@ from ._engine import (
     resolve_options,
 )
 from ._parameters import batch_size, parameter_leaves, take_rollouts
+from ._simulate import DEFAULT_CHUNK_SIZE
+from ._timescales import rate_order, reference_rates
 from ._trajectory import Trajectory
 from .control import AbstractController
 from .gaits import as_gait
@@ -122,35 +124,11 @@ from .robot import SnakeRobot
 
 __all__ = ["sweep", "DEFAULT_CHUNK_SIZE"]
 
-# Rollouts per chunk on a CPU device: small enough that a chunk's arrays stay in cache
-# (`benchmarks/results/throughput.md` has the measurements behind this choice).
-DEFAULT_CHUNK_SIZE = 128
 
 
 # ----------------------------------------------------------------------------------------
 # The order of the rollouts
 # ----------------------------------------------------------------------------------------
-
-
-# Times at which the gait references are sampled to rank the rollouts by their rate.
-_RATE_SAMPLES = 64
-
-
-@eqx.filter_jit
-def _reference_rates(gait, n_joints: int, t0, t1) -> jax.Array:
-    """Every rollout's RMS of phi_ddot_ref over RMS of phi_dot_ref on [t0, t1], shape (B,).
-
-    Every array leaf of `gait` leads with B. It is the angular frequency of a sinusoidal
-    gait, and 0 for a gait that does not move.
-    """
-    ts = jnp.linspace(t0, t1, _RATE_SAMPLES)
-
-    def rate(gait):
-        _, phi_dot, phi_ddot = jax.vmap(lambda t: gait(t, n_joints))(ts)
-        speed, acceleration = jnp.sum(phi_dot**2), jnp.sum(phi_ddot**2)
-        return jnp.where(speed > 0, jnp.sqrt(acceleration / jnp.where(speed > 0, speed, 1)), 0)
-
-    return eqx.filter_vmap(rate, in_axes=eqx.if_array(0))(gait)
 
 
 def _timescale_order(leaves, treedef, batched, batch: int, n_links: int, t0, t1) -> np.ndarray:
@@ -161,9 +139,7 @@ def _timescale_order(leaves, treedef, batched, batch: int, n_links: int, t0, t1)
     gait = jax.tree_util.tree_unflatten(treedef, take_rollouts(leaves, batched, np.arange(batch)))[
         1
     ]
-    # Rounded to single precision, so that hosts whose last bits differ agree on the order.
-    rates = np.asarray(_reference_rates(gait, n_links - 1, t0, t1)).astype(np.float32)
-    order = np.argsort(np.where(np.isfinite(rates), rates, np.inf), kind="stable")
+    order = rate_order(np.asarray(reference_rates(gait, n_links - 1, t0, t1)))
     if jax.process_count() > 1:
         from jax.experimental import multihost_utils
 

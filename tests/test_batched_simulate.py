@@ -117,3 +117,24 @@ def test_batch_sizes_must_agree():
         js.simulate(
             robot, js.LateralUndulation(AMPLITUDES, 2.0, 0.6), controller, T1, x0=np.zeros((2, 12))
         )
+
+
+def test_a_large_batch_runs_in_chunks_grouped_by_gait_rate():
+    robot, _, controller = problem()
+    amplitudes = np.array([0.3, 0.6, 0.4, 0.5, 0.35])
+    omegas = np.array([2.5, 1.0, 3.0, 1.5, 2.0])  # out of order: the chunks are regrouped
+    gait = js.LateralUndulation(amplitudes, omegas, 0.6)
+    chunked = js.simulate(robot, gait, controller, T1, ts=TS, chunk_size=2)
+    swept = js.sweep(robot, gait, controller, T1, ts=TS, chunk_size=2)
+    for name in ("x", "u", "work", "absolute_work", "success", "num_steps"):
+        np.testing.assert_allclose(getattr(chunked, name), getattr(swept, name), rtol=1e-12)
+    whole = js.simulate(robot, gait, controller, T1, ts=TS, **TIGHT)
+    np.testing.assert_allclose(chunked.x, whole.x, rtol=0, atol=2e-6)
+    # The gradient passes through the chunks.
+    velocity = lambda a: js.simulate(
+        robot, js.LateralUndulation(a, omegas, 0.6), controller, T1, ts=TS, chunk_size=2
+    ).average_forward_velocity(t_start=1.0)
+    jacobian = jax.jacrev(lambda a: velocity(a))(jnp.asarray(amplitudes))
+    assert jacobian.shape == (5, 5) and np.all(np.isfinite(jacobian))
+    # Each rollout's velocity depends on its own amplitude only.
+    np.testing.assert_allclose(jacobian - np.diag(np.diag(jacobian)), 0.0, atol=1e-12)

@@ -157,13 +157,15 @@ def test_chunks_with_padding_equal_one_chunk(swept, swept_chunked):
 
 
 def reference_rates(gait, t1):
-    """`_reference_rates` of a batched gait, its leaves broadcast as `sweep` does."""
+    """`reference_rates` of a batched gait, its leaves broadcast as `sweep` does."""
     leaves, treedef = parameters.parameter_leaves((gait,))
     batch, batched = parameters.batch_size(leaves, np.zeros(2 * N + 4), 2 * N + 4)
     (broadcast,) = jax.tree_util.tree_unflatten(
         treedef, parameters.take_rollouts(leaves, batched, np.arange(batch))
     )
-    return np.asarray(sweep_module._reference_rates(broadcast, N - 1, 0.0, t1))
+    return np.asarray(
+        importlib.import_module("jaxsnake._timescales").reference_rates(broadcast, N - 1, 0.0, t1)
+    )
 
 
 def test_reference_rate_is_the_angular_frequency():
