@@ -20,7 +20,7 @@ Sections (``--only NAME``):
 - ``coldstart``: `jaxsnake demo` from a new process, compilation included.
 - ``coulomb``: smoothed Coulomb friction on W with the default solver and engine, with the
   other engine, and with an implicit solver (Kvaerno5, one rollout at a time).
-- ``scaling``: cost per rollout per simulated second over N and B.
+- ``scaling``: cost per rollout per simulated second and memory per rollout over N and B.
 - ``profile``: where the time goes (vector-field cost, sin/cos, step counts, devices).
 
 Every time is the median of several runs after a warm-up, with JAX outputs blocked on;
@@ -95,6 +95,7 @@ FULL = dict(
     coulomb_t1=T1,
     scaling_n=(3, 5, 10, 20, 50, 100),
     scaling_b=(1, 64, 1024, 8192),
+    scaling_large_n=(1000, 10_000, 100_000),
     scaling_budget_s=1.2,
     profile_batch=1024,
     profile_grad_batch=128,
@@ -117,6 +118,7 @@ QUICK = dict(
     coulomb_t1=1.0,
     scaling_n=(3, 10, 30),
     scaling_b=(1, 64),
+    scaling_large_n=(1000,),
     scaling_budget_s=0.3,
     profile_batch=256,
     profile_grad_batch=0,

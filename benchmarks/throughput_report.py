@@ -154,16 +154,18 @@ def scaling_table(results) -> str:
             r["n_links"], r["batch"], r["t1"], r["steps"], r["compile_s"],
             r["wall_us_per_rollout_per_sim_s"], r["cpu_us_per_rollout_per_sim_s"],
             r["cpu_us_per_rollout_step"],
+            r.get("memory_mib_per_rollout"),
         ]
         for r in sc["rows"]
     ]  # fmt: skip
     table = markdown_table(
         ["N", "B", "t1 (s)", "steps", "compile s", "wall µs / rollout / sim s",
-         "CPU µs / rollout / sim s", "CPU µs / rollout / step"],
+         "CPU µs / rollout / sim s", "CPU µs / rollout / step", "MiB / rollout"],
         rows,
     )  # fmt: skip
     exps = ", ".join(
-        f"B={b}: N^{e['per_sim_second']:.2f} per sim s (N^{e['per_step']:.2f} per step)"
+        f"B={b}: N^{e['per_sim_second']:.2f} per sim s (N^{e['per_step']:.2f} per step"
+        + (f", N^{e['memory']:.2f} in memory)" if "memory" in e else ")")
         for b, e in sc["exponent_in_N_for_N_ge_10"].items()
     )
     return table + f"\n\nFitted growth in N (N ≥ 10): {exps}.\n\n{sc['note']}.\n"
@@ -277,8 +279,10 @@ def plot(results: dict, stem: str) -> None:
                 axes[row, 0].loglog(
                     [r["n_links"] for r in sel], [r[key] for r in sel], "o-", label=f"B = {b}"
                 )
-            for n in ns:
+            for n in ns:  # the large robots, run at one B only, are drawn on the left only
                 sel = sorted((r for r in sc["rows"] if r["n_links"] == n), key=lambda r: r["batch"])
+                if len(sel) < 2:
+                    continue
                 axes[row, 1].loglog(
                     [r["batch"] for r in sel], [r[key] for r in sel], "o-", label=f"N = {n}"
                 )

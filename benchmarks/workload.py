@@ -8,13 +8,16 @@ t1 = 10 s, rtol = 1e-6, atol = 1e-8, float64. Row b of the drawn parameters is t
 whatever the batch size, so a subset of W is its first rows.
 
 Both benchmark scripts integrate batches through the engine directly (`integrate_batch`),
-and the profile times pieces of it that no public call exposes. Every such use of a private
+and the profile times pieces of it that no public call exposes (the scaling section reads
+the compiled batch's memory, `rollout_memory_bytes`; `large_robots.py` forces the form of
+the products with K and V, `product_form`). Every such use of a private
 jaxsnake module is at the bottom of this file, each with the public call that does not yet
 offer it, so that replacing them later is one edit here.
 """
 
 from __future__ import annotations
 
+import contextlib
 import inspect
 
 import diffrax
@@ -25,7 +28,7 @@ import numpy as np
 
 import jaxsnake
 from benchmarks._util import measure
-from jaxsnake import _engine, _sweep, _trig  # private: used only at the bottom of this file
+from jaxsnake import _engine, _sweep, _trig, kinematics  # internals: used only at the bottom
 
 # The robot, friction and controller.
 N_LINKS, HALF_LENGTH, MASS = 10, 0.07, 1.0
@@ -148,6 +151,42 @@ def integrate_batch(robot, gaits, ctrl, x0, t1, ts, *, solver=None, rtol=RTOL, a
         adjoint=diffrax.RecursiveCheckpointAdjoint(),
     )  # fmt: skip
     return _engine.integrate(robot, gaits, ctrl, x0, 0.0, t1, ts, options, throw=False)
+
+
+def rollout_memory_bytes(robot, gaits, ctrl, t1, ts=None) -> float | None:
+    """Working memory per rollout of `integrate_batch` on the rollouts of `gaits` (W's
+    gaits: the per-rollout parameters lead with B, scalars are shared): the compiled call's temporary buffers as XLA's
+    `memory_analysis()` reports them (its arguments and outputs left out), divided by B.
+    None where the backend reports no analysis.
+
+    Compiled only, never run: it costs one compilation.
+    """
+    # No public call exposes the compiled rollout, and `jaxsnake.sweep` compiles its own.
+    ts = jnp.asarray([t1]) if ts is None else jnp.asarray(ts)
+    batch = max(jnp.shape(a)[0] for a in jax.tree_util.tree_leaves(gaits) if jnp.ndim(a) > 0)
+    x0 = jnp.zeros((batch, 2 * robot.n_links + 4))
+    arrays, static = eqx.partition(broadcast_leaves(gaits, batch), eqx.is_array)
+
+    def rollouts(arrays, x0):
+        trajectory = integrate_batch(robot, eqx.combine(arrays, static), ctrl, x0, t1, ts)
+        return trajectory.x, trajectory.u
+
+    analysis = jax.jit(rollouts).lower(arrays, x0).compile().memory_analysis()
+    return None if analysis is None else analysis.temp_size_in_bytes / batch
+
+
+@contextlib.contextmanager
+def product_form(form: str):
+    """Within the block, the products with K, K^T and V are `"dense"` (the cached N x N
+    matrices) or `"linear"` (the O(N) passes along the chain) whatever N. Trace inside it."""
+    # jaxsnake picks the form by N alone (`kinematics.DENSE_PRODUCT_MAX_LINKS`, where the
+    # two cross); no public call forces one, which `large_robots.py` compares.
+    saved = kinematics.DENSE_PRODUCT_MAX_LINKS
+    kinematics.DENSE_PRODUCT_MAX_LINKS = {"dense": 2**62, "linear": 1}[form]
+    try:
+        yield
+    finally:
+        kinematics.DENSE_PRODUCT_MAX_LINKS = saved
 
 
 def vector_field(robot, gait, ctrl, t, y):

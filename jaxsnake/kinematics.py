@@ -152,7 +152,7 @@ def constant(matrix: np.ndarray, like: Array) -> Array:
 
 # Up to this many links the products with K and K^T are dense matrix products, which are the
 # faster form for small robots; above it, they are the O(N) recurrences below, so that no
-# N x N matrix is ever built (the comparison is in `benchmarks/results/throughput.md`).
+# N x N matrix is ever built (the comparison is in `benchmarks/results/large-robots.md`).
 DENSE_PRODUCT_MAX_LINKS = 64
 
 
