@@ -52,8 +52,8 @@ from ._checks import (
     check_shape,
 )
 from ._trajectory import Trajectory
-from .control import AbstractController, joint_state
-from .dynamics import DENSE_SOLVE_MAX_LINKS
+from .control import AbstractController, AbstractTorqueController, joint_state
+from .dynamics import DENSE_SOLVE_MAX_LINKS, check_dense_solve
 from .gaits import AbstractGait
 from .kinematics import DENSE_PRODUCT_MAX_LINKS
 from .robot import SnakeRobot
@@ -150,12 +150,16 @@ def resolve_options(
     tolerance, step budget or initial step that is not a number; `ValueError` for a
     tolerance that is not positive and finite, a `max_steps` that is not a positive integer
     (within JAX's default integer type) or a `dt0` that is not positive and finite, and for
-    an implicit solver on a robot of more than `DENSE_SOLVE_MAX_LINKS` links.
+    an implicit solver or a torque controller on a robot of more than
+    `DENSE_SOLVE_MAX_LINKS` links (both need a dense N x N solve), before anything is
+    allocated.
     """
     solver = default_solver(robot, controller) if solver is None else solver
     if not isinstance(solver, diffrax.AbstractSolver):
         raise TypeError(f"solver must be a Diffrax solver, got {type(solver).__name__}")
     _check_implicit_size(robot, solver)
+    if isinstance(controller, AbstractTorqueController):
+        check_dense_solve(robot, f"{type(controller).__name__}, a torque controller,")
     adjoint = diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint
     if not isinstance(adjoint, diffrax.AbstractAdjoint):
         raise TypeError(f"adjoint must be a Diffrax adjoint, got {type(adjoint).__name__}")

@@ -724,7 +724,23 @@ def _build_checked(config: Mapping):
     gait = _make_gait(config["gait"], robot.n_links)
     controller = _make_controller(config["controller"])
     _check_simulation(config["simulation"])
+    _check_size(robot, controller, config["simulation"])
     return robot, gait, controller
+
+
+def _check_size(robot, controller, simulation: Mapping) -> None:
+    """Refuse, naming `robot.n_links`, a robot too large for the solver or the controller
+    (a dense N x N solve), as the rollout would before allocating it."""
+    import diffrax
+
+    from ._engine import resolve_options
+
+    name = simulation["solver"]
+    solver = None if name == "auto" else getattr(diffrax, name)()
+    try:
+        resolve_options(robot, controller, solver=solver)
+    except ValueError as error:
+        raise ConfigError(f"robot.{error}", "robot.n_links") from None
 
 
 # ----------------------------------------------------------------------------------------

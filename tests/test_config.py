@@ -270,3 +270,21 @@ def test_save_config_is_atomic_and_readable(tmp_path):
         C.save_config({"robot": {"n_links": object()}}, path)
     assert sorted(os.listdir(tmp_path)) == ["config.toml"]
     assert C.load_config(path) == C.validate(C.default_config())
+
+
+@pytest.mark.parametrize(
+    "controller, solver",
+    [({"type": "torque_pd", "kp": 2.0, "kd": 0.2}, "Dopri5"), (None, "Kvaerno5")],
+)
+def test_a_robot_too_large_for_a_dense_solve_is_refused_when_loaded(controller, solver):
+    config = C.default_config()
+    config["robot"]["n_links"] = 5000
+    config["simulation"]["solver"] = solver
+    if controller is not None:
+        config["controller"] = controller
+    with pytest.raises(C.ConfigError, match=r"n_links = 5000 is more than 4000") as info:
+        C.validate(config)
+    assert info.value.key == "robot.n_links"
+    config["controller"] = C.default_config()["controller"]  # LinearisingPD, explicit: O(N)
+    config["simulation"]["solver"] = "Dopri8"
+    assert C.validate(config)["robot"]["n_links"] == 5000

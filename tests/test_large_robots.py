@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import importlib
 
+import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -335,3 +336,11 @@ def test_pictures_of_a_long_robot_draw_a_bounded_number_of_joints():
     assert labels[0] == "joint 1" and labels[-1] == f"joint {n - 1}"
     u = np.asarray(trajectory.u)
     assert_close(torque_axes.get_lines()[-1].get_ydata(), u[:, -1], rtol=0, atol=0)
+
+
+def test_a_torque_controller_on_a_huge_robot_is_refused_before_any_solve():
+    robot = jaxsnake.SnakeRobot(5000, 0.07, 1.0, jaxsnake.ViscousFriction(1.0, 10.0))
+    gait = jaxsnake.LateralUndulation(0.5, 2.0, 0.5)
+    controller = jaxsnake.TorquePD(2.0, 0.2)
+    with pytest.raises(ValueError, match=r"n_links = 5000 is more than 4000.*TorquePD"):
+        jaxsnake.simulate(robot, gait, controller, 0.01, solver=diffrax.Tsit5())
