@@ -114,6 +114,17 @@ def summary_rows(results: dict) -> list[list]:
                 f"grad/forward = {gr['ratio_wall']:.2f} wall, {gr['ratio_cpu']:.2f} CPU",
             ]
         )  # fmt: skip
+        if "forward_over_sweep_cpu" in gr:
+            met = gr["forward_over_sweep_cpu"] <= gr["target_forward_over_sweep"]
+            rows.append(
+                [
+                    f"simulate on a batch, forward (B={gr['batch']})",
+                    gr["forward"]["wall_ms"], gr["forward"]["cpu_ms"], gr["forward"]["compile_s"],
+                    None, None, f"≤ 1.5x sweep: {'met' if met else 'not met'}",
+                    f"forward / sweep = {gr['forward_over_sweep_wall']:.2f} wall, "
+                    f"{gr['forward_over_sweep_cpu']:.2f} CPU",
+                ]
+            )  # fmt: skip
     cs = results.get("coldstart")
     if cs:
         if "wall_median_s" in cs:

@@ -1,6 +1,8 @@
 """Section `gradient`: the reverse-mode gradient of the batch's mean forward velocity (2.5)
-with respect to every gait parameter, through the batch engine, against the forward
-evaluation; a directional finite difference checks it."""
+with respect to every gait parameter, through the public batched call
+(`jaxsnake.simulate` on a batch), against its forward evaluation; a directional finite
+difference checks it. The same batch through `jaxsnake.sweep` gives the forward pass the
+batched call is compared with."""
 
 from __future__ import annotations
 
@@ -15,8 +17,9 @@ from benchmarks.workload import (
     T1,
     controller,
     draw_parameters,
-    integrate_batch,
+    make_gait,
     make_robot,
+    timed_sweep,
 )
 
 
@@ -31,7 +34,7 @@ def run(cfg, results, cache):
         gait = jaxsnake.LateralUndulation(
             amplitude, angular_frequency, phase_shift, jnp.zeros_like(amplitude)
         )
-        trajectory = integrate_batch(robot, gait, ctrl, x0, T1, ts)
+        trajectory = jaxsnake.simulate(robot, gait, ctrl, T1, ts=ts, x0=x0)
         # The batch's mean forward velocity (2.5) over the second half of the rollout.
         return jnp.mean(trajectory.forward_velocity())
 
@@ -49,8 +52,16 @@ def run(cfg, results, cache):
     minus = forward(*(a - h * d for a, d in zip(args, direction, strict=True)))
     fd = float((plus - minus) / (2 * h))
     ad = float(sum(jnp.sum(g * d) for g, d in zip(grads, direction, strict=True)))
+    t_sweep, _ = timed_sweep(
+        robot, make_gait(np.asarray(params)), ctrl, T1, ts=ts, repeats=cfg["repeats"]
+    )
     out = {
         "batch": batch,
+        "call": "jaxsnake.simulate on a batch",
+        "sweep_forward": per_rollout(t_sweep, batch),
+        "forward_over_sweep_cpu": t_fwd.cpu_median / t_sweep.cpu_median,
+        "forward_over_sweep_wall": t_fwd.wall_median / t_sweep.wall_median,
+        "target_forward_over_sweep": 1.5,
         "parameters": 3 * batch,
         "objective": float(value),
         "forward": per_rollout(t_fwd, batch),
@@ -67,6 +78,7 @@ def run(cfg, results, cache):
         f"    forward {t_fwd.wall_median:.2f} s, value_and_grad {t_grad.wall_median:.2f} s wall "
         f"(ratio {out['ratio_wall']:.2f} wall, {out['ratio_cpu']:.2f} CPU); compile forward "
         f"{t_fwd.compile_estimate:.1f} s, gradient {t_grad.compile_estimate:.1f} s; "
-        f"AD vs FD {out['relative_difference_fd']:.1e}"
+        f"AD vs FD {out['relative_difference_fd']:.1e}; forward / sweep "
+        f"{out['forward_over_sweep_cpu']:.2f} CPU, {out['forward_over_sweep_wall']:.2f} wall"
     )
     results["gradient"] = out
