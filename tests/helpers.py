@@ -287,3 +287,15 @@ def check_float32(fn32, fn64, rtol=1e-4):
     for a in jax.tree_util.tree_leaves(out32):
         assert a.dtype == np.float32, f"float32 inputs gave {a.dtype} output"
     assert_tree_allclose(out32, out64, rtol=rtol, atol=1e-5, err_msg="float32 vs float64")
+
+
+def short_rollout(n_links: int = 4, half_length: float = 0.07):
+    """`(trajectory, gait)`: 2.5 s of lateral undulation (period 1 s) on viscous ground under
+    `LinearisingPD`, saved every 0.1 s; the rollout the pictures and the metrics are shown on."""
+    import jaxsnake
+
+    robot = jaxsnake.SnakeRobot(n_links, half_length, 1.0, jaxsnake.ViscousFriction(1.0, 10.0))
+    gait = jaxsnake.LateralUndulation(0.5, 2 * np.pi, 0.6)
+    controller = jaxsnake.LinearisingPD(20.0, 5.0)
+    trajectory = jaxsnake.simulate(robot, gait, controller, 2.5, ts=np.linspace(0.0, 2.5, 26))
+    return trajectory, gait

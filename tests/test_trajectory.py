@@ -5,6 +5,7 @@ import equinox as eqx
 import jax
 import numpy as np
 import pytest
+from helpers import short_rollout
 
 import jaxsnake
 
@@ -14,11 +15,7 @@ HALF_LENGTH = 0.07
 
 @pytest.fixture(scope="module")
 def rollout():
-    robot = jaxsnake.SnakeRobot(N, HALF_LENGTH, 1.0, jaxsnake.ViscousFriction(1.0, 10.0))
-    gait = jaxsnake.LateralUndulation(0.5, 2 * np.pi, 0.6)  # period 1 s
-    controller = jaxsnake.LinearisingPD(20.0, 5.0)
-    trajectory = jaxsnake.simulate(robot, gait, controller, 2.5, ts=np.linspace(0.0, 2.5, 26))
-    return trajectory, gait
+    return short_rollout(N, HALF_LENGTH)
 
 
 def test_summary_metrics_refuse_a_batch(rollout):
