@@ -20,6 +20,7 @@ import re
 import numpy as np
 
 from ._files import write_npz_atomic
+from ._trajectory import PER_ROLLOUT_FIELDS
 
 __all__ = [
     "OUTPUTS",
@@ -33,7 +34,7 @@ __all__ = [
 ]
 
 # The per-rollout arrays a chunk holds; the robot and the save times come from the inputs.
-OUTPUTS = ("x", "u", "work", "absolute_work", "period", "success", "num_steps")
+OUTPUTS = PER_ROLLOUT_FIELDS
 # The version of the chunk files' layout; it enters the key, so files written under
 # another layout sit in another folder and are never read.
 _FORMAT = "jaxsnake-sweep-2"

@@ -62,6 +62,7 @@ __all__ = [
     "DEFAULT_MAX_STEPS",
     "SolveOptions",
     "add_batch_axis",
+    "as_initial_states",
     "broadcast_batch_axis",
     "check_controller",
     "check_robot",
@@ -235,6 +236,20 @@ def check_times(t0, t1, ts):
         if ts_np[0] < float(t0) or ts_np[-1] > float(t1):
             raise ValueError(f"ts must lie in [t0, t1] = [{float(t0)}, {float(t1)}]")
     return t0, t1, ts
+
+
+def as_initial_states(robot: SnakeRobot, x0) -> Array:
+    """`x0` as a float array of one state `(2N+4,)` or a batch `(B, 2N+4)`; `TypeError` or
+    `ValueError` naming `x0` otherwise. The length of a state is checked with the batch
+    (`jaxsnake._parameters.batched_parameters`), its values by `initial_state`."""
+    x0 = as_float_array("x0", x0)
+    if x0.ndim not in (1, 2):
+        size = robot.state_size
+        raise ValueError(
+            f"x0 must have shape ({size},) or (B, {size}) (the state "
+            f"[theta, p, theta_dot, p_dot]), got shape {x0.shape}"
+        )
+    return x0
 
 
 def initial_state(robot: SnakeRobot, x0, dtype) -> Array:

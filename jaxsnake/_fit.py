@@ -34,6 +34,7 @@ from .robot import SnakeRobot
 
 __all__ = ["FitHistory", "FitResult", "fit_friction", "friction_coefficients"]
 
+
 def friction_coefficients(friction: AbstractFriction) -> tuple[str, ...]:
     """The coefficients `fit_friction` identifies for a friction law: those its class
     declares as `fitted_coefficients` (`(ct, cn)` for `ViscousFriction`, `(mu_t, mu_n)`

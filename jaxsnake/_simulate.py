@@ -12,6 +12,7 @@ from ._checks import as_count, as_float_array, check_finite
 from ._engine import (
     DEFAULT_ATOL,
     DEFAULT_RTOL,
+    as_initial_states,
     check_controller,
     check_robot,
     check_times,
@@ -22,7 +23,7 @@ from ._engine import (
 )
 from ._parameters import ROOTS, batched_parameters, path_name
 from ._timescales import rate_order, reference_rates
-from ._trajectory import Trajectory
+from ._trajectory import PER_ROLLOUT_FIELDS, Trajectory
 from .control import AbstractController
 from .gaits import as_gait
 from .robot import SnakeRobot
@@ -32,7 +33,6 @@ __all__ = ["simulate"]
 # Rollouts integrated together on a CPU device: small enough that a chunk's arrays stay in
 # cache (`benchmarks/results/throughput.md` has the measurements behind this choice).
 DEFAULT_CHUNK_SIZE = 128
-_OUTPUTS = ("x", "u", "work", "absolute_work", "period", "success", "num_steps")
 
 
 def simulate(
@@ -107,12 +107,7 @@ def simulate(
     t0, t1, ts = check_times(t0, t1, ts)
     state_size = robot.state_size
     if x0 is not None:
-        x0 = as_float_array("x0", x0)
-        if x0.ndim not in (1, 2):
-            raise ValueError(
-                f"x0 must have shape ({state_size},) or (B, {state_size}) (the state "
-                f"[theta, p, theta_dot, p_dot]), got shape {x0.shape}"
-            )
+        x0 = as_initial_states(robot, x0)
     x0_shape = jax.ShapeDtypeStruct((state_size,) if x0 is None else x0.shape, ts.dtype)
     batch, batched = batched_parameters((robot, gait, controller), x0_shape, state_size)
     if batch is None:
@@ -198,7 +193,7 @@ def _simulate_batch(
         def one_chunk(chunk_arrays):
             r, g, c, x = eqx.combine(chunk_arrays, static)
             part = integrate(r, g, c, x, t0, t1, ts, options, throw=True)
-            return {name: getattr(part, name) for name in _OUTPUTS}
+            return {name: getattr(part, name) for name in PER_ROLLOUT_FIELDS}
 
         parts = jax.lax.map(one_chunk, arrays)
         position = jnp.argsort(order)  # where each rollout of the batch was integrated

@@ -102,11 +102,12 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from . import _checkpoints
 from ._checkpoints import OUTPUTS
-from ._checks import as_count, as_float_array, check_finite
+from ._checks import as_count, check_finite
 from ._engine import (
     DEFAULT_ATOL,
     DEFAULT_RTOL,
     SolveOptions,
+    as_initial_states,
     check_controller,
     check_robot,
     check_times,
@@ -123,7 +124,6 @@ from .gaits import as_gait
 from .robot import SnakeRobot
 
 __all__ = ["sweep", "DEFAULT_CHUNK_SIZE"]
-
 
 
 # ----------------------------------------------------------------------------------------
@@ -362,11 +362,7 @@ def sweep(
     t0, t1, ts = check_times(t0, t1, ts)
     t0, t1, ts = np.asarray(t0), np.asarray(t1), np.asarray(ts)
     state_size = robot.state_size
-    x0 = np.zeros(state_size, ts.dtype) if x0 is None else np.asarray(as_float_array("x0", x0))
-    if x0.ndim not in (1, 2):
-        raise ValueError(
-            f"x0 must have shape ({state_size},) or (B, {state_size}), got shape {x0.shape}"
-        )
+    x0 = np.zeros(state_size, ts.dtype) if x0 is None else np.asarray(as_initial_states(robot, x0))
     check_finite("x0", x0)
     if not isinstance(progress, (bool, np.bool_)):
         raise TypeError(f"progress must be True or False, got {progress!r}")

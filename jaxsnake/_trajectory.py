@@ -25,9 +25,18 @@ from .kinematics import heading as _heading
 from .kinematics import link_positions as _link_positions
 from .robot import SnakeRobot
 
-__all__ = ["Trajectory", "STANDARD_GRAVITY", "steady_window", "summary_metrics"]
+__all__ = [
+    "Trajectory",
+    "PER_ROLLOUT_FIELDS",
+    "STANDARD_GRAVITY",
+    "steady_window",
+    "summary_metrics",
+]
 
 STANDARD_GRAVITY = 9.81
+# The fields of a `Trajectory` that hold one value (or array) per rollout; `ts` and `robot`
+# come from a rollout's inputs.
+PER_ROLLOUT_FIELDS = ("x", "u", "work", "absolute_work", "period", "success", "num_steps")
 
 
 def _batchable(method):
