@@ -38,8 +38,16 @@ from __future__ import annotations
 import dataclasses
 
 import mujoco
-import mujoco.rollout
 import numpy as np
+
+from benchmarks.baselines._mujoco_snake import (
+    chain_xml,
+    cm_positions,
+    controls,
+    initial_states,
+    rollout,
+    servo_xml,
+)
 
 __all__ = ["ChainSpec", "build_model", "controls", "initial_states", "run", "cm_positions"]
 
@@ -93,82 +101,19 @@ def build_model(spec: ChainSpec) -> mujoco.MjModel:
         'mass="0" contype="0" conaffinity="0"/>'
     )
     density, viscosity = spec.fluid_parameters()
-    # The straight chain has its CM at the origin: link 1's CM at x = -(N - 1) l.
-    body = (
-        f'<body name="link1" pos="{-(n - 1) * l} 0 0">{inertial}{geom}'
+    base_joints = (
         '<joint name="x" type="slide" axis="1 0 0"/>'
         '<joint name="y" type="slide" axis="0 1 0"/>'
         '<joint name="rz" type="hinge" axis="0 0 1"/>'
-    )
-    for i in range(2, n + 1):
-        body += (
-            f'<body name="link{i}" pos="{2 * l} 0 0">{inertial}{geom}'
-            f'<joint name="j{i - 1}" type="hinge" axis="0 0 1" pos="{-l} 0 0"/>'
-        )
-    body += "</body>" * n
-    actuators = "".join(
-        f'<position joint="j{i}" kp="{spec.kp}"/><velocity joint="j{i}" kv="{spec.kv}"/>'
-        for i in range(1, n)
     )
     xml = f"""<mujoco model="snake">
   <compiler angle="radian" inertiafromgeom="false"/>
   <option timestep="{spec.timestep}" gravity="0 0 0" density="{density}"
           viscosity="{viscosity}" integrator="{spec.integrator}"/>
-  <worldbody>{body}</worldbody>
-  <actuator>{actuators}</actuator>
+  <worldbody>{chain_xml(n, l, inertial, lambda i: geom, base_joints)}</worldbody>
+  <actuator>{servo_xml(n, spec.kp, spec.kv)}</actuator>
 </mujoco>"""
     return mujoco.MjModel.from_xml_string(xml)
-
-
-def controls(spec: ChainSpec, amplitude, angular_frequency, phase_shift, nstep: int):
-    """Open-loop controls, shape `(B, nstep, 2(N-1))`: per joint, [-phi_ref, -phi_ref_dot].
-
-    Step k applies the reference at its midpoint, t = (k + 1/2) dt.
-    """
-    a = np.asarray(amplitude, dtype=np.float64)[:, None, None]
-    w = np.asarray(angular_frequency, dtype=np.float64)[:, None, None]
-    delta = np.asarray(phase_shift, dtype=np.float64)[:, None, None]
-    t = ((np.arange(nstep) + 0.5) * spec.timestep)[None, :, None]
-    i = np.arange(spec.n_links - 1)[None, None, :]
-    arg = w * t + i * delta
-    out = np.empty((a.shape[0], nstep, 2 * (spec.n_links - 1)))
-    out[..., 0::2] = -a * np.sin(arg)
-    out[..., 1::2] = -a * w * np.cos(arg)
-    return out
-
-
-def initial_states(model: mujoco.MjModel, batch: int) -> np.ndarray:
-    """The chain at rest and straight, as `mjSTATE_FULLPHYSICS` vectors, shape `(B, nstate)`."""
-    data = mujoco.MjData(model)
-    mujoco.mj_resetData(model, data)
-    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
-    state = np.empty(mujoco.mj_stateSize(model, spec))
-    mujoco.mj_getState(model, data, state, spec)
-    return np.tile(state, (batch, 1))
-
-
-def cm_positions(model: mujoco.MjModel, qpos: np.ndarray) -> np.ndarray:
-    """CM positions (the mean of the link CMs, (2.4)) for qpos of shape `(..., nq)`.
-
-    **Returns:** shape `(..., 2)`.
-    """
-    l = float(model.body_pos[2, 0]) / 2
-    x_tail = float(model.body_pos[1, 0])
-    theta = qpos[..., 2:3] + np.concatenate(
-        [np.zeros(qpos.shape[:-1] + (1,)), np.cumsum(qpos[..., 3:], axis=-1)], axis=-1
-    )
-    # Link CMs by walking the joint constraints (2.6) from the tail link.
-    walk = lambda f: np.concatenate(
-        [
-            np.zeros(qpos.shape[:-1] + (1,)),
-            np.cumsum(l * (f(theta[..., :-1]) + f(theta[..., 1:])), axis=-1),
-        ],
-        axis=-1,
-    )
-    return np.stack(
-        [qpos[..., 0] + x_tail + walk(np.cos).mean(-1), qpos[..., 1] + walk(np.sin).mean(-1)],
-        axis=-1,
-    )
 
 
 def run(
@@ -183,7 +128,8 @@ def run(
     chunk: int = 128,
     model: mujoco.MjModel | None = None,
 ) -> dict:
-    """Roll out B chains for `t1` seconds with `mujoco.rollout`, `chunk` rollouts per call.
+    """Roll out B chains for `t1` seconds with `mujoco.rollout`, `chunk` rollouts per call,
+    the servos commanded with the lateral-undulation reference (`controls`).
 
     Each call gets `nthread` threads, each with its own `MjData`.
 
@@ -196,48 +142,16 @@ def run(
     seconds spent building controls (`control_s`) and in `mujoco.rollout`
     (`rollout_s`, wall and `rollout_cpu_s`), and `nstep`.
     """
-    import time
-
     model = build_model(spec) if model is None else model
     nstep = int(round(t1 / spec.timestep))
-    steps_at = [min(max(int(round(t / spec.timestep)) - 1, 0), nstep - 1) for t in times]
-    amplitude, angular_frequency, phase_shift = (
-        np.asarray(v, dtype=np.float64) for v in (amplitude, angular_frequency, phase_shift)
+    gait = [np.asarray(v, dtype=np.float64) for v in (amplitude, angular_frequency, phase_shift)]
+    return rollout(
+        model,
+        lambda sl: controls(spec, *(v[sl] for v in gait), nstep),
+        gait[0].shape[0],
+        nstep,
+        spec.timestep,
+        times=times,
+        nthread=nthread,
+        chunk=chunk,
     )
-    batch = amplitude.shape[0]
-    datas = [mujoco.MjData(model) for _ in range(max(nthread, 1))]
-    nq, nv = model.nq, model.nv
-    qpos, qvel = np.empty((batch, nq)), np.empty((batch, nv))
-    positions = np.empty((batch, len(steps_at), 2))
-    max_speed = np.empty(batch)
-    control_s = rollout_s = rollout_cpu_s = 0.0
-    with mujoco.rollout.Rollout(nthread=nthread) as pool:
-        for start in range(0, batch, chunk):
-            sl = slice(start, min(start + chunk, batch))
-            t = time.perf_counter()
-            ctrl = controls(spec, amplitude[sl], angular_frequency[sl], phase_shift[sl], nstep)
-            x0 = initial_states(model, ctrl.shape[0])
-            control_s += time.perf_counter() - t
-            t, c = time.perf_counter(), time.process_time()
-            state, _ = pool.rollout(model, datas, x0, ctrl)
-            rollout_s += time.perf_counter() - t
-            rollout_cpu_s += time.process_time() - c
-            # mjSTATE_FULLPHYSICS = [time, qpos, qvel, act, ...]; state[:, k] is after step k.
-            qpos[sl] = state[:, -1, 1 : 1 + nq]
-            qvel[sl] = state[:, -1, 1 + nq : 1 + nq + nv]
-            if steps_at:
-                positions[sl] = cm_positions(model, state[:, steps_at, 1 : 1 + nq])
-            max_speed[sl] = np.max(np.abs(state[:, :, 1 + nq : 1 + nq + nv]), axis=(1, 2))
-    finite = np.all(np.isfinite(qpos), axis=1) & np.all(np.isfinite(qvel), axis=1)
-    return {
-        "qpos": qpos,
-        "qvel": qvel,
-        "position": cm_positions(model, qpos),
-        "positions": positions,
-        "max_speed": np.where(np.isfinite(max_speed), max_speed, np.inf),
-        "finite": finite,
-        "control_s": control_s,
-        "rollout_s": rollout_s,
-        "rollout_cpu_s": rollout_cpu_s,
-        "nstep": nstep,
-    }

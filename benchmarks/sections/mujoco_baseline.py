@@ -42,6 +42,7 @@ def run(cfg, results, cache):
     import mujoco
 
     from benchmarks.baselines import mujoco_chain
+    from benchmarks.baselines._mujoco_snake import compare_motion, search_timestep
 
     v_star = _normal_speed()
     base = mujoco_chain.ChainSpec(
@@ -59,26 +60,12 @@ def run(cfg, results, cache):
     dt_ref = 0.001
     log(f"  MuJoCo {mujoco.__version__}: reference dt = {dt_ref} s on {probe} probe rollouts")
     ref = run(dt_ref, pp)
-    ref_disp = np.linalg.norm(ref["position"], axis=1)
     candidates = (0.05, 0.04, 0.03, 0.025, 0.02, 0.015, 0.01, 0.005, 0.0025)
-    table = []
-    for dt in candidates:
-        out = run(dt, pp)
-        err = np.linalg.norm(out["position"] - ref["position"], axis=1)
-        stable = bool(
-            out["finite"].all()
-            and np.all(out["max_speed"] <= 3 * ref["max_speed"])
-            and np.all(err <= 0.5 * ref_disp)
-        )
-        rel = float(np.max(err / ref_disp)) if out["finite"].all() else float("inf")
-        table.append({"dt": dt, "stable": stable, "max_relative_error": rel})
-        log(f"    dt {dt:<7g} stable {stable!s:5}  max |p - p_ref| / |p_ref| = {rel:.3g}")
-    stable_dts = [row["dt"] for row in table if row["stable"]]
-    accurate_dts = [
-        row["dt"] for row in table if row["stable"] and row["max_relative_error"] <= 0.01
-    ]
-    dt_stable = max(stable_dts) if stable_dts else min(candidates)
-    dt_accurate = max(accurate_dts) if accurate_dts else dt_ref
+    table, dt_stable, dt_accurate = search_timestep(
+        lambda dt: run(dt, pp), candidates, ref, log=log
+    )
+    dt_stable = min(candidates) if dt_stable is None else dt_stable
+    dt_accurate = dt_ref if dt_accurate is None else dt_accurate
 
     model = mujoco_chain.build_model(dataclasses.replace(base, timestep=dt_stable))
     timings = {}
@@ -127,25 +114,11 @@ def run(cfg, results, cache):
     jax_positions = cache.get("jaxsnake_positions")
     comparison = None
     if jax_positions is not None and jax_positions.shape[0] >= probe:
-        speed = lambda p: (p[:, 1, 0] - p[:, 0, 0]) / (T1 / 2)
-        v_jax = speed(jax_positions[:probe])
-        comparison = {}
-        for label, out in (("reference_dt", ref), ("largest_stable_dt", stable_run)):
-            v_mj = speed(out["positions"][:probe])
-            r = v_mj / v_jax
-            d_jax = jax_positions[:probe, -1]
-            d_mj = out["position"][:probe]
-            cos = np.sum(d_jax * d_mj, axis=1) / (
-                np.linalg.norm(d_jax, axis=1) * np.linalg.norm(d_mj, axis=1)
-            )
-            comparison[label] = {
-                "speed_ratio_median": float(np.median(r)),
-                "speed_ratio_min": float(np.min(r)),
-                "speed_ratio_max": float(np.max(r)),
-                "same_direction_all": bool(np.all(np.sign(v_mj) == np.sign(v_jax))),
-                "min_cos_angle_between_displacements": float(np.min(cos)),
-                "within_factor_2_all": bool(np.all((r > 0.5) & (r < 2.0))),
-            }
+        comparison = {
+            label: compare_motion(jax_positions[:probe], out["positions"][:probe], T1)
+            for label, out in (("reference_dt", ref), ("largest_stable_dt", stable_run))
+        }
+        v_jax = (jax_positions[:probe, 1, 0] - jax_positions[:probe, 0, 0]) / (T1 / 2)
         comparison["jaxsnake_mean_forward_speed_m_s"] = float(np.mean(v_jax))
     results["mujoco"] = {
         "mujoco_version": mujoco.__version__,
