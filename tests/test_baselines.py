@@ -185,3 +185,187 @@ def test_mujoco_moves_like_jaxsnake(chain, jaxsnake_trajectory):
     cos_angle = d_mj @ d_jax / (np.linalg.norm(d_mj) * np.linalg.norm(d_jax))
     assert cos_angle > 0.9
     assert 0.5 < np.linalg.norm(d_mj) / np.linalg.norm(d_jax) < 2.0
+
+
+# ----------------------------------------------------------------------------------------
+# MuJoCo on a ground plane: the Coulomb workload WC
+# ----------------------------------------------------------------------------------------
+# Comparable: the chain, the gait, and the Coulomb coefficients along (mu_t) and across
+# (mu_n) each link, (2.17). Not: MuJoCo's contacts are soft and regularised, its elliptic
+# cone differs from the book's law under oblique slip, and the solver shares the weight
+# among the contacts (benchmarks/baselines/mujoco_contact.py). So the friction is checked
+# where the two laws agree, a link sliding straight along or across itself, and the gait
+# only for the direction of travel and a speed within a factor of 2.
+
+MU_T, MU_N, G = 0.1, 1.0, 9.81
+CONTACT_DT = 0.002
+
+
+@pytest.fixture(scope="module")
+def contact():
+    from benchmarks.baselines import mujoco_contact
+
+    spec = mujoco_contact.ContactSpec(
+        n_links=N, half_length=HALF_LENGTH, mass=MASS, mu_t=MU_T, mu_n=MU_N, g=G,
+        timestep=CONTACT_DT,
+    )  # fmt: skip
+    return mujoco_contact, spec, mujoco_contact.build_model(spec)
+
+
+@pytest.fixture(scope="module")
+def contact_rollout(contact):
+    mujoco_contact, spec, model = contact
+    return mujoco_contact.run(
+        spec,
+        [GAIT["amplitude"]],
+        [GAIT["angular_frequency"]],
+        [GAIT["phase_shift"]],
+        T_MUJOCO,
+        times=(T_MUJOCO / 2, T_MUJOCO),
+        nthread=1,
+        model=model,
+    )
+
+
+def _bend(model, data, heading=0.3, angles=(0.4, -0.5, 0.2, 0.6)):
+    """A bent chain: heading of the tail link and the hinge angles."""
+    data.qpos[model.joint("rz").qposadr[0]] = heading
+    data.qpos[[model.joint(f"j{i}").qposadr[0] for i in range(1, N)]] = angles
+
+
+def test_mujoco_contact_model_matches_the_robot(contact):
+    mujoco_contact, spec, model = contact
+    import mujoco
+
+    # x, y, z and rz at the base, then N - 1 hinges; two servos a joint.
+    assert model.nq == model.nv == N + 3 and model.nu == 2 * (N - 1)
+    np.testing.assert_allclose(model.opt.gravity, [0, 0, -G])
+    assert model.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC
+    np.testing.assert_allclose(model.body_mass[1:], MASS)
+    np.testing.assert_allclose(model.body_inertia[1:, 2], MASS * HALF_LENGTH**2 / 3)
+    # One frictional pair per link with the floor, mu_t first.
+    assert model.npair == N and np.all(model.pair_dim == 3)
+    np.testing.assert_allclose(model.pair_friction[:, :2], [[MU_T, MU_N]] * N)
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    np.testing.assert_allclose(
+        mujoco_contact.cm_positions(model, data.qpos[None])[0], 0, atol=1e-12
+    )
+    # A bent chain: the CM from qpos (with the slide along z among the joints) is MuJoCo's.
+    _bend(model, data)
+    mujoco.mj_forward(model, data)
+    np.testing.assert_allclose(
+        mujoco_contact.cm_positions(model, data.qpos[None])[0], data.xipos[1:, :2].mean(axis=0)
+    )
+
+
+def test_mujoco_contact_frames_follow_the_links(contact):
+    """Each link touches the plane at two points near its CM, and each contact frame's first
+    tangent, where the first friction coefficient (mu_t) acts, is along the link's axis."""
+    mujoco_contact, spec, model = contact
+    import mujoco
+
+    data = mujoco.MjData(model)
+    _bend(model, data)
+    mujoco.mj_forward(model, data)
+    assert data.ncon == 2 * N
+    touched = []
+    for k in range(data.ncon):
+        c = data.contact[k]
+        body = model.geom_bodyid[c.geom2 if model.geom_bodyid[c.geom1] == 0 else c.geom1]
+        touched.append(body)
+        axis = data.xmat[body].reshape(3, 3)[:, 0]
+        np.testing.assert_allclose(c.frame[:3], [0, 0, 1], atol=1e-12)  # the normal: up
+        np.testing.assert_allclose(abs(c.frame[3:6] @ axis), 1.0, atol=1e-12)
+        offset = np.linalg.norm(c.pos[:2] - data.xipos[body, :2])
+        assert offset <= spec.contact_half_length + 1e-12
+    assert sorted(touched) == sorted(list(range(1, N + 1)) * 2)
+
+
+@pytest.mark.parametrize("direction", ["along", "across"])
+def test_mujoco_contact_sliding_decelerates_at_mu_g(contact, direction):
+    """A straight chain at a heading of 0.6 rad, resting on the plane, set sliding along or
+    across its links, slows at mu_t g along and mu_n g across them, and keeps its direction.
+    Swapped coefficients would be 10x off; friction fixed to the world's axes would bend
+    the path.
+
+    The deceleration is held to 20 %: a chain kicked sideways hops on its soft contacts
+    (MuJoCo's convex model initiates slip through motion along the normal) and carries
+    less than its weight while airborne. The friction impulse per unit normal impulse,
+    which the hops do not change, is held to 5 % of the coefficient.
+    """
+    mujoco_contact, spec, _ = contact
+    import mujoco
+
+    fine = dataclasses.replace(spec, timestep=0.0005)
+    model = mujoco_contact.build_model(fine)
+    data = mujoco.MjData(model)
+    heading = 0.6
+    data.qpos[model.joint("rz").qposadr[0]] = heading
+    for _ in range(round(0.3 / fine.timestep)):  # settle on the plane; servos hold it straight
+        mujoco.mj_step(model, data)
+    along = np.array([np.cos(heading), np.sin(heading)])
+    u = along if direction == "along" else np.array([-along[1], along[0]])
+    mu, v0 = (MU_T, 0.3) if direction == "along" else (MU_N, 0.5)
+    xy = [model.joint("x").dofadr[0], model.joint("y").dofadr[0]]
+    data.qvel[xy] = v0 * u
+    steps, normal_impulse = 0, 0.0
+    while data.qvel[xy] @ u > v0 / 2:
+        mujoco.mj_step(model, data)
+        normal_impulse += (
+            mujoco_contact.link_contact_forces(model, data)[:, 0].sum() * fine.timestep
+        )
+        steps += 1
+    deceleration = (v0 / 2) / (steps * fine.timestep)
+    assert 0.8 < deceleration / (mu * G) < 1.2
+    friction_impulse = N * MASS * v0 / 2  # the momentum lost along u
+    assert abs(friction_impulse / normal_impulse / mu - 1) < 0.05
+    # No pull towards the other axis: the velocity stays along u.
+    assert abs(data.qvel[xy] @ np.array([-u[1], u[0]])) < 0.02 * v0
+
+
+def test_mujoco_contact_chain_stays_on_the_plane(contact, contact_rollout):
+    """Under the gait the chain neither sinks into the plane nor lifts off it by more than
+    a few percent of the capsules' 1 cm radius (soft contacts chatter by tens of µm), and
+    the plane carries its weight on average."""
+    mujoco_contact, spec, _ = contact
+    assert contact_rollout["finite"].all()
+    assert contact_rollout["height_min"][0] > -3e-4  # penetration below 0.3 mm
+    assert contact_rollout["height_max"][0] < 2e-4  # lift-off below 0.2 mm
+    loads = mujoco_contact.load_statistics(spec, tuple(GAIT.values()), T_MUJOCO)
+    assert abs(loads["total_over_weight_mean"] - 1.0) < 0.02
+    assert loads["fraction_of_steps_total_below_half_weight"] < 0.5
+
+
+@pytest.fixture(scope="module")
+def coulomb_trajectory():
+    """jaxsnake's rollout with the smoothed Coulomb law of the `coulomb` section."""
+    return jaxsnake.simulate(
+        _jaxsnake_robot(jaxsnake.CoulombFriction(MU_T, MU_N, g=G, smoothing=1e-3)),
+        jaxsnake.LateralUndulation(**GAIT),
+        jaxsnake.LinearisingPD(20.0, 5.0),
+        T_MUJOCO,
+        ts=jnp.asarray([T_MUJOCO / 2, T_MUJOCO]),
+    )
+
+
+def test_mujoco_contact_moves_like_jaxsnake(contact_rollout, coulomb_trajectory):
+    """Over the second half: forward (+x) in both, the same direction, speeds within 2x."""
+    p_mj = contact_rollout["positions"][0]
+    p_jax = np.asarray(coulomb_trajectory.position)
+    d_mj, d_jax = p_mj[1] - p_mj[0], p_jax[1] - p_jax[0]
+    assert d_jax[0] > 0.05 and d_mj[0] > 0.05
+    cos_angle = d_mj @ d_jax / (np.linalg.norm(d_mj) * np.linalg.norm(d_jax))
+    assert cos_angle > 0.9
+    assert 0.5 < np.linalg.norm(d_mj) / np.linalg.norm(d_jax) < 2.0
+
+
+def test_mujoco_contact_spec_rejects_bad_input():
+    from benchmarks.baselines import mujoco_contact
+
+    with pytest.raises(ValueError, match="cone"):
+        mujoco_contact.ContactSpec(cone="box")
+    with pytest.raises(ValueError, match="mu_n"):
+        mujoco_contact.ContactSpec(mu_n=-1.0)
+    with pytest.raises(ValueError, match="contact_half_length"):
+        mujoco_contact.ContactSpec(contact_half_length=1.0)
