@@ -14,6 +14,10 @@ Sections (``--only NAME``):
 - ``mujoco``: the MuJoCo chain (`benchmarks/baselines/mujoco_chain.py`) with
   `mujoco.rollout` on 2 threads: the largest stable time step, the largest within 1 % of a
   fine-step run, throughput at both, and qualitative agreement of the motion.
+- ``mujoco_contact``: W with exact Coulomb friction (WC) through `jaxsnake.sweep`, against
+  the MuJoCo chain resting on a ground plane with anisotropic contact friction
+  (`benchmarks/baselines/mujoco_contact.py`): the largest step within 1 % of a fine-step
+  run, throughput there, and the motion against jaxsnake's.
 - ``vmap``: `jax.jit(jax.vmap(jaxsnake.simulate))`.
 - ``gradient``: reverse-mode gradient of the batch's mean forward velocity with respect
   to every gait parameter, against the forward evaluation.
@@ -87,6 +91,9 @@ FULL = dict(
     mujoco_probe=32,
     mujoco_batch=2048,
     mujoco_accurate_batch=256,
+    mujoco_contact_probe=16,
+    mujoco_contact_batch=128,
+    mujoco_contact_t1=T1,
     vmap_batch=256,
     grad_batch=512,
     coulomb_batch=32,
@@ -110,6 +117,9 @@ QUICK = dict(
     mujoco_probe=8,
     mujoco_batch=128,
     mujoco_accurate_batch=16,
+    mujoco_contact_probe=4,
+    mujoco_contact_batch=16,
+    mujoco_contact_t1=2.0,
     vmap_batch=32,
     grad_batch=32,
     coulomb_batch=4,

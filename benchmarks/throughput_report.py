@@ -93,6 +93,7 @@ def summary_rows(results: dict) -> list[list]:
                     f"{t['nstep']} steps, {t['unstable_rollouts']} unstable",
                 ]
             )  # fmt: skip
+    rows += _mujoco_contact_rows(results.get("mujoco_contact"))
     vm = results.get("vmap")
     if vm:
         rows.append(
@@ -153,6 +154,57 @@ def summary_rows(results: dict) -> list[list]:
                         f"max error {e['max_error_vs_reference_m']:.1e} m",
                     ]
                 )  # fmt: skip
+    return rows
+
+
+def _mujoco_contact_rows(mc: dict | None) -> list[list]:
+    """The `mujoco_contact` section's rows: jaxsnake on WC, and MuJoCo on a plane, whose
+    ratios are to jaxsnake on WC (not to W's row)."""
+    if not mc:
+        return []
+    jx, t = mc["jaxsnake"], mc["timing"]
+    smoothing = mc["friction"]["jaxsnake_smoothing_m_s"]
+    law = "exact" if smoothing is None else f"smoothing {smoothing:g}"
+    target = mc["target_ratio"]
+    met = lambda r: f"≥ {target:g}x WC (wall): " + ("met" if r >= target else "not met")
+    motion = lambda c: (
+        f"forward speed {c['speed_ratio_median']:.2f}x jaxsnake's "
+        f"[{c['speed_ratio_min']:.2f}, {c['speed_ratio_max']:.2f}], "
+        f"same direction: {'yes' if c['same_direction_all'] else 'no'}"
+    )
+    comparison = mc["comparison_with_jaxsnake"]
+    rows = [
+        [
+            f"jaxsnake.sweep, WC (Coulomb, {law}; B={jx['batch']}, t1={mc['t1']:g} s)",
+            jx["wall_ms"], jx["cpu_ms"], jx["compile_s"], None, None, "–",
+            f"steps mean {jx['steps_mean']:.0f}, max {jx['steps_max']}; "
+            "the MuJoCo-on-a-plane rows are divided by this row",
+        ],
+        [
+            f"MuJoCo on a plane, dt within 1 % = {t['dt']:g} s (B={t['batch']}, 2 threads)",
+            t["wall_ms"], t["cpu_ms"], None,
+            t["jaxsnake_speedup_wall"], t["jaxsnake_speedup_cpu"],
+            met(t["jaxsnake_speedup_wall"]),
+            f"{mc['model']['cone']} cone, Newton; {t['nstep']} steps, "
+            f"{t['unstable_rollouts']} unstable; {motion(comparison['one_percent_dt'])}",
+        ],
+    ]  # fmt: skip
+    for label, name in (
+        ("cg_solver_tolerance_1e-6", "CG solver, tolerance 1e-6"),
+        ("pyramidal_cone", "pyramidal cone"),
+    ):
+        v = mc["variants"].get(label)
+        if v:
+            rows.append(
+                [
+                    f"MuJoCo on a plane, {name} (same dt)",
+                    v["scaled_wall_ms"], v["scaled_cpu_ms"], None,
+                    v["jaxsnake_speedup_wall"], v["jaxsnake_speedup_cpu"],
+                    met(v["jaxsnake_speedup_wall"]),
+                    f"{v['cost_over_baseline_cpu']:.2f}x the CPU time of the dt-within-1 % "
+                    f"row on the probe rollouts; {motion(comparison[label])}",
+                ]
+            )  # fmt: skip
     return rows
 
 

@@ -200,3 +200,19 @@ def polynomial_sincos(x):
     """sin and cos from multiplies and adds only: the vectorisable kernels jaxsnake uses."""
     # jaxsnake does not export them (the profile times them against XLA's sin and cos).
     return _trig.sincos(x)
+
+
+# ----------------------------------------------------------------------------------------
+# WC: W with exact Coulomb ground friction
+# ----------------------------------------------------------------------------------------
+
+
+def wc_friction() -> jaxsnake.CoulombFriction:
+    """The ground friction of WC, the Coulomb workload that the `mujoco_contact` section
+    compares with MuJoCo's contacts: W with the anisotropic Coulomb law (2.17)–(2.19),
+    mu_t = 0.1, mu_n = 1, exact (no smoothing).
+
+    TEMPORARY: smoothed (tanh(v / 1e-3)) until `jaxsnake.sweep` runs the exact sign by
+    default; then this becomes `jaxsnake.CoulombFriction(mu_t=0.1, mu_n=1.0)`.
+    """
+    return jaxsnake.CoulombFriction(mu_t=0.1, mu_n=1.0, smoothing=1e-3)  # TEMPORARY: smoothed
