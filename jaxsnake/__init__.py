@@ -9,6 +9,7 @@ Modelling, Mechatronics, and Control* (Springer 2013), chapter 2, as pure functi
 | `SnakeRobot` | Sect. 2.3, Table 2.1 |
 | `ViscousFriction` | (2.20)–(2.25) |
 | `CoulombFriction` | (2.17)–(2.19) |
+| `MoreauTimeStepping` | (2.17)–(2.19) under (2.44)–(2.45), exact stick and slip |
 | `link_positions`, `link_velocities` | (2.11), (2.12)–(2.14) |
 | `heading`, `forward_velocity` | (2.2), (2.5) |
 | `friction_forces` | (2.16) |
@@ -39,10 +40,12 @@ from ._optimise import benchmark_problem as benchmark_problem
 from ._optimise import optimise_gait as optimise_gait
 from ._simulate import simulate as simulate
 from ._sweep import sweep as sweep
+from ._time_stepping import MoreauTimeStepping as MoreauTimeStepping
 from ._trajectory import Trajectory as Trajectory
 from ._trajectory import steady_window as steady_window
 from ._trajectory import summary_metrics as summary_metrics
 from .control import AbstractController as AbstractController
+from .control import AbstractLinearisingController as AbstractLinearisingController
 from .control import AbstractTorqueController as AbstractTorqueController
 from .control import LinearisingPD as LinearisingPD
 from .control import TorquePD as TorquePD

@@ -51,6 +51,8 @@ from ._checks import (
     check_scalar,
     check_shape,
 )
+from ._schema import supports_batch_minor
+from ._time_stepping import DEFAULT_STEP, MoreauTimeStepping, supports_time_stepping
 from ._trajectory import Trajectory
 from .control import AbstractController, AbstractTorqueController, joint_state
 from .dynamics import DENSE_SOLVE_MAX_LINKS, check_dense_solve
@@ -92,6 +94,12 @@ MIN_STEP_FRACTION = 1e-12
 def default_solver(robot: SnakeRobot, controller: AbstractController) -> diffrax.AbstractSolver:
     r"""The solver `simulate` and `jaxsnake.sweep` use when none is given.
 
+    - `jaxsnake.MoreauTimeStepping` (implicit time-stepping, first order, constant step)
+      for a friction law that is exact and rate-independent (`CoulombFriction` and
+      `DirectionalCoulombFriction` without smoothing) under a linearising controller such
+      as `LinearisingPD`: stick and slip are resolved in every step as a small convex
+      problem, with no stability bound. Under a torque controller such a law is refused
+      with a `ValueError` that says what to do instead.
     - `diffrax.Kvaerno5` (implicit, L-stable, 5th order) when the controller sets the
       torques directly (`TorquePD`, `controller.is_stiff`): its gains act on the small
       link inertia $J = ml^2/3$, which makes the closed loop stiff.
@@ -108,6 +116,16 @@ def default_solver(robot: SnakeRobot, controller: AbstractController) -> diffrax
 
     The measurements behind this rule are in `benchmarks/results/throughput.md`.
     """
+    if supports_time_stepping(robot, controller):
+        return MoreauTimeStepping()
+    if robot.friction.sliding_force_bounds(robot.mass) is not None:
+        raise ValueError(
+            f"{type(robot.friction).__name__} without smoothing under "
+            f"{type(controller).__name__}: exact Coulomb friction is resolved by "
+            "MoreauTimeStepping, which needs a linearising controller such as LinearisingPD; "
+            "under a torque controller give the friction law a smoothing (m/s), or pass a "
+            "solver yourself"
+        )
     if controller.is_stiff:
         return diffrax.Kvaerno5()
     if robot.friction.nonsmooth:
@@ -158,6 +176,14 @@ def resolve_options(
     solver = default_solver(robot, controller) if solver is None else solver
     if not isinstance(solver, diffrax.AbstractSolver):
         raise TypeError(f"solver must be a Diffrax solver, got {type(solver).__name__}")
+    if isinstance(solver, MoreauTimeStepping) and not supports_time_stepping(robot, controller):
+        raise ValueError(
+            "solver MoreauTimeStepping needs an exact Coulomb-type friction law (CoulombFriction "
+            "or DirectionalCoulombFriction without smoothing) and a linearising controller "
+            f"such as LinearisingPD, got {type(robot.friction).__name__}"
+            f"{' with smoothing' if getattr(robot.friction, 'smoothing', None) is not None else ''}"
+            f" and {type(controller).__name__}"
+        )
     _check_implicit_size(robot, solver)
     if isinstance(controller, AbstractTorqueController):
         check_dense_solve(robot, f"{type(controller).__name__}, a torque controller,")
@@ -294,11 +320,6 @@ def broadcast_batch_axis(tree, batch: int):
 # ----------------------------------------------------------------------------------------
 
 
-def supports_batch_minor(model) -> bool:
-    """Whether `model`'s own class declares `supports_batch_minor = True` in its body."""
-    return bool(type(model).__dict__.get("supports_batch_minor", False))
-
-
 def _closed_loop(robot, gait, controller, t, x):
     """(x_dot, u, power, |power|) at time t: of one rollout, or of a batch in the
     batch-minor layout (batch axes trailing) when the gait and controller allow it."""
@@ -389,24 +410,33 @@ def integrate(
     # Batch-minor, (2N+6, B): every component's rollouts lie contiguous in memory, so that
     # the vector field and the solver's stage arithmetic run as dense vector operations.
     y0 = jnp.concatenate([x0, jnp.zeros((x0.shape[0], 2), dtype)], axis=1).T
-    step_control = diffrax.PIDController(
-        rtol=options.rtol,
-        atol=options.atol,
-        norm=_batch_rms_max,
-        dtmin=MIN_STEP_FRACTION * (t1 - t0),
-        force_dtmin=False,
-    )
+    dt0, max_steps = options.dt0, options.max_steps
+    if isinstance(options.solver, MoreauTimeStepping):
+        # A constant step: the step count is known, and the budget covers it.
+        step_control = diffrax.ConstantStepSize()
+        dt0 = DEFAULT_STEP if dt0 is None else dt0
+        if not any(isinstance(a, jax.core.Tracer) for a in (t0, t1, dt0)):
+            needed = int(np.ceil(float(t1 - t0) / float(dt0))) + 1
+            max_steps = max(max_steps, needed)
+    else:
+        step_control = diffrax.PIDController(
+            rtol=options.rtol,
+            atol=options.atol,
+            norm=_batch_rms_max,
+            dtmin=MIN_STEP_FRACTION * (t1 - t0),
+            force_dtmin=False,
+        )
     solution = diffrax.diffeqsolve(
         diffrax.ODETerm(_vector_field),
         options.solver,
         t0=t0,
         t1=t1,
-        dt0=options.dt0,
+        dt0=dt0,
         y0=y0,
         args=(robot, gait, controller),
         saveat=diffrax.SaveAt(ts=ts),
         stepsize_controller=step_control,
-        max_steps=options.max_steps,
+        max_steps=max_steps,
         adjoint=options.adjoint,
         throw=throw,
     )

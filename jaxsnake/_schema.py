@@ -23,7 +23,15 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
-__all__ = ["NUMBER", "INTEGER", "NUMBERS", "REQUIRED", "Parameter", "config_models"]
+__all__ = [
+    "NUMBER",
+    "INTEGER",
+    "NUMBERS",
+    "REQUIRED",
+    "Parameter",
+    "config_models",
+    "supports_batch_minor",
+]
 
 NUMBER, INTEGER, NUMBERS = "number", "integer", "list of numbers"
 
@@ -96,3 +104,14 @@ def config_models(family: type) -> dict[str, type]:
     for cls in sorted(found, key=definition_order):
         models.setdefault(cls.config_name, cls)
     return models
+
+
+def supports_batch_minor(model) -> bool:
+    """Whether `model`'s own class declares `supports_batch_minor = True` in its body.
+
+    The declaration says the class's code is written for trailing batch axes on its array
+    leaves, so that a batch of it may be evaluated in the batch-minor layout of
+    `jaxsnake._engine`; it is not inherited, since a subclass may override the methods it
+    vouches for.
+    """
+    return bool(type(model).__dict__.get("supports_batch_minor", False))

@@ -26,6 +26,7 @@ from .robot import SnakeRobot
 
 __all__ = [
     "AbstractController",
+    "AbstractLinearisingController",
     "AbstractTorqueController",
     "LinearisingPD",
     "TorquePD",
@@ -78,7 +79,31 @@ class AbstractTorqueController(AbstractController):
         return dynamics(robot, x, u), u
 
 
-class LinearisingPD(AbstractController):
+class AbstractLinearisingController(AbstractController):
+    r"""A controller that sets the new input $\bar{\mathbf u}$ of the partially linearised
+    model (2.45) through the linearising torques (2.44), so that $\ddot\phi = \bar{\mathbf u}$
+    whatever the friction.
+
+    Subclasses give `joint_acceleration`; the closed loop is (2.45), evaluated without a
+    linear solve (`jaxsnake.linearised_dynamics`). Because the shape then follows a
+    friction-free ODE, ground friction acts only through the three unactuated velocities
+    $(\dot\theta_N, \dot{\mathbf p})$, which is what `jaxsnake.MoreauTimeStepping` exploits.
+    """
+
+    @abc.abstractmethod
+    def joint_acceleration(
+        self, robot: SnakeRobot, x: Float[Array, " 2*n+4"], reference: Reference
+    ) -> Float[Array, " n-1"]:
+        r"""The new input $\bar{\mathbf u}$ of (2.45), shape `(N-1,)` (or `(N-1, *batch)`
+        for a batch-minor `x`)."""
+
+    def closed_loop(self, robot, x, reference):
+        # Shape-agnostic: x may carry trailing batch axes (the layout of the batch engine).
+        u_bar = self.joint_acceleration(robot, x, reference)
+        return linearised_dynamics_batch_minor(robot, x, u_bar)
+
+
+class LinearisingPD(AbstractLinearisingController):
     r"""PD tracking through the linearising controller (2.44).
 
     $\bar{\mathbf u} = \ddot\phi_{ref} + k_d(\dot\phi_{ref} - \dot\phi) + k_p(\phi_{ref} - \phi)$,
@@ -114,11 +139,6 @@ class LinearisingPD(AbstractController):
         phi, phi_dot = joint_state(robot, x)
         phi_ref, phi_ref_dot, phi_ref_ddot = reference
         return phi_ref_ddot + self.kd * (phi_ref_dot - phi_dot) + self.kp * (phi_ref - phi)
-
-    def closed_loop(self, robot, x, reference):
-        # Shape-agnostic: x may carry trailing batch axes (the layout of the batch engine).
-        u_bar = self.joint_acceleration(robot, x, reference)
-        return linearised_dynamics_batch_minor(robot, x, u_bar)
 
 
 class TorquePD(AbstractTorqueController):

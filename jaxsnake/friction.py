@@ -45,6 +45,20 @@ class AbstractFriction(eqx.Module):
     # body; the declaration is not inherited (see `jaxsnake._engine`).
     supports_batch_minor: ClassVar[bool] = False
 
+    def sliding_force_bounds(self, mass) -> tuple[Array, Array, Array] | None:
+        r"""The sliding-force magnitudes of an exact, rate-independent law, or None.
+
+        For a law whose link-frame force is $-F^+$ for $v > 0$, $+F^-$ for $v < 0$ and any
+        value in $[-F^+, F^-]$ at $v = 0$ (a set-valued sign, so the force is the
+        subdifferential of the convex dissipation $F^+\max(v, 0) + F^-\max(-v, 0)$),
+        the three magnitudes $(F_t^+, F_t^-, F_n)$, the normal component symmetric. The
+        implicit time-stepping of `jaxsnake.MoreauTimeStepping` resolves stick and slip
+        from these. None (the default) for laws that are not of this kind, such as viscous
+        or smoothed friction.
+        """
+        del mass
+        return None
+
     @abc.abstractmethod
     def link_frame_force(
         self, mass: Float[Array, ""], v_t: Float[Array, " n"], v_n: Float[Array, " n"]
@@ -183,6 +197,13 @@ class CoulombFriction(AbstractFriction):
         if self.smoothing is not None:
             check_positive("smoothing", self.smoothing)
 
+    def sliding_force_bounds(self, mass):
+        r"""$(mg\mu_t, mg\mu_t, mg\mu_n)$ of (2.17) for the exact law; None when smoothed."""
+        if self.smoothing is not None:
+            return None
+        weight = mass * self.g
+        return weight * self.mu_t, weight * self.mu_t, weight * self.mu_n
+
     def link_frame_force(self, mass, v_t, v_n):
         weight = mass * self.g
         return (
@@ -246,6 +267,13 @@ class DirectionalCoulombFriction(AbstractFriction):
         check_positive("g", self.g)
         if self.smoothing is not None:
             check_positive("smoothing", self.smoothing)
+
+    def sliding_force_bounds(self, mass):
+        r"""$(mg\mu_f, mg\mu_b, mg\mu_n)$ for the exact law; None when smoothed."""
+        if self.smoothing is not None:
+            return None
+        weight = mass * self.g
+        return weight * self.mu_forward, weight * self.mu_backward, weight * self.mu_normal
 
     def link_frame_force(self, mass, v_t, v_n):
         weight = mass * self.g
