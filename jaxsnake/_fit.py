@@ -241,6 +241,7 @@ def fit_friction(
     atol: float = 1e-10,
     max_steps: int | None = None,
     adjoint: diffrax.AbstractAdjoint | None = None,
+    dt0: float | None = None,
 ) -> FitResult:
     r"""Identify the friction coefficients from observed positions by least squares through
     the rollout.
@@ -275,7 +276,7 @@ def fit_friction(
     - `standard_errors`: also compute the Gauss–Newton standard errors (one forward-mode
       Jacobian with `diffrax.ForwardMode`).
     - `progress`: show a tqdm progress bar.
-    - `x0`, `t0`, `solver`, `rtol`, `atol`, `max_steps`, `adjoint`: the rollout, as for
+    - `x0`, `t0`, `solver`, `rtol`, `atol`, `max_steps`, `adjoint`, `dt0`: the rollout, as for
       `jaxsnake.simulate` (tolerances tighter by default, so the solver's error stays
       well below the observations' noise).
 
@@ -338,6 +339,7 @@ def fit_friction(
         atol,
         max_steps,
         adjoint,
+        dt0=dt0,
     )
     problem = _FitProblem(rollout, gait, target, names, cm is not None, links is not None)
 

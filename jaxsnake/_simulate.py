@@ -22,6 +22,7 @@ from ._engine import (
     resolve_options,
 )
 from ._parameters import ROOTS, batched_parameters, path_name
+from ._time_stepping import MoreauTimeStepping
 from ._timescales import rate_order, reference_rates
 from ._trajectory import PER_ROLLOUT_FIELDS, Trajectory
 from .control import AbstractController
@@ -33,6 +34,17 @@ __all__ = ["simulate"]
 # Rollouts integrated together on a CPU device: small enough that a chunk's arrays stay in
 # cache (`benchmarks/results/throughput.md` has the measurements behind this choice).
 DEFAULT_CHUNK_SIZE = 128
+# Under `MoreauTimeStepping` each step's friction walk runs until every rollout of the
+# chunk has found its minimiser, so the chunk pays for its slowest rollout's iterations:
+# smaller chunks waste fewer (measured in `benchmarks/results/throughput.md`).
+TIME_STEPPING_CHUNK_SIZE = 32
+
+
+def default_chunk_size(solver) -> int:
+    """The rollouts integrated together per device when `chunk_size` is not given."""
+    if isinstance(solver, MoreauTimeStepping):
+        return TIME_STEPPING_CHUNK_SIZE
+    return DEFAULT_CHUNK_SIZE
 
 
 def simulate(
@@ -90,7 +102,7 @@ def simulate(
       pass `diffrax.ForwardMode()` for `jax.jacfwd` with few parameters.
     - `dt0`: initial step; chosen automatically when None.
     - `chunk_size`: for a batch, the rollouts integrated together as one system (default
-      128, `jaxsnake.sweep`'s default per device).
+      128, or 32 under `MoreauTimeStepping`: `jaxsnake.sweep`'s defaults per device).
 
     **Returns:** a `Trajectory` (batched when the arguments are).
 
@@ -124,7 +136,11 @@ def simulate(
         adjoint=adjoint,
         dt0=dt0,
     )
-    chunk = DEFAULT_CHUNK_SIZE if chunk_size is None else as_count("chunk_size", chunk_size)
+    chunk = (
+        default_chunk_size(options.solver)
+        if chunk_size is None
+        else as_count("chunk_size", chunk_size)
+    )
     if batch is None:
         return _simulate_one(robot, gait, controller, x0, t0, t1, ts, options)
     group = any(path.startswith("gait.") for path in batched)

@@ -116,7 +116,7 @@ from ._engine import (
     resolve_options,
 )
 from ._parameters import batch_size, parameter_leaves, take_rollouts
-from ._simulate import DEFAULT_CHUNK_SIZE
+from ._simulate import DEFAULT_CHUNK_SIZE, default_chunk_size
 from ._timescales import rate_order, reference_rates
 from ._trajectory import Trajectory
 from .control import AbstractController
@@ -327,8 +327,8 @@ def sweep(
     - `rtol`, `atol`: tolerances of the adaptive step, met by every rollout.
     - `max_steps`: each integration's step budget (default 65536).
     - `adjoint`: as for `simulate`; it matters only when the sweep is differentiated.
-    - `chunk_size`: rollouts integrated at once (default 128 per device, and never more
-      than B), rounded up to a multiple of the device count. It bounds memory; on a GPU a
+    - `chunk_size`: rollouts integrated at once (default 128 per device, 32 under
+      `MoreauTimeStepping`, and never more than B), rounded up to a multiple of the device count. It bounds memory; on a GPU a
       larger chunk (thousands) keeps the device busy.
     - `progress`: show a `tqdm` progress bar over the chunks.
     - `checkpoint_dir`: a folder to keep finished chunks in, so that an interrupted sweep
@@ -389,7 +389,7 @@ def sweep(
     if not all(isinstance(device, jax.Device) for device in devices):
         raise TypeError(f"devices must be JAX devices (from jax.devices()), got {devices!r}")
     chunk_size = (
-        DEFAULT_CHUNK_SIZE * len(devices)
+        default_chunk_size(options.solver) * len(devices)
         if chunk_size is None
         else as_count("chunk_size", chunk_size)
     )

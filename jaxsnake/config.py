@@ -120,8 +120,14 @@ _SIMULATION = (
     Parameter("atol", "1", "absolute tolerance of the adaptive step", default=1e-8),
     Parameter("max_steps", "", "the solver's step budget", default=65536, kind=INT),
     Parameter(
-        "solver", "", '"auto" or a Diffrax solver: "Tsit5", "Dopri5", "Kvaerno5", ...',
+        "solver", "",
+        '"auto", "MoreauTimeStepping" or a Diffrax solver: "Tsit5", "Dopri5", "Kvaerno5", ...',
         default="auto", kind=STR,
+    ),
+    Parameter(
+        "dt0", "s",
+        "the constant step of MoreauTimeStepping (default 2 ms), the first step of the others",
+        default=None,
     ),
 )  # fmt: skip
 _SWEEP_OPTIONS = (
@@ -142,7 +148,22 @@ SOLVERS = (
     "Kvaerno4",
     "Kvaerno5",
     "ImplicitEuler",
+    # jaxsnake's implicit time-stepping for exact Coulomb friction (a constant step).
+    "MoreauTimeStepping",
 )
+
+
+def _solver(name: str):
+    """The solver a configuration names, or None for "auto"."""
+    if name == "auto":
+        return None
+    if name == "MoreauTimeStepping":
+        from ._time_stepping import MoreauTimeStepping
+
+        return MoreauTimeStepping()
+    import diffrax
+
+    return getattr(diffrax, name)()
 
 
 def _models(section: str) -> dict[str, type]:
@@ -523,6 +544,10 @@ def _check_simulation(table: Mapping) -> None:
             raise ConfigError(
                 f"simulation.{key} must be positive, got {table[key]!r}", f"simulation.{key}"
             )
+    if table.get("dt0") is not None and not table["dt0"] > 0:
+        raise ConfigError(
+            f"simulation.dt0 must be positive (s), got {table['dt0']!r}", "simulation.dt0"
+        )
     if table["max_steps"] < 1:
         raise ConfigError(
             f"simulation.max_steps must be a positive integer, got {table['max_steps']}",
@@ -707,7 +732,7 @@ def validate(config: Mapping) -> CheckedConfig:
         if section not in config:
             raise ConfigError(f"[{section}] is missing", section)
     checked = {section: _check_table(section, config[section]) for section in SECTIONS[:-1]}
-    for key in (p.key for p in _SIMULATION):
+    for key in (p.key for p in _SIMULATION if p.default is not None):
         if key not in checked["simulation"]:
             raise ConfigError(f"simulation.{key} is missing", f"simulation.{key}")
     if "n_links" not in checked["robot"]:
@@ -731,16 +756,33 @@ def _build_checked(config: Mapping):
 def _check_size(robot, controller, simulation: Mapping) -> None:
     """Refuse, naming `robot.n_links`, a robot too large for the solver or the controller
     (a dense N x N solve), as the rollout would before allocating it."""
-    import diffrax
-
     from ._engine import resolve_options
+    from ._time_stepping import MoreauTimeStepping, supports_time_stepping
 
-    name = simulation["solver"]
-    solver = None if name == "auto" else getattr(diffrax, name)()
+    solver = _solver(simulation["solver"])
+    exact = robot.friction.sliding_force_bounds(robot.mass) is not None
+    if exact and not supports_time_stepping(robot, controller) and solver is None:
+        raise ConfigError(
+            f"friction.smoothing: exact {_model_label(robot.friction)} friction under "
+            f"{_model_label(controller)} is not resolved yet (its stick and slip are solved "
+            "under a linearising controller such as linearising_pd); give friction.smoothing "
+            "(m/s), or a simulation.solver",
+            "friction.smoothing",
+        )
+    if isinstance(solver, MoreauTimeStepping) and not supports_time_stepping(robot, controller):
+        raise ConfigError(
+            "simulation.solver: MoreauTimeStepping needs exact coulomb or directional_coulomb "
+            "friction (no smoothing) and a linearising controller such as linearising_pd",
+            "simulation.solver",
+        )
     try:
         resolve_options(robot, controller, solver=solver)
     except ValueError as error:
         raise ConfigError(f"robot.{error}", "robot.n_links") from None
+
+
+def _model_label(model) -> str:
+    return getattr(type(model), "config_name", type(model).__name__)
 
 
 # ----------------------------------------------------------------------------------------
@@ -752,20 +794,19 @@ def build(config: Mapping):
     """The objects a configuration describes.
 
     **Returns:** `(robot, gait, controller, sim_kwargs)`, where `sim_kwargs` holds `t1`,
-    `t0`, `ts` (the `n_save` evenly spaced save times), `rtol`, `atol`, `max_steps` and
-    `solver` (None for `"auto"`), so that
+    `t0`, `ts` (the `n_save` evenly spaced save times), `rtol`, `atol`, `max_steps`,
+    `solver` (None for `"auto"`) and `dt0` (None for the default), so that
     `jaxsnake.simulate(robot, gait, controller, **sim_kwargs)` runs it. A `CheckedConfig`
     is built as it is; anything else is validated first.
 
     **Raises:** `ConfigError` as `validate`.
     """
-    import diffrax
     import numpy as np
 
     config = validate(config)
     robot, gait, controller = _build_checked(config)
     sim = config["simulation"]
-    solver = None if sim["solver"] == "auto" else getattr(diffrax, sim["solver"])()
+    solver = _solver(sim["solver"])
     sim_kwargs = {
         "t1": sim["t1"],
         "t0": sim["t0"],
@@ -774,6 +815,7 @@ def build(config: Mapping):
         "atol": sim["atol"],
         "max_steps": sim["max_steps"],
         "solver": solver,
+        "dt0": sim.get("dt0"),
     }
     return robot, gait, controller, sim_kwargs
 

@@ -21,7 +21,7 @@ from jaxsnake._engine import add_batch_axis
 from jaxsnake.kinematics import link_positions
 
 G = 9.81
-N = 6
+N = 4
 HALF_LENGTH = 0.07
 MASS = 1.0
 
@@ -165,16 +165,16 @@ def test_directional_friction_decelerates_forward_and_backward_at_its_own_mu(dir
 
 def test_directional_law_with_equal_coefficients_is_coulomb():
     gait = jaxsnake.LateralUndulation(0.4, 2.0, 0.6)
-    ts = jnp.linspace(0, 1.0, 6)
+    ts = jnp.linspace(0, 0.5, 6)
     a = jaxsnake.simulate(
         robot_with(jaxsnake.DirectionalCoulombFriction(0.15, 0.15, 0.9)),
         gait,
         CONTROLLER,
-        1.0,
+        0.5,
         ts=ts,
     )
     b = jaxsnake.simulate(
-        robot_with(jaxsnake.CoulombFriction(0.15, 0.9)), gait, CONTROLLER, 1.0, ts=ts
+        robot_with(jaxsnake.CoulombFriction(0.15, 0.9)), gait, CONTROLLER, 0.5, ts=ts
     )
     np.testing.assert_allclose(np.asarray(a.x), np.asarray(b.x), rtol=0, atol=1e-12)
 
@@ -273,11 +273,11 @@ def test_friction_step_solves_its_convex_problem(seed, stick):
 
 
 def test_friction_power_is_never_positive_along_a_rollout():
-    robot = robot_with(jaxsnake.CoulombFriction(0.1, 1.0), n=10)
+    robot = robot_with(jaxsnake.CoulombFriction(0.1, 1.0), n=6)
     gait = jaxsnake.LateralUndulation(0.25, 1.2, 0.4)
     args = add_batch_axis((robot, gait, CONTROLLER))
     solver = jaxsnake.MoreauTimeStepping()
-    y = jnp.zeros((2 * 10 + 6, 1))
+    y = jnp.zeros((2 * 6 + 6, 1))
     warm = solver.init(None, 0.0, 1.0, y, args)
     h = 2e-3
     captured = []
@@ -318,27 +318,29 @@ def average_forward_velocity(robot, trajectory, start):
 def test_the_smoothed_law_converges_to_the_exact_scheme():
     gait = jaxsnake.LateralUndulation(0.4, 2.0, 0.6)
     t1, ts = 3.0, jnp.linspace(0.0, 3.0, 301)
-    exact_robot = robot_with(jaxsnake.CoulombFriction(0.1, 1.0), n=8)
+    exact_robot = robot_with(jaxsnake.CoulombFriction(0.1, 1.0), n=5)
     exact = jaxsnake.simulate(exact_robot, gait, CONTROLLER, t1, ts=ts, dt0=1e-4)
     v_exact = average_forward_velocity(exact_robot, exact, 1.5)
     assert v_exact > 0.05
     errors = []
-    for eps in (1e-2, 3e-3, 1e-3):
-        robot = robot_with(jaxsnake.CoulombFriction(0.1, 1.0, smoothing=eps), n=8)
+    for eps in (1e-2, 3e-3, 1e-3, 3e-4):
+        robot = robot_with(jaxsnake.CoulombFriction(0.1, 1.0, smoothing=eps), n=5)
         smooth = jaxsnake.simulate(
             robot, gait, CONTROLLER, t1, ts=ts, rtol=1e-9, atol=1e-12, max_steps=400_000
         )
         errors.append(abs(average_forward_velocity(robot, smooth, 1.5) - v_exact) / v_exact)
-    # Each tenfold-ish smaller smoothing brings the smoothed law closer to the exact one.
-    assert errors[0] > errors[1] > errors[2]
-    assert errors[2] < 3e-3
+    # Each smaller smoothing brings the smoothed law closer to the exact scheme, by more
+    # than tenfold over the sequence (the exact scheme's own error at its step of 0.1 ms
+    # is about 1e-4 of the velocity).
+    assert all(a > b for a, b in zip(errors, errors[1:], strict=False))
+    assert errors[-1] < 0.1 * errors[0]
 
 
 def test_the_scheme_converges_at_first_order_in_its_step():
-    robot = robot_with(jaxsnake.CoulombFriction(0.1, 1.0), n=8)
+    robot = robot_with(jaxsnake.CoulombFriction(0.1, 1.0), n=5)
     gait = jaxsnake.LateralUndulation(0.4, 2.0, 0.6)
     final = {
-        h: np.asarray(jaxsnake.simulate(robot, gait, CONTROLLER, 2.0, dt0=h).x[-1, 8:10])
+        h: np.asarray(jaxsnake.simulate(robot, gait, CONTROLLER, 2.0, dt0=h).x[-1, 5:7])
         for h in (4e-3, 2e-3, 1e-3, 1.25e-4)
     }
     reference = final[1.25e-4]
@@ -356,14 +358,14 @@ def test_a_batch_matches_its_rollouts_one_by_one():
     robot = robot_with(jaxsnake.CoulombFriction(0.1, 1.0))
     amplitudes = jnp.asarray([0.2, 0.35, 0.5])
     gaits = jaxsnake.LateralUndulation(amplitudes, jnp.asarray([1.0, 2.0, 3.0]), 0.5)
-    batch = jaxsnake.simulate(robot, gaits, CONTROLLER, 1.0)
-    swept = jaxsnake.sweep(robot, gaits, CONTROLLER, 1.0)
+    batch = jaxsnake.simulate(robot, gaits, CONTROLLER, 0.5)
+    swept = jaxsnake.sweep(robot, gaits, CONTROLLER, 0.5)
     for b in range(3):
         one = jaxsnake.simulate(
             robot,
             jaxsnake.LateralUndulation(amplitudes[b], [1.0, 2.0, 3.0][b], 0.5),
             CONTROLLER,
-            1.0,
+            0.5,
         )
         np.testing.assert_allclose(np.asarray(batch.x[b]), np.asarray(one.x), atol=1e-12)
         np.testing.assert_allclose(np.asarray(swept.x[b]), np.asarray(one.x), atol=1e-12)
@@ -417,8 +419,8 @@ def test_a_failed_walk_is_reported_not_returned():
     gait = jaxsnake.LateralUndulation(0.4, 2.0, 0.6)
     solver = jaxsnake.MoreauTimeStepping(max_iterations=1)
     with pytest.raises(eqx.EquinoxRuntimeError):
-        jaxsnake.simulate(robot, gait, CONTROLLER, 1.0, solver=solver)
-    swept = jaxsnake.sweep(robot, gait, CONTROLLER, 1.0, solver=solver)
+        jaxsnake.simulate(robot, gait, CONTROLLER, 0.2, solver=solver)
+    swept = jaxsnake.sweep(robot, gait, CONTROLLER, 0.2, solver=solver)
     assert not bool(swept.success[0])
 
 

@@ -184,6 +184,7 @@ def optimise_gait(
     atol: float = 1e-8,
     max_steps: int | None = None,
     adjoint: diffrax.AbstractAdjoint | None = None,
+    dt0: float | None = None,
 ) -> OptimisationResult:
     r"""Maximise `objective` over the gait's parameters, subject to `constraints` and bounds.
 
@@ -219,7 +220,7 @@ def optimise_gait(
     - `x0`: the initial state (default: at rest, straight).
     - `t1`, `ts`: extra save times; the rollout ends at the latest of these and the
       objective's and constraints' times.
-    - `solver`, `rtol`, `atol`, `max_steps`, `adjoint`: as for `jaxsnake.simulate`.
+    - `solver`, `rtol`, `atol`, `max_steps`, `adjoint`, `dt0`: as for `jaxsnake.simulate`.
 
     **Returns:** an `OptimisationResult`.
     """
@@ -261,6 +262,7 @@ def optimise_gait(
         atol,
         max_steps,
         adjoint,
+        dt0=dt0,
     )
 
     start_leaves = _draw_starts(spec, values, starts, key)

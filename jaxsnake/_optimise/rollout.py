@@ -112,7 +112,7 @@ class _Rollout(eqx.Module):
 
 
 def _make_rollout(
-    robot, controller, x0, batch, t0, t1, ts, solver, rtol, atol, max_steps, adjoint
+    robot, controller, x0, batch, t0, t1, ts, solver, rtol, atol, max_steps, adjoint, *, dt0=None
 ) -> _Rollout:
     t0, t1, ts = check_times(t0, t1, ts)
     x0 = initial_state(robot, x0, ts.dtype)
@@ -125,6 +125,7 @@ def _make_rollout(
         atol=atol,
         max_steps=max_steps,
         adjoint=adjoint,
+        dt0=dt0,
     )
     t0 = jnp.asarray(t0, ts.dtype)
     t1 = jnp.asarray(t1, ts.dtype)

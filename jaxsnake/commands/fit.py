@@ -289,6 +289,7 @@ def fit_and_write(
                 t0=sim_kwargs["t0"],
                 solver=sim_kwargs["solver"],
                 max_steps=sim_kwargs["max_steps"],
+                dt0=sim_kwargs["dt0"],
             )
         except RuntimeError as error:
             raise RunError(f"the fit failed: {failure_reason(error)}") from error

@@ -347,7 +347,7 @@ def make_problem(config: Mapping):
     bounds = {
         k: None if v == FIXED else (float(v[0]), float(v[1])) for k, v in options["bounds"].items()
     }
-    kwargs = {k: sim_kwargs[k] for k in ("rtol", "atol", "max_steps", "solver")}
+    kwargs = {k: sim_kwargs[k] for k in ("rtol", "atol", "max_steps", "solver", "dt0")}
     return robot, gait, controller, objective, tuple(constraints), bounds, kwargs
 
 

@@ -131,12 +131,18 @@ def describe(robot, gait, controller, sim_kwargs: dict) -> list[str]:
         if math.isclose(float(robot.inertia), float(default_inertia), rel_tol=1e-12)
         else f"inertia {_number(robot.inertia)} kg m²"
     )
-    solver = sim_kwargs["solver"]
-    solver = (
-        f"{type(default_solver(robot, controller)).__name__} (auto)"
-        if solver is None
-        else type(solver).__name__
-    )
+    from .. import MoreauTimeStepping
+    from .._time_stepping import DEFAULT_STEP
+
+    chosen = sim_kwargs["solver"]
+    resolved = default_solver(robot, controller) if chosen is None else chosen
+    solver = f"{type(resolved).__name__}{' (auto)' if chosen is None else ''}"
+    if isinstance(resolved, MoreauTimeStepping):
+        # A constant step; the tolerances do not apply to it.
+        step = sim_kwargs.get("dt0") or DEFAULT_STEP
+        accuracy = f"constant step {_number(1e3 * step)} ms"
+    else:
+        accuracy = f"rtol {sim_kwargs['rtol']:g}, atol {sim_kwargs['atol']:g}"
     return [
         f"robot       {robot.n_links} links, half length {_number(robot.half_length)} m, "
         f"mass {_number(robot.mass)} kg per link, {inertia}",
@@ -144,8 +150,7 @@ def describe(robot, gait, controller, sim_kwargs: dict) -> list[str]:
         f"gait        {_gait_text(gait)}",
         f"controller  {_model_name(controller)}: {_parameters(controller)}",
         f"horizon     t = {_number(sim_kwargs['t0'])}–{_number(sim_kwargs['t1'])} s, "
-        f"{len(sim_kwargs['ts'])} save times, solver {solver}, rtol {sim_kwargs['rtol']:g}, "
-        f"atol {sim_kwargs['atol']:g}",
+        f"{len(sim_kwargs['ts'])} save times, solver {solver}, {accuracy}",
     ]
 
 

@@ -141,6 +141,7 @@ def run(args) -> int:
             rtol=sim["rtol"],
             atol=sim["atol"],
             max_steps=sim["max_steps"],
+            dt0=sim["dt0"],
             chunk_size=options.get("chunk_size"),
             progress=not args.quiet,
             checkpoint_dir=checkpoints,
