@@ -22,6 +22,10 @@ Sections (``--only NAME``):
 - ``gradient``: reverse-mode gradient of the batch's mean forward velocity with respect
   to every gait parameter, against the forward evaluation.
 - ``coldstart``: `jaxsnake demo` from a new process, compilation included.
+- ``exact_friction``: WC and WD (W with exact Coulomb and exact directional Coulomb
+  friction) through `jaxsnake.sweep` and its default `MoreauTimeStepping`, against W on
+  the same rollouts, with each rollout's average forward velocity against the eps -> 0
+  limit of the smoothed law, and WC's gradient against its forward pass.
 - ``coulomb``: smoothed Coulomb friction on W with the default solver and engine, with the
   other engine, and with an implicit solver (Kvaerno5, one rollout at a time).
 - ``scaling``: cost per rollout per simulated second and memory per rollout over N and B.
@@ -100,6 +104,10 @@ FULL = dict(
     coulomb_ref=8,
     coulomb_implicit=2,
     coulomb_t1=T1,
+    exact_batch=256,
+    exact_ref=8,
+    exact_t1=T1,
+    exact_gradient_batch=64,
     scaling_n=(3, 5, 10, 20, 50, 100),
     scaling_b=(1, 64, 1024, 8192),
     scaling_large_n=(1000, 10_000, 100_000),
@@ -126,6 +134,10 @@ QUICK = dict(
     coulomb_ref=2,
     coulomb_implicit=1,
     coulomb_t1=1.0,
+    exact_batch=16,
+    exact_ref=2,
+    exact_t1=2.0,
+    exact_gradient_batch=8,
     scaling_n=(3, 10, 30),
     scaling_b=(1, 64),
     scaling_large_n=(1000,),

@@ -154,6 +154,49 @@ def summary_rows(results: dict) -> list[list]:
                         f"max error {e['max_error_vs_reference_m']:.1e} m",
                     ]
                 )  # fmt: skip
+    rows += _exact_friction_rows(results.get("exact_friction"))
+    return rows
+
+
+def _exact_friction_rows(ex: dict | None) -> list[list]:
+    """The `exact_friction` section's rows: WC and WD against W on the same rollouts."""
+    if not ex:
+        return []
+    rows = [
+        [
+            f"jaxsnake.sweep, W on the exact-friction rollouts (B={ex['batch']}, t1={ex['t1']:g} s)",
+            ex["viscous"]["wall_ms"], ex["viscous"]["cpu_ms"], ex["viscous"]["compile_s"],
+            None, None, "–", "the WC and WD rows are compared with this row",
+        ]
+    ]  # fmt: skip
+    for name, target in (("WC", "0.3 %"), ("WD", "1e-4 m/s + 0.3 %")):
+        e = ex.get(name)
+        if not e:
+            continue
+        rows.append(
+            [
+                f"jaxsnake.sweep, {name} ({e['friction']}, {e['solver']}; B={ex['batch']})",
+                e["wall_ms"], e["cpu_ms"], e["compile_s"], None, None,
+                f"≤ 10x W: {'met' if e['cost_met'] else 'not met'}; "
+                f"velocity within {target}: {'met' if e['accuracy_met'] else 'not met'}",
+                f"{e['cost_ratio_to_W_cpu']:.1f}x W (CPU), {e['cost_ratio_to_W_wall']:.1f}x (wall); "
+                f"{e['steps_max']} steps; average forward velocity within "
+                f"{e['max_relative_error']:.2%} of the eps -> 0 limit on "
+                f"{ex['reference_checked_on']} rollouts (limit uncertain by "
+                f"{e['max_reference_uncertainty_relative']:.2%})",
+            ]
+        )  # fmt: skip
+    g = ex.get("WC_gradient")
+    if g:
+        rows.append(
+            [
+                f"value_and_grad through simulate, WC (B={g['batch']})",
+                g["gradient"]["wall_ms"], g["gradient"]["cpu_ms"], g["gradient"]["compile_s"],
+                None, None, "–",
+                f"grad/forward = {g['ratio_cpu']:.2f} CPU, {g['ratio_wall']:.2f} wall; "
+                f"finite difference agrees to {g['fd_relative_error']:.1e}",
+            ]
+        )  # fmt: skip
     return rows
 
 

@@ -208,11 +208,12 @@ def polynomial_sincos(x):
 
 
 def wc_friction() -> jaxsnake.CoulombFriction:
-    """The ground friction of WC, the Coulomb workload that the `mujoco_contact` section
-    compares with MuJoCo's contacts: W with the anisotropic Coulomb law (2.17)–(2.19),
-    mu_t = 0.1, mu_n = 1, exact (no smoothing).
+    """The ground friction of WC, the Coulomb workload: W with the anisotropic Coulomb law
+    (2.17)–(2.19), mu_t = 0.1, mu_n = 1, exact (no smoothing)."""
+    return jaxsnake.CoulombFriction(mu_t=0.1, mu_n=1.0)
 
-    TEMPORARY: smoothed (tanh(v / 1e-3)) until `jaxsnake.sweep` runs the exact sign by
-    default; then this becomes `jaxsnake.CoulombFriction(mu_t=0.1, mu_n=1.0)`.
-    """
-    return jaxsnake.CoulombFriction(mu_t=0.1, mu_n=1.0, smoothing=1e-3)  # TEMPORARY: smoothed
+
+def wd_friction() -> jaxsnake.DirectionalCoulombFriction:
+    """The ground friction of WD: W with directional Coulomb friction at Hu et al.'s
+    snake-on-cloth coefficients (forward 0.11, backward 0.14, normal 0.20), exact."""
+    return jaxsnake.DirectionalCoulombFriction(mu_forward=0.11, mu_backward=0.14, mu_normal=0.20)

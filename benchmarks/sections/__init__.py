@@ -10,6 +10,7 @@ measures.
 from benchmarks.sections import (
     coldstart,
     coulomb,
+    exact_friction,
     gradient,
     jaxsnake_sweep,
     mujoco_baseline,
@@ -30,6 +31,7 @@ SECTIONS = {
     "gradient": gradient.run,
     "coldstart": coldstart.run,
     "coulomb": coulomb.run,
+    "exact_friction": exact_friction.run,
     "scaling": scaling.run,
     "profile": profiling.run,
 }
