@@ -1,5 +1,7 @@
 """Pictures: each plot writes a real image, the drawn robot is the robot, animations have
-frames, and sweep heatmaps show the swept grid."""
+frames, sweep heatmaps show the swept grid, and the stick raster shows which links stick
+(checked against link-frame velocities written out here and a sliding robot's analytic
+stops)."""
 
 import os
 import shutil
@@ -7,6 +9,7 @@ import sys
 
 import equinox as eqx
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 import xarray as xr
@@ -239,3 +242,190 @@ def test_save_figure_leaves_nothing_behind_on_failure(tmp_path):
     with pytest.raises(ValueError):
         plot.save_figure(figure, tmp_path / "figure.unknown-format")
     assert os.listdir(tmp_path) == []
+
+
+# ----------------------------------------------------------------------------------------
+# Stick and slip under exact Coulomb friction
+# ----------------------------------------------------------------------------------------
+
+STICK_N = 6
+STEP = 0.002  # the constant step of MoreauTimeStepping; the save times lie on its grid
+G = 9.81
+MU_T, MU_N = 0.1, 1.0
+
+
+def stick_robot():
+    return jaxsnake.SnakeRobot(STICK_N, HALF_LENGTH, 1.0, jaxsnake.CoulombFriction(MU_T, MU_N))
+
+
+def step_grid(t1):
+    return jnp.arange(0.0, t1 + 1e-12, STEP)
+
+
+def stick_rollout(gait, v0=(0.0, 0.0)):
+    """2.5 s on exact Coulomb ground from the straight robot with CM velocity `v0`, saved at
+    every step (the two rollouts below share one compilation)."""
+    x0 = np.zeros(2 * STICK_N + 4)
+    x0[-2:] = v0
+    ts = step_grid(2.5)
+    controller = jaxsnake.LinearisingPD(20.0, 5.0)
+    return jaxsnake.simulate(
+        stick_robot(), gait, controller, ts[-1], x0=jnp.asarray(x0), ts=ts, dt0=STEP
+    )
+
+
+@pytest.fixture(scope="module")
+def coulomb_rollout():
+    """Lateral undulation from rest."""
+    return stick_rollout(jaxsnake.LateralUndulation(0.4, 2.0, 0.6))
+
+
+@pytest.fixture(scope="module")
+def sliding_rollout():
+    """A straight robot thrown along and across its axis under the still gait: it slides
+    as a rigid body, each link-frame component decelerating at its own mu g."""
+    # (v_t, v_n) of every link = (0.5, 0.2) m/s: the links lie along the x axis.
+    return stick_rollout(jaxsnake.LateralUndulation(0.0, 1.0, 0.0), v0=(0.5, 0.2))
+
+
+def link_frame_velocities_from_the_state(x, n, l, h):
+    """(v_t, v_n) of every link, written out here: the link CM velocities from the joint
+    constraints, x_{i+1} - x_i = l cos(theta_i) + l cos(theta_{i+1}) (the rows of (2.12)),
+    with the mean of the link velocities the CM velocity (2.4); rotated into each link's
+    frame by (2.3); all in the configuration q - h/2 q_dot, where the scheme imposes stick."""
+    x = np.asarray(x)
+    theta = x[:, :n] - 0.5 * h * x[:, n + 2 : 2 * n + 2]
+    omega = x[:, n + 2 : 2 * n + 2]
+    p_dot = x[:, 2 * n + 2 :]
+    x_dot = np.zeros_like(theta)
+    y_dot = np.zeros_like(theta)
+    for i in range(n - 1):
+        x_dot[:, i + 1] = x_dot[:, i] - l * (
+            np.sin(theta[:, i]) * omega[:, i] + np.sin(theta[:, i + 1]) * omega[:, i + 1]
+        )
+        y_dot[:, i + 1] = y_dot[:, i] + l * (
+            np.cos(theta[:, i]) * omega[:, i] + np.cos(theta[:, i + 1]) * omega[:, i + 1]
+        )
+    x_dot += (p_dot[:, 0] - x_dot.mean(axis=1))[:, None]
+    y_dot += (p_dot[:, 1] - y_dot.mean(axis=1))[:, None]
+    c, s = np.cos(theta), np.sin(theta)
+    return c * x_dot + s * y_dot, -s * x_dot + c * y_dot
+
+
+def test_stick_masks_agree_with_the_state_and_are_the_schemes_stick(coulomb_rollout):
+    threshold = 1e-6
+    masks = plot.stick_masks(coulomb_rollout, threshold=threshold)
+    v_t, v_n = link_frame_velocities_from_the_state(coulomb_rollout.x, STICK_N, HALF_LENGTH, STEP)
+    np.testing.assert_allclose(masks.v_t, v_t, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(masks.v_n, v_n, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(masks.along, np.abs(v_t) < threshold)
+    np.testing.assert_array_equal(masks.across, np.abs(v_n) < threshold)
+    np.testing.assert_array_equal(masks.ts, np.asarray(coulomb_rollout.ts))
+    # At rest at the start; after the start-up the links stick across a good part of the
+    # time and slide along all of it (mu_n >> mu_t).
+    assert np.all(masks.states[0] == 3)
+    later = masks.ts >= 1.0
+    assert 0.05 < masks.across[later].mean() < 0.8
+    assert not masks.along[later].any() and np.min(np.abs(v_t[later])) > 1e-2
+    # What counts as stuck is held within the scheme's band, |v| < 1e-8 m/s, but for the
+    # odd sliding component caught passing through zero.
+    held = np.abs(v_n[masks.across]) <= 1e-8 * (1 + 1e-6)
+    assert held.mean() > 0.99
+    # In the end-of-step frames a stuck link seems to creep sideways, at ~ h/2 theta_dot v_t.
+    end_of_step = plot.stick_masks(coulomb_rollout, threshold=threshold, dt0=0.0)
+    assert end_of_step.across.mean() < 0.1 * masks.across.mean()
+    # The fractions are the masks' means, and the window keeps the save times within it.
+    fractions = plot.stick_fractions(coulomb_rollout, threshold, window=(1.0, 2.0))
+    inside = (masks.ts >= 1.0 - 1e-9) & (masks.ts <= 2.0 + 1e-9)
+    np.testing.assert_allclose(fractions["across"], masks.across[inside].mean(axis=0))
+    np.testing.assert_allclose(fractions["along"], 0.0)
+    np.testing.assert_allclose(fractions["sliding"], 1.0 - fractions["across"])
+    assert plot.stick_masks(coulomb_rollout, window=(1.0, 2.0)).ts.shape == (501,)
+
+
+def test_a_sliding_straight_robot_sticks_across_then_along_at_v_over_mu_g(sliding_rollout):
+    masks = plot.stick_masks(sliding_rollout)
+    t = masks.ts
+    stop_across, stop_along = 0.2 / (MU_N * G), 0.5 / (MU_T * G)
+    # The analytic link-frame velocities of a rigid body decelerating at mu g per component,
+    # the same on every link.
+    for v, v0, mu, stop in (
+        (masks.v_t, 0.5, MU_T, stop_along),
+        (masks.v_n, 0.2, MU_N, stop_across),
+    ):
+        moving = t < stop - STEP
+        expected = np.broadcast_to((v0 - mu * G * t[moving])[:, None], v[moving].shape)
+        np.testing.assert_allclose(v[moving], expected, rtol=0, atol=1e-9)
+    states = masks.states
+    both_slide = t < stop_across - STEP
+    across_only = (t > stop_across + STEP) & (t < stop_along - STEP)
+    at_rest = t > stop_along + STEP
+    assert both_slide.sum() >= 5 and across_only.sum() > 200 and at_rest.sum() > 200
+    assert np.all(states[both_slide] == 0)  # sliding along and across
+    assert np.all(states[across_only] == 1)  # stuck across, sliding along
+    assert np.all(states[at_rest] == 3)  # stuck along and across
+    fractions = plot.stick_fractions(sliding_rollout)
+    np.testing.assert_allclose(fractions["both"], fractions["along"])
+    duration = float(t[-1])
+    np.testing.assert_allclose(fractions["along"], 1 - stop_along / duration, atol=2 * STEP)
+    np.testing.assert_allclose(fractions["across"], 1 - stop_across / duration, atol=2 * STEP)
+
+
+def test_stick_slip_figure_shows_the_masks(coulomb_rollout, tmp_path):
+    window = (0.5, 2.5)
+    masks = plot.stick_masks(coulomb_rollout, window=window)
+    figure = plot.plot_stick_slip(coulomb_rollout, window=window)
+    raster_ax, slip_ax, colorbar_ax = figure.axes
+    raster, slip = raster_ax.collections[0], slip_ax.collections[0]
+    np.testing.assert_array_equal(np.asarray(raster.get_array()).ravel(), masks.states.T.ravel())
+    np.testing.assert_allclose(np.asarray(slip.get_array()).ravel(), np.abs(masks.v_n).T.ravel())
+    labels = [text.get_text() for text in raster_ax.get_legend().get_texts()]
+    assert any(label.startswith("stuck across") and "v_n" in label for label in labels)
+    assert any(label.startswith("stuck along") and "v_t" in label for label in labels)
+    assert any(label.startswith("sliding") for label in labels)
+    assert "link" in raster_ax.get_ylabel() and slip_ax.get_xlabel() == "time t (s)"
+    assert "(m/s)" in colorbar_ax.get_ylabel()
+    fractions = plot.stick_fractions(coulomb_rollout, window=window)
+    written = [t.get_text() for t in raster_ax.texts if t.get_text().endswith("%")]
+    expected = zip(fractions["across"], fractions["along"], strict=True)
+    assert written == [f"{100 * a:3.0f} % / {100 * b:3.0f} %" for a, b in expected]
+    path = tmp_path / "stick-slip.png"
+    plot.save_figure(figure, path, dpi=50)
+    assert_real_png(str(path))
+    # On a given Axes: the raster alone.
+    own = plot.new_figure()
+    ax = own.add_subplot()
+    assert plot.plot_stick_slip(coulomb_rollout, ax=ax) is own
+    assert own.axes == [ax] and ax.get_xlabel() == "time t (s)"
+
+
+def test_stick_slip_picks_one_rollout_of_a_batch(coulomb_rollout):
+    batch = jax.tree_util.tree_map(
+        lambda a: jnp.stack([a, a]) if eqx.is_array(a) else a, coulomb_rollout
+    )
+    picked = plot.stick_masks(batch, rollout=1)
+    np.testing.assert_array_equal(picked.across, plot.stick_masks(coulomb_rollout).across)
+    for bad in (None, 2, -1, 1.0, True):
+        with pytest.raises(ValueError, match="rollout"):
+            plot.stick_masks(batch, rollout=bad)
+    with pytest.raises(ValueError, match="rollout"):
+        plot.plot_stick_slip(coulomb_rollout, rollout=0)
+
+
+@pytest.mark.parametrize(
+    "kwargs, name",
+    [
+        (dict(threshold=0.0), "threshold"),
+        (dict(threshold=-1e-6), "threshold"),
+        (dict(threshold=float("nan")), "threshold"),
+        (dict(threshold="1e-6"), "threshold"),
+        (dict(window=(2.0, 1.0)), "window"),
+        (dict(window=(10.0, 11.0)), "window"),
+        (dict(window=3.0), "window"),
+        (dict(dt0=-0.002), "dt0"),
+    ],
+)
+def test_stick_slip_refuses_bad_input_by_name(coulomb_rollout, kwargs, name):
+    for function in (plot.stick_masks, plot.stick_fractions, plot.plot_stick_slip):
+        with pytest.raises(ValueError, match=name):
+            function(coulomb_rollout, **kwargs)

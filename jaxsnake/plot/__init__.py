@@ -20,6 +20,8 @@ Angles are shown in degrees, times in s, lengths in m, torques in N m and powers
 | `plot_sweep_heatmap`, `plot_sweep_line` | a `jaxsnake.grid_sweep` dataset |
 | `plot_history` | the iterates of `jaxsnake.optimise_gait` |
 | `plot_fit` | observed positions against a `jaxsnake.fit_friction` result |
+| `plot_stick_slip` | which links stick, along or across, over time (exact Coulomb, (2.17)) |
+| `stick_masks`, `stick_fractions` | the stick states as arrays; each link's fraction stuck |
 
 `VARIABLES` and `PARAMETERS` hold the long names and units the sweep pictures label with.
 """
@@ -36,6 +38,9 @@ from ._rollout import plot_path as plot_path
 from ._rollout import plot_torques_and_power as plot_torques_and_power
 from ._rollout import summary_figure as summary_figure
 from ._snake import draw_snake as draw_snake
+from ._stick_slip import plot_stick_slip as plot_stick_slip
+from ._stick_slip import stick_fractions as stick_fractions
+from ._stick_slip import stick_masks as stick_masks
 from ._sweep import plot_sweep_heatmap as plot_sweep_heatmap
 from ._sweep import plot_sweep_line as plot_sweep_line
 
@@ -50,4 +55,7 @@ __all__ = [
     "plot_sweep_heatmap",
     "plot_sweep_line",
     "summary_figure",
+    "plot_stick_slip",
+    "stick_masks",
+    "stick_fractions",
 ]
