@@ -6,7 +6,7 @@ written as comments). Edit the `.py` source, never the `.ipynb`.
 
 Usage, from the repository root:
 
-    python notebooks/build.py                # build and execute all four at full size
+    python notebooks/build.py                # build and execute all of them at full size
     python notebooks/build.py 02_gait_maps   # only the notebooks named
     python notebooks/build.py --no-execute   # write them without outputs
     python notebooks/build.py --quick        # execute in quick mode (smaller problems)
