@@ -162,6 +162,7 @@ def resolve_options(
     max_steps: int | None = None,
     adjoint: diffrax.AbstractAdjoint | None = None,
     dt0=None,
+    horizon=None,
 ) -> SolveOptions:
     """The checked `SolveOptions` of a rollout, with every default filled in.
 
@@ -171,7 +172,8 @@ def resolve_options(
     (within JAX's default integer type) or a `dt0` that is not positive and finite, and for
     an implicit solver or a torque controller on a robot of more than
     `DENSE_SOLVE_MAX_LINKS` links (both need a dense N x N solve), before anything is
-    allocated.
+    allocated. With `horizon = (t0, t1)` the step budget of a constant-step solver
+    (`MoreauTimeStepping`) is raised to the steps the horizon needs.
     """
     solver = default_solver(robot, controller) if solver is None else solver
     if not isinstance(solver, diffrax.AbstractSolver):
@@ -191,6 +193,9 @@ def resolve_options(
     if not isinstance(adjoint, diffrax.AbstractAdjoint):
         raise TypeError(f"adjoint must be a Diffrax adjoint, got {type(adjoint).__name__}")
     max_steps = DEFAULT_MAX_STEPS if max_steps is None else as_count("max_steps", max_steps)
+    if isinstance(solver, MoreauTimeStepping) and horizon is not None:
+        # A constant step: the step count is known, and the budget covers it.
+        max_steps = max(max_steps, _constant_steps(horizon, dt0))
     if dt0 is not None:
         # Checked, not converted: a number given stays a number (static under `jit`).
         checked = as_float_array("dt0", dt0)
@@ -204,6 +209,15 @@ def resolve_options(
         max_steps=max_steps,
         dt0=dt0,
     )
+
+
+def _constant_steps(horizon, dt0) -> int:
+    """The steps of a constant-step solve over `horizon = (t0, t1)` (0 when traced)."""
+    t0, t1 = horizon
+    step = DEFAULT_STEP if dt0 is None else dt0
+    if any(isinstance(a, jax.core.Tracer) for a in (t0, t1, step)):
+        return 0
+    return int(np.ceil(float(np.max(np.asarray(t1) - np.asarray(t0))) / float(step))) + 1
 
 
 def _check_implicit_size(robot: SnakeRobot, solver: diffrax.AbstractSolver) -> None:
@@ -412,12 +426,9 @@ def integrate(
     y0 = jnp.concatenate([x0, jnp.zeros((x0.shape[0], 2), dtype)], axis=1).T
     dt0, max_steps = options.dt0, options.max_steps
     if isinstance(options.solver, MoreauTimeStepping):
-        # A constant step: the step count is known, and the budget covers it.
         step_control = diffrax.ConstantStepSize()
         dt0 = DEFAULT_STEP if dt0 is None else dt0
-        if not any(isinstance(a, jax.core.Tracer) for a in (t0, t1, dt0)):
-            needed = int(np.ceil(float(t1 - t0) / float(dt0))) + 1
-            max_steps = max(max_steps, needed)
+        max_steps = max(max_steps, _constant_steps((t0, t1), dt0))
     else:
         step_control = diffrax.PIDController(
             rtol=options.rtol,

@@ -135,6 +135,7 @@ def simulate(
         max_steps=max_steps,
         adjoint=adjoint,
         dt0=dt0,
+        horizon=(t0, t1),
     )
     chunk = (
         default_chunk_size(options.solver)

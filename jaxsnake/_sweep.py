@@ -379,6 +379,7 @@ def sweep(
         max_steps=max_steps,
         adjoint=adjoint,
         dt0=dt0,
+        horizon=(t0, t1),
     )
     try:
         devices = list(jax.devices() if devices is None else devices)

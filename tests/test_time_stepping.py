@@ -433,3 +433,13 @@ def test_a_rigid_slide_does_no_joint_work():
     )
     assert abs(float(trajectory.work[-1])) <= 1e-12
     assert abs(float(trajectory.absolute_work[-1])) <= 1e-12
+
+
+def test_the_step_budget_covers_a_long_horizon_at_a_constant_step():
+    from jaxsnake._engine import DEFAULT_MAX_STEPS, resolve_options
+
+    robot = robot_with(jaxsnake.CoulombFriction(0.1, 1.0))
+    options = resolve_options(robot, CONTROLLER, horizon=(0.0, 200.0))
+    assert options.max_steps == 100_001 > DEFAULT_MAX_STEPS
+    options = resolve_options(robot, CONTROLLER, horizon=(0.0, 1.0), dt0=1e-3)
+    assert options.max_steps == DEFAULT_MAX_STEPS

@@ -126,6 +126,7 @@ def _make_rollout(
         max_steps=max_steps,
         adjoint=adjoint,
         dt0=dt0,
+        horizon=(t0, t1),
     )
     t0 = jnp.asarray(t0, ts.dtype)
     t1 = jnp.asarray(t1, ts.dtype)
