@@ -64,9 +64,10 @@ from .robot import SnakeRobot
 __all__ = ["MoreauTimeStepping", "DEFAULT_STEP", "supports_time_stepping"]
 
 # The default constant step (s). The scheme's error in the average forward velocity of
-# the benchmark workload falls linearly with the step; at this step it is within the
-# accuracy target measured in `benchmarks/results/throughput.md`.
-DEFAULT_STEP = 2e-3
+# the benchmark workloads falls linearly with the step; at this step it is within the
+# accuracy targets for both Coulomb workloads (`benchmarks/results/throughput.md`; at
+# 2 ms the directional one misses its target).
+DEFAULT_STEP = 1e-3
 DEFAULT_STICK_VELOCITY = 1e-8  # m/s
 
 
@@ -84,7 +85,7 @@ class MoreauTimeStepping(diffrax.AbstractSolver):
     Moreau's midpoint scheme with the ground-friction impulse solved as a three-variable
     convex problem in $(\dot\theta_N, \dot{\mathbf p})$ every step, so that links stick and
     slip exactly as the set-valued sign of (2.17)–(2.19) says (see `jaxsnake._time_stepping`
-    for the step). First order, with a constant step `dt0` (default 2 ms); the tolerances
+    for the step). First order, with a constant step `dt0` (default 1 ms); the tolerances
     `rtol` and `atol` do not apply to it. The default solver of `jaxsnake.simulate` and
     `jaxsnake.sweep` for `CoulombFriction` and `DirectionalCoulombFriction` without
     smoothing under `LinearisingPD`.

@@ -126,7 +126,7 @@ _SIMULATION = (
     ),
     Parameter(
         "dt0", "s",
-        "the constant step of MoreauTimeStepping (default 2 ms), the first step of the others",
+        "the constant step of MoreauTimeStepping (default 1 ms), the first step of the others",
         default=None,
     ),
 )  # fmt: skip

@@ -237,11 +237,14 @@ fig
 #
 # A short rollout of one gait period ($2\pi/\omega$ = 3.14 s) from rest, for several
 # smoothing scales $\varepsilon$ and with the exact sign function. The exact law is
-# discontinuous wherever a link's tangential or normal velocity changes sign, and the
-# adaptive step-size controller must shrink the step at every such crossing: at the
-# default tolerances ($r_{tol} = 10^{-6}$) it does not finish within the step budget, so
-# it is run at looser tolerances. Smoothing removes the discontinuity and the speed
-# converges as $\varepsilon \to 0$.
+# discontinuous wherever a link's tangential or normal velocity changes sign, and set-valued
+# where it is zero, where a link sticks. An adaptive explicit solver must shrink its step at
+# every crossing and cannot hold a link stuck; `jaxsnake` therefore integrates the exact law
+# by default with `MoreauTimeStepping`, an implicit time-stepping scheme that solves each
+# step's friction impulse as a small convex problem (stick and slip included) at a constant
+# step $h$ (first order in $h$). The smoothed law is smooth, so Tsit5 takes it; its speed
+# converges to the exact one as $\varepsilon \to 0$, at the cost of ever more steps (its
+# slope $mg\mu/\varepsilon$ bounds an explicit step).
 
 # %%
 period = 2 * np.pi / 2.0
@@ -257,55 +260,44 @@ def run(friction, **options):
 smoothed = {}
 for eps in SMOOTHING:
     smoothed[eps] = run(js.CoulombFriction(0.1, 0.5, smoothing=eps), solver=diffrax.Tsit5())
-exact_runs = {1e-4: run(js.CoulombFriction(0.1, 0.5), rtol=1e-4, atol=1e-6)}
-if not QUICK:
-    exact_runs[1e-5] = run(js.CoulombFriction(0.1, 0.5), rtol=1e-5, atol=1e-7, max_steps=400_000)
+STEPS = [4e-3, 2e-3, 1e-3] if QUICK else [4e-3, 2e-3, 1e-3, 5e-4]
+exact_runs = {h: run(js.CoulombFriction(0.1, 0.5), dt0=h) for h in [*STEPS, 1e-4]}
 
 speed = lambda tr: float(jnp.linalg.norm(tr.position[-1] - tr.position[0]) / period)
-v_exact = speed(exact_runs[min(exact_runs)])  # the tightest tolerance as the reference
-print(f"{'friction':32s} {'rtol':>7s} {'steps':>8s} {'speed (m/s)':>12s} {'vs exact':>10s}")
+v_exact = speed(exact_runs[1e-4])  # the finest step as the reference
+print(f"{'friction':34s} {'steps':>8s} {'speed (m/s)':>12s} {'vs exact':>10s}")
 for eps, tr in smoothed.items():
-    v, label = speed(tr), f"smoothed, eps = {eps:g} m/s"
-    print(f"{label:32s} {1e-6:7.0e} {int(tr.num_steps):8d} {v:12.5f} {v - v_exact:+10.2e}")
-for rtol, tr in exact_runs.items():
-    print(f"{'exact sign':32s} {rtol:7.0e} {int(tr.num_steps):8d} {speed(tr):12.5f}")
-if not QUICK:  # the exact law at the default tolerances; sweep reports a failure, not raise
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        default = js.sweep(
-            js.SnakeRobot(10, 0.07, 1.0, js.CoulombFriction(0.1, 0.5)),
-            gait,
-            controller,
-            period,
-            ts=ts_short,
-        )
-    print(
-        f"{'exact sign':32s} {1e-6:7.0e} {int(default.num_steps[0]):8d}   reached t1: {bool(default.success[0])}"
-    )
+    v, label = speed(tr), f"smoothed, eps = {eps:g} m/s (Tsit5)"
+    print(f"{label:34s} {int(tr.num_steps):8d} {v:12.5f} {v - v_exact:+10.2e}")
+for h, tr in exact_runs.items():
+    v, label = speed(tr), f"exact, h = {1e3 * h:g} ms"
+    print(f"{label:34s} {int(tr.num_steps):8d} {v:12.5f} {v - v_exact:+10.2e}")
 
 # %%
 fig = jsplot.new_figure(figsize=(12, 4))
 ax_conv, ax_steps, ax_path = fig.subplots(1, 3)
 eps = np.array(list(smoothed))
 errors = np.array([abs(speed(tr) - v_exact) for tr in smoothed.values()])
-ax_conv.loglog(eps, errors, "o-", label="|v(ε) − v(exact)|")
-ax_conv.loglog(eps, errors[-1] * eps / eps[-1], "k:", lw=1, label="∝ ε")
+ax_conv.loglog(eps, errors, "o-", label="smoothed: |v(ε) − v(exact)| against ε (m/s)")
+h_values = np.array(STEPS)
+h_errors = np.array([abs(speed(exact_runs[h]) - v_exact) for h in STEPS])
+ax_conv.loglog(h_values, h_errors, "s-", color="tab:red", label="exact: |v(h) − v(exact)| against h (s)")
 ax_conv.set(
-    xlabel="smoothing ε (m/s)",
+    xlabel="smoothing ε (m/s), or step h (s)",
     ylabel="speed difference (m/s)",
     title="Convergence of the speed over one period",
 )
-ax_conv.legend(fontsize=8)
-names = [f"ε={e:g}" for e in eps] + [f"exact\n{r:.0e}" for r in exact_runs]
-steps = [int(tr.num_steps) for tr in [*smoothed.values(), *exact_runs.values()]]
+ax_conv.legend(fontsize=7)
+names = [f"ε={e:g}" for e in eps] + [f"exact\nh={1e3 * h:g} ms" for h in STEPS]
+steps = [int(tr.num_steps) for tr in [*smoothed.values(), *(exact_runs[h] for h in STEPS)]]
 ax_steps.bar(
-    range(len(steps)), steps, color=["tab:blue"] * len(smoothed) + ["tab:red"] * len(exact_runs)
+    range(len(steps)), steps, color=["tab:blue"] * len(smoothed) + ["tab:red"] * len(STEPS)
 )
 ax_steps.set_xticks(range(len(steps)), names, fontsize=7)
 ax_steps.set(
     yscale="log",
-    ylabel="solver steps (accepted + rejected)",
-    title="Solver steps for one period\n(blue: Tsit5, rtol 1e-6; red: exact, at rtol)",
+    ylabel="solver steps",
+    title="Solver steps for one period\n(blue: Tsit5, rtol 1e-6; red: MoreauTimeStepping)",
 )
 for (e, tr), colour in zip(
     smoothed.items(),
@@ -313,7 +305,7 @@ for (e, tr), colour in zip(
     strict=True,
 ):
     ax_path.plot(tr.position[:, 0], tr.position[:, 1], color=colour, label=f"ε = {e:g} m/s")
-exact = exact_runs[min(exact_runs)]
+exact = exact_runs[1e-4]
 ax_path.plot(exact.position[:, 0], exact.position[:, 1], "r--", label="exact")
 ax_path.set(xlabel="x (m)", ylabel="y (m)", title="CM path over one period")
 ax_path.set_aspect("equal", adjustable="datalim")

@@ -8,7 +8,7 @@
 # component is zero the sign is set-valued, and the force may take any value within
 # $\pm mg\mu$: the link *sticks* in that direction. `jaxsnake` resolves this exactly by
 # default, with the implicit time-stepping scheme `jaxsnake.MoreauTimeStepping` (a constant
-# step, 2 ms by default), which holds a stuck component within $|v| < 10^{-8}$ m/s.
+# step, 1 ms by default), which holds a stuck component within $|v| < 10^{-8}$ m/s.
 #
 # This notebook shows
 #

@@ -440,6 +440,6 @@ def test_the_step_budget_covers_a_long_horizon_at_a_constant_step():
 
     robot = robot_with(jaxsnake.CoulombFriction(0.1, 1.0))
     options = resolve_options(robot, CONTROLLER, horizon=(0.0, 200.0))
-    assert options.max_steps == 100_001 > DEFAULT_MAX_STEPS
+    assert options.max_steps == 200_001 > DEFAULT_MAX_STEPS
     options = resolve_options(robot, CONTROLLER, horizon=(0.0, 1.0), dt0=1e-3)
     assert options.max_steps == DEFAULT_MAX_STEPS

@@ -220,7 +220,7 @@ def stick_masks(
       for all of them.
     - `rollout`: for a batch, the index of the rollout to use; None for one rollout.
     - `dt0`: the constant step (s) the rollout was simulated with. None: the scheme's
-      default, 2 ms, under an exact Coulomb-type law, and 0 (the saved configuration) under
+      default (1 ms) under an exact Coulomb-type law, and 0 (the saved configuration) under
       a smooth law such as viscous or smoothed Coulomb friction.
 
     **Returns:** a `StickSlip` of NumPy arrays: `ts`, `v_t`, `v_n`, `along`, `across`.
