@@ -1,0 +1,524 @@
+r"""A Rosenbrock solver for the stiff closed loop of `TorquePD`, that steps a whole batch
+as one system.
+
+**Why.** Under `TorquePD` the link angles obey (2.33a),
+
+$$\mathbf M_\theta\ddot\theta = \mathbf D^T\mathbf u + \mathbf r(\theta, \dot\theta,
+\dot{\mathbf p}), \qquad \mathbf u = k_p(\phi_{ref} - \mathbf D\theta)
++ k_d(\dot\phi_{ref} - \mathbf D\dot\theta),$$
+
+with $\mathbf r$ the Coriolis and friction terms (2.34b). The gains act on the small link
+inertia $J = ml^2/3$ of $\mathbf M_\theta$ (2.34a), so the closed loop (2.35) has fast,
+damped joint modes (rates of order $k_d/J$), and an explicit method's step is bounded by
+them, not by the motion. An implicit Runge–Kutta method (`diffrax.Kvaerno5`) solves a
+nonlinear system per stage with Newton's method, which the engine cannot batch, so
+`jaxsnake.sweep` runs such a solver rollout by rollout.
+
+**The scheme.** A Rosenbrock method is linearly implicit: each stage solves one linear
+system with the matrix $\mathbf I - \gamma h\mathbf A$, where $\mathbf A$ is the Jacobian
+of the vector field at the start of the step, and no Newton iteration is needed. Here:
+
+- $\mathbf A$ is the exact Jacobian of the engine's closed loop — the state of (2.35) and
+  the two work quadratures — by forward-mode differentiation, one Jacobian-vector product
+  per column (the $2N+4$ states and time), with $\partial f/\partial t$ for the moving
+  reference. The saturation of `max_torque` enters as the clipped law's own slope: zero
+  for a saturated joint.
+- The linear systems are solved in the velocities only. The rows of (2.35) for the
+  positions are $\dot\theta$ and $\dot{\mathbf p}$ themselves, so eliminating the positions
+  leaves, per rollout, the $(N+2)\times(N+2)$ system
+  $(\mathbf I - \tau\mathbf A_v - \tau^2\mathbf A_x)\,\delta\mathbf v = \dots$ with
+  $\tau = \gamma h$ and $\mathbf A_x, \mathbf A_v$ the Jacobian of the accelerations with
+  respect to the positions and the velocities; it is factorised (LU) once per step.
+- The method is Rodas5P (Steinebach 2023): eight stages, order 5 with an embedded order
+  4 for the step-size control, stiffly accurate and L-stable, with conditions that keep
+  its order for stiff components that follow a moving slow solution (the fast joint modes
+  here, driven by the gait), and a dense output of order 4 for save times inside a step.
+
+The solver is not a `diffrax.AbstractImplicitSolver`: `jaxsnake.sweep` and a batched
+`jaxsnake.simulate` integrate a batch as one system with one shared step, exactly as with
+an explicit solver. What was measured against the alternatives (a W-matrix of the PD
+torque alone, lower-order methods, Kvaerno5, Tsit5) is in
+`benchmarks/results/torque-scheme.md`.
+
+**A W-matrix of the PD torque only** (`jacobian="pd_torque"`). The stiff part of the closed
+loop is known in closed form: the map
+$(\delta\theta, \delta\dot\theta) \mapsto (\delta\dot\theta, -\mathbf M_\theta^{-1}\mathbf D^T
+\mathbf S(k_p\mathbf D\delta\theta + k_d\mathbf D\delta\dot\theta))$, with $\mathbf S$ the
+diagonal of 1 for a joint within `max_torque` and 0 for a saturated one, whose systems
+reduce to one symmetric positive-definite N × N solve per rollout,
+$(\mathbf M_\theta + \tau k_d\mathbf D^T\mathbf S\mathbf D + \tau^2 k_p\mathbf D^T\mathbf S
+\mathbf D)\,\delta\dot\theta = \dots$ (Cholesky). Used in a Rosenbrock-W method (one whose
+order holds for any matrix in place of the Jacobian; `method="ros34pw2"`, Rang and
+Angermann 2005), it is stable at any step, but the parts it leaves out (the dependence of
+$\mathbf M_\theta$ on the angles, friction, Coriolis, the work quadratures) make the
+method lose accuracy at the fast modes, and it needs far more steps than the exact
+Jacobian at the same tolerance. It is kept to make that comparison reproducible.
+"""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float
+
+from .control import TorquePD, joint_state
+from .dynamics import mass_matrix
+from .robot import SnakeRobot
+
+__all__ = ["ClosedLoopRosenbrock"]
+
+
+# ----------------------------------------------------------------------------------------
+# Tableaus
+# ----------------------------------------------------------------------------------------
+
+
+class _Tableau:
+    r"""A Rosenbrock method in the transformed form of Hairer and Wanner (*Solving ODEs
+    II*, IV.7.25), which needs no products with $\mathbf A$:
+
+    $(\mathbf I/(\gamma h) - \mathbf A)\,u_i = f(t_0 + c_i h, y_0 + \sum_{j<i} a_{ij}u_j)
+    + \sum_{j<i} (C_{ij}/h)\,u_j + d_i h\,\partial f/\partial t$,
+    $y_1 = y_0 + \sum_i m_i u_i$, error estimate $\sum_i e_i u_i$; dense output
+    $y(t_0 + \vartheta h) = (1-\vartheta)y_0 + \vartheta y_1
+    + \vartheta(1-\vartheta)\sum_k \vartheta^k \sum_i H_{ki}u_i$ (when `dense` is given).
+    """
+
+    def __init__(self, name, order, gamma, c, d, a, C, m, m_error, dense=None):
+        self.name = name
+        self.order = order
+        self.gamma = float(gamma)
+        self.c = np.asarray(c, dtype=np.float64)
+        self.d = np.asarray(d, dtype=np.float64)
+        self.a = np.asarray(a, dtype=np.float64)
+        self.C = np.asarray(C, dtype=np.float64)
+        self.m = np.asarray(m, dtype=np.float64)
+        self.m_error = np.asarray(m_error, dtype=np.float64)
+        self.dense = None if dense is None else np.asarray(dense, dtype=np.float64)
+        self.stages = len(self.m)
+
+    @classmethod
+    def from_alpha_gamma(cls, name, order, alpha, gamma, b, b_hat):
+        r"""From the untransformed coefficients $(\alpha, \Gamma, b, \hat b)$ (IV.7.4):
+        $a = \alpha\Gamma^{-1}$, $C = \mathrm{diag}(\gamma^{-1}) - \Gamma^{-1}$,
+        $m = b\Gamma^{-1}$, $d_i = \sum_j\gamma_{ij}$."""
+        alpha, gamma_matrix = np.asarray(alpha), np.asarray(gamma)
+        b, b_hat = np.asarray(b), np.asarray(b_hat)
+        diagonal = np.diag(gamma_matrix)
+        inverse = np.linalg.inv(gamma_matrix)
+        return cls(
+            name,
+            order,
+            gamma=diagonal[0],
+            c=alpha.sum(axis=1),
+            d=gamma_matrix.sum(axis=1),
+            a=alpha @ inverse,
+            C=np.diag(1.0 / diagonal) - inverse,
+            m=b @ inverse,
+            m_error=(b - b_hat) @ inverse,
+        )
+
+
+def _lower(rows, size):
+    """A strictly lower triangular `size` x `size` matrix from its rows' leading entries."""
+    matrix = np.zeros((size, size))
+    for i, row in enumerate(rows, start=1):
+        matrix[i, : len(row)] = row
+    return matrix
+
+
+def _rodas5p() -> _Tableau:
+    # Steinebach, "Construction of Rosenbrock-Wanner method Rodas5P and numerical
+    # benchmarks within the Julia Differential Equations package", BIT 63 (2023).
+    a = _lower(
+        [
+            [3.0],
+            [2.849394379747939, 0.45842242204463923],
+            [-6.954028509809101, 2.489845061869568, -10.358996098473584],
+            [2.8029986275628964, 0.5072464736228206, -0.3988312541770524, -0.04721187230404641],
+            [-7.502846399306121, 2.561846144803919, -11.627539656261098, -0.18268767659942256,
+             0.030198172008377946],
+        ],
+        8,
+    )  # fmt: skip
+    # Stages 7 and 8 start from the value of stage 6 plus its own increment, and so on:
+    # the method is stiffly accurate, and its last increment is the error estimate.
+    a[6, :6] = np.append(a[5, :5], 1.0)
+    a[7, :7] = np.append(a[6, :6], 1.0)
+    C = _lower(
+        [
+            [-14.155112264123755],
+            [-17.97296035885952, -2.859693295451294],
+            [147.12150275711716, -1.41221402718213, 71.68940251302358],
+            [165.43517024871676, -0.4592823456491126, 42.90938336958603, -5.961986721573306],
+            [24.854864614690072, -3.0009227002832186, 47.4931110020768, 5.5814197821558125,
+             -0.6610691825249471],
+            [30.91273214028599, -3.1208243349937974, 77.79954646070892, 34.28646028294783,
+             -19.097331116725623, -28.087943162872662],
+            [37.80277123390563, -3.2571969029072276, 112.26918849496327, 66.9347231244047,
+             -40.06618937091002, -54.66780262877968, -9.48861652309627],
+        ],
+        8,
+    )  # fmt: skip
+    dense = [
+        [25.948786856663858, -2.5579724845846235, 10.433815404888879, -2.3679251022685204,
+         0.524948541321073, 1.1241088310450404, 0.4272876194431874, -0.17202221070155493],
+        [-9.91568850695171, -0.9689944594115154, 3.0438037242978453, -24.495224566215796,
+         20.176138334709044, 15.98066361424651, -6.789040303419874, -6.710236069923372],
+        [11.419903575922262, 2.8879645146136994, 72.92137995996029, 80.12511834622643,
+         -52.072871366152654, -59.78993625266729, -0.15582684282751913, 4.883087185713722],
+    ]  # fmt: skip
+    return _Tableau(
+        "rodas5p",
+        5,
+        gamma=0.21193756319429014,
+        c=[0.0, 0.6358126895828704, 0.4095798393397535, 0.9769306725060716,
+           0.4288403609558664, 1.0, 1.0, 1.0],
+        d=[0.21193756319429014, -0.42387512638858027, -0.3384627126235924,
+           1.8046452872882734, 2.325825639765069, 0.0, 0.0, 0.0],
+        a=a,
+        C=C,
+        m=np.append(a[7, :7], 1.0),
+        m_error=np.eye(8)[7],
+        dense=dense,
+    )  # fmt: skip
+
+
+def _ros34pw2() -> _Tableau:
+    # Rang and Angermann, "New Rosenbrock W-methods of order 3 for partial
+    # differential algebraic equations of index 1", BIT 45 (2005): four stages, order 3
+    # for any matrix in place of the Jacobian, embedded order 2, L-stable.
+    return _Tableau.from_alpha_gamma(
+        "ros34pw2",
+        3,
+        alpha=_lower(
+            [[8.7173304301691801e-01], [8.4457060015369423e-01, -1.1299064236484185e-01],
+             [0.0, 0.0, 1.0]],
+            4,
+        ),
+        gamma=_lower(
+            [[-8.7173304301691801e-01], [-9.0338057013044082e-01, 5.4180672388095326e-02],
+             [2.4212380706095346e-01, -1.2232505839045147e00, 5.4526025533510214e-01]],
+            4,
+        )
+        + 4.3586652150845900e-01 * np.eye(4),
+        b=[2.4212380706095346e-01, -1.2232505839045147e00, 1.5452602553351020e00,
+           4.3586652150845900e-01],
+        b_hat=[3.7810903145819369e-01, -9.6042292212423178e-02, 0.5, 2.1793326075422950e-01],
+    )  # fmt: skip
+
+
+_TABLEAUS = {t.name: t for t in (_rodas5p(), _ros34pw2())}
+_JACOBIANS = ("closed_loop", "pd_torque")
+
+
+# ----------------------------------------------------------------------------------------
+# Dense output
+# ----------------------------------------------------------------------------------------
+
+
+class _StepInterpolation(diffrax.AbstractLocalInterpolation):
+    r"""$y(t_0 + \vartheta h) = (1-\vartheta)y_0 + \vartheta y_1
+    + \vartheta(1-\vartheta)\sum_k\vartheta^k K_k$ over one step."""
+
+    t0: Float[Array, ""]
+    t1: Float[Array, ""]
+    y0: Array
+    y1: Array
+    dense: Array  # (K, *y.shape)
+
+    def evaluate(self, t0, t1=None, left=True):
+        del left
+        if t1 is not None:
+            return self.evaluate(t1) - self.evaluate(t0)
+        s = (t0 - self.t0) / (self.t1 - self.t0)
+        bubble = jnp.polyval(self.dense[::-1], s)
+        return (1 - s) * self.y0 + s * self.y1 + s * (1 - s) * bubble
+
+
+# ----------------------------------------------------------------------------------------
+# The linear systems
+# ----------------------------------------------------------------------------------------
+
+_MAPPED = eqx.if_array(0)
+
+
+class _ClosedLoopJacobian(eqx.Module):
+    r"""$\mathbf I - \tau\mathbf A$ for the exact Jacobian $\mathbf A$ of the closed loop,
+    factorised in the velocities; batch-minor like the engine's state, `(2N+6, B)`."""
+
+    n_links: int = eqx.field(static=True)
+    tau: Array
+    positions: Array  # (B, N+2, N+2): d(accelerations)/d(theta, p)
+    work: Array  # (B, 2, 2N+4): d(work quadratures)/d(state)
+    time_rate: Array  # (2N+6, B): df/dt
+    inverse: Array  # (B, N+2, N+2): of I - tau A_v - tau^2 A_x
+
+    @classmethod
+    def linearise(cls, vector_field, t, y, args, tau):
+        """Linearise `vector_field` at `(t, y)`; returns `(f(t, y), the factorised matrix)`."""
+        n = args[0].n_links
+        size = 2 * n + 4
+        f0, linear = jax.linearize(lambda state, time: vector_field(time, state, args), y, t)
+        # One tangent per state column and one for time; the rollouts are independent, so
+        # a tangent that is one in row k for every rollout gives column k of each of their
+        # Jacobians at once.
+        columns = jnp.arange(size + 1)
+        rows = jnp.arange(y.shape[0])
+        one_hot = (rows[None, :] == columns[:, None]) & (columns[:, None] < size)
+        state_tangents = jnp.broadcast_to(one_hot.astype(y.dtype)[..., None], (size + 1,) + y.shape)
+        time_tangents = (columns == size).astype(y.dtype)
+        derivatives = jax.vmap(linear)(state_tangents, time_tangents)  # (size+1, 2N+6, B)
+        jacobian = jnp.transpose(derivatives[:size], (2, 1, 0))  # (B, rows, columns)
+        half = n + 2
+        acceleration = jacobian[:, half:size]
+        positions, velocities = acceleration[:, :, :half], acceleration[:, :, half:]
+        eye = jnp.eye(half, dtype=y.dtype)
+        matrix = eye - tau * velocities - tau**2 * positions
+        return f0, cls(
+            n_links=n,
+            tau=tau,
+            positions=positions,
+            work=jacobian[:, size:],
+            time_rate=derivatives[size],
+            inverse=_inverse(matrix),
+        )
+
+    def solve(self, rhs, time_scale):
+        r"""$(\mathbf I - \tau\mathbf A)^{-1}$(rhs + time_scale $\partial f/\partial t$)."""
+        rhs = rhs + time_scale * self.time_rate
+        half = self.n_links + 2
+        r_position, r_velocity, r_work = rhs[:half], rhs[half : 2 * half], rhs[2 * half :]
+        tau = self.tau
+        # The position rows read z_x - tau z_v = r_x: eliminate z_x.
+        target = r_velocity + tau * jnp.einsum("bij,jb->ib", self.positions, r_position)
+        velocity = jnp.einsum("bij,jb->ib", self.inverse, target)
+        position = r_position + tau * velocity
+        state = jnp.concatenate([position, velocity], axis=0)
+        work = r_work + tau * jnp.einsum("bij,jb->ib", self.work, state)
+        return jnp.concatenate([state, work], axis=0)
+
+
+def _inverse(matrix):
+    """The inverses of a batch of small matrices `(B, n, n)`, from their LU factors.
+
+    A stage's solve is then one matrix-vector product per rollout, which is cheaper than
+    the triangular solves it replaces for the few-link robots of a sweep; the matrices
+    are well conditioned (the identity plus a step times the Jacobian).
+    """
+    eye = jnp.broadcast_to(jnp.eye(matrix.shape[-1], dtype=matrix.dtype), matrix.shape)
+    return jax.scipy.linalg.lu_solve(jax.scipy.linalg.lu_factor(matrix), eye)
+
+
+def _pd_linearisation(robot: SnakeRobot, gait, controller: TorquePD, t, x):
+    r"""The PD law of one rollout, linearised: $(k_p\mathbf s, k_d\mathbf s, \mathbf q)$.
+
+    $k_p s_i$ and $k_d s_i$, shape `(N-1,)`, are the slopes $-\partial u_i/\partial\phi_i$
+    and $-\partial u_i/\partial\dot\phi_i$, with $s_i = 0$ for a joint whose unclipped
+    torque exceeds `max_torque`; $\mathbf q = \mathbf D^T\mathbf S(k_p\dot\phi_{ref}
+    + k_d\ddot\phi_{ref})$, shape `(N,)`, is $\mathbf D^T\partial\mathbf u/\partial t$.
+    """
+    n_joints = robot.n_links - 1
+    kp = jnp.broadcast_to(controller.kp, (n_joints,)).astype(x.dtype)
+    kd = jnp.broadcast_to(controller.kd, (n_joints,)).astype(x.dtype)
+    phi_ref, phi_ref_dot, phi_ref_ddot = gait.reference(t, robot, x)
+    if controller.max_torque is not None:
+        phi, phi_dot = joint_state(robot, x)
+        u = kp * (phi_ref - phi) + kd * (phi_ref_dot - phi_dot)
+        within = (jnp.abs(u) < controller.max_torque).astype(x.dtype)
+        kp, kd = kp * within, kd * within
+    return kp, kd, _joint_sum(kp * phi_ref_dot + kd * phi_ref_ddot)
+
+
+def _joint_sum(u):
+    r"""$\mathbf D^T\mathbf u$ along axis 0: $u_1$, $u_i - u_{i-1}$, ..., $-u_{N-1}$."""
+    zero = jnp.zeros_like(u[:1])
+    return jnp.concatenate([u, zero]) - jnp.concatenate([zero, u])
+
+
+def _joint_stiffness(weights):
+    r"""$\mathbf D^T\mathrm{diag}(w)\mathbf D$ (tridiagonal), shape `(B, N, N)`, for joint
+    weights `w` of shape `(B, N-1)`."""
+    zero = jnp.zeros(weights.shape[:-1] + (1,), weights.dtype)
+    right = jnp.concatenate([weights, zero], axis=-1)  # w_i on row i
+    left = jnp.concatenate([zero, weights], axis=-1)  # w_{i-1} on row i
+    n = right.shape[-1]
+    main = (left + right)[..., :, None] * jnp.eye(n, dtype=weights.dtype)
+    upper = -right[..., :, None] * jnp.eye(n, k=1, dtype=weights.dtype)
+    return main + upper + jnp.swapaxes(upper, -1, -2)
+
+
+class _PDTorqueJacobian(eqx.Module):
+    r"""$\mathbf I - \tau\mathbf A$ for the PD torque's part $\mathbf A$ of the Jacobian
+    (see the module documentation), factorised as one N × N SPD matrix per rollout."""
+
+    n_links: int = eqx.field(static=True)
+    tau: Array
+    mass: Array  # (B, N, N): M_theta at the start of the step
+    kp_s: Array  # (N-1, B)
+    torque_rate: Array  # (N, B): D^T du/dt
+    cholesky: Array  # (B, N, N): of M + tau kd D^T S D + tau^2 kp D^T S D
+
+    @classmethod
+    def linearise(cls, vector_field, t, y, args, tau):
+        robot, gait, controller = args
+        n = robot.n_links
+        x = y[: 2 * n + 4].T
+        mass = eqx.filter_vmap(mass_matrix, in_axes=(_MAPPED, 0))(robot, x[:, :n])
+        kp_s, kd_s, rate = eqx.filter_vmap(
+            _pd_linearisation, in_axes=(_MAPPED, _MAPPED, _MAPPED, None, 0)
+        )(robot, gait, controller, t, x)
+        matrix = mass + _joint_stiffness(tau * kd_s + tau**2 * kp_s)
+        return vector_field(t, y, args), cls(
+            n_links=n,
+            tau=tau,
+            mass=mass,
+            kp_s=kp_s.T,
+            torque_rate=rate.T,
+            cholesky=jnp.linalg.cholesky(matrix),
+        )
+
+    def solve(self, rhs, time_scale):
+        n = self.n_links
+        r_theta, r_p = rhs[:n], rhs[n : n + 2]
+        r_theta_dot, r_p_dot = rhs[n + 2 : 2 * n + 2], rhs[2 * n + 2 : 2 * n + 4]
+        tau = self.tau
+        # Eliminating the angles: (M + tau Gd + tau^2 Gp) z = M r_theta_dot - tau Gp r_theta,
+        # and the time rate M^{-1} D^T du/dt enters M r_theta_dot as D^T du/dt.
+        gp_r_theta = _joint_sum(self.kp_s * (r_theta[:-1] - r_theta[1:]))
+        target = jnp.einsum("bij,jb->ib", self.mass, r_theta_dot) - tau * gp_r_theta
+        target = target + time_scale * self.torque_rate
+        theta_dot = jax.scipy.linalg.cho_solve((self.cholesky, True), target.T[..., None])
+        theta_dot = theta_dot[..., 0].T
+        return jnp.concatenate(
+            [r_theta + tau * theta_dot, r_p + tau * r_p_dot, theta_dot, rhs[2 * n + 2 :]], axis=0
+        )
+
+
+# ----------------------------------------------------------------------------------------
+# The solver
+# ----------------------------------------------------------------------------------------
+
+
+def _check_args(args, jacobian: str):
+    if not (isinstance(args, tuple) and len(args) == 3 and isinstance(args[0], SnakeRobot)):
+        raise TypeError(
+            "ClosedLoopRosenbrock integrates jaxsnake's closed loop: pass it as "
+            "solver= to jaxsnake.simulate or jaxsnake.sweep (its arguments are "
+            f"(robot, gait, controller)); got args of type {type(args).__name__}"
+        )
+    controller = args[2]
+    if jacobian == "pd_torque" and not isinstance(controller, TorquePD):
+        raise TypeError(
+            "controller must be a TorquePD for ClosedLoopRosenbrock(jacobian='pd_torque'), "
+            f"whose matrix is the PD torque's; got {type(controller).__name__}"
+        )
+
+
+class ClosedLoopRosenbrock(diffrax.AbstractAdaptiveSolver):
+    r"""Rosenbrock solver (linearly implicit) for the stiff closed loop (2.35) of `TorquePD`,
+    with the exact Jacobian of the closed loop, one linear solve in the $N+2$ velocities per
+    stage and rollout, and no Newton iterations, so that a batch shares one adaptive step.
+
+    Pass it explicitly:
+    `jaxsnake.simulate(robot, gait, jaxsnake.TorquePD(kp, kd), t1, solver=ClosedLoopRosenbrock())`
+    or `jaxsnake.sweep(..., solver=ClosedLoopRosenbrock())`. It works with any controller
+    and friction law of the engine; it pays off where the closed loop is stiff. See the
+    module documentation for the scheme.
+
+    Each step costs one Jacobian of the closed loop by forward-mode differentiation
+    ($2N+5$ Jacobian-vector products), one LU factorisation of an $(N+2)\times(N+2)$ matrix
+    per rollout, and per stage one evaluation of the vector field and one pair of
+    triangular solves.
+
+    **Arguments:**
+
+    - `method`: `"rodas5p"` (the default; eight stages, order 5, dense output of order 4)
+      or `"ros34pw2"` (four stages, order 3 with any matrix in place of the Jacobian,
+      cubic Hermite dense output at one more evaluation per step).
+    - `jacobian`: `"closed_loop"` (the default; exact) or `"pd_torque"` (only the PD torque
+      of a `TorquePD` through $\mathbf M_\theta$; for comparison, see the module
+      documentation).
+
+    **Raises:** `ValueError` for an unknown `method` or `jacobian`; `TypeError`, when the
+    solve is set up, for arguments other than the engine's, or for
+    `jacobian="pd_torque"` with a controller that is not a `TorquePD`.
+    """
+
+    term_structure: ClassVar = diffrax.AbstractTerm
+    interpolation_cls: ClassVar = _StepInterpolation
+
+    method: str = eqx.field(static=True, default="rodas5p")
+    jacobian: str = eqx.field(static=True, default="closed_loop")
+
+    def __check_init__(self):
+        if not isinstance(self.method, str) or self.method not in _TABLEAUS:
+            raise ValueError(f"method must be one of {sorted(_TABLEAUS)}, got {self.method!r}")
+        if not isinstance(self.jacobian, str) or self.jacobian not in _JACOBIANS:
+            raise ValueError(f"jacobian must be one of {list(_JACOBIANS)}, got {self.jacobian!r}")
+
+    def order(self, terms):
+        del terms
+        return _TABLEAUS[self.method].order
+
+    def error_order(self, terms):
+        del terms
+        return _TABLEAUS[self.method].order
+
+    def init(self, terms, t0, t1, y0, args):
+        del terms, t0, t1
+        _check_args(args, self.jacobian)
+        n = args[0].n_links
+        if jnp.ndim(y0) != 2 or jnp.shape(y0)[0] != 2 * n + 6:
+            raise ValueError(
+                f"y0 must be the engine's batch-minor state, shape ({2 * n + 6}, B) for "
+                f"N={n}, got shape {jnp.shape(y0)}"
+            )
+        return None
+
+    def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
+        del solver_state, made_jump  # nothing carried between steps
+        tableau = _TABLEAUS[self.method]
+        matrix_cls = _ClosedLoopJacobian if self.jacobian == "closed_loop" else _PDTorqueJacobian
+        h = terms.contr(t0, t1)
+        tau = tableau.gamma * h
+        f0, matrix = matrix_cls.linearise(terms.vf, t0, y0, args, tau)
+        # Stage 1 uses f(t0, y0) from the linearisation; the others run in one `lax.scan`
+        # over the stages, so that the vector field is traced (and compiled, and
+        # differentiated) once rather than once per stage.
+        stages = tableau.stages
+        first = matrix.solve(tau * f0, tau * h * float(tableau.d[0]))
+        increments = jnp.zeros((stages,) + y0.shape, y0.dtype).at[0].set(first)
+        coefficients = tuple(
+            jnp.asarray(c[1:], y0.dtype) for c in (tableau.a, tableau.C, tableau.c, tableau.d)
+        )
+
+        def stage(increments, stage_coefficients):
+            index, a, C, c, d = stage_coefficients
+            y = y0 + jnp.tensordot(a, increments, axes=1)
+            f = terms.vf(t0 + c * h, y, args)
+            rhs = f + jnp.tensordot(C, increments, axes=1) / h
+            increment = matrix.solve(tau * rhs, tau * h * d)
+            return increments.at[index].set(increment), None
+
+        indices = jnp.arange(1, stages)
+        increments, _ = jax.lax.scan(stage, increments, (indices,) + coefficients)
+        combine = lambda weights: jnp.tensordot(jnp.asarray(weights, y0.dtype), increments, axes=1)
+        y1 = y0 + combine(tableau.m)
+        y_error = combine(tableau.m_error)
+        if tableau.dense is not None:
+            dense = jnp.stack([combine(row) for row in tableau.dense])
+        else:  # cubic Hermite from the slopes at both ends
+            k0, k1 = h * f0, h * terms.vf(t1, y1, args)
+            change = y1 - y0
+            dense = jnp.stack([k0 - change, 2 * change - k0 - k1])
+        dense_info = dict(y0=y0, y1=y1, dense=dense)
+        return y1, y_error, dense_info, None, diffrax.RESULTS.successful
+
+    def func(self, terms, t0, y0, args):
+        return terms.vf(t0, y0, args)
