@@ -7,8 +7,9 @@ power over [10, 20] s of at most 1 W. G3 optimises lateral undulation (amplitude
 frequency, phase shift: 3 parameters), G19 a joint gait (an amplitude and a phase per joint
 and one angular frequency: 19 parameters), both within the bounds of `benchmark_problem`.
 
-Methods, all on the same simulator (jaxsnake's batch engine, the rollouts integrated as one
-system, `workload.integrate_batch`; Tsit5, rtol 1e-6, atol 1e-8, float64):
+Methods, all on the same simulator (jaxsnake's batch engine through public calls: a batch
+is one `jaxsnake.simulate` with `chunk_size` equal to the batch, its rollouts integrated as
+one system; Tsit5, rtol 1e-6, atol 1e-8, float64):
 
 - ``adam-1``, ``adam-K``: `jaxsnake.optimise_gait` (Adam with a cosine-decayed learning
   rate, augmented Lagrangian for the power limit, bounds by a logistic reparameterisation)
@@ -22,12 +23,28 @@ system, `workload.integrate_batch`; Tsit5, rtol 1e-6, atol 1e-8, float64):
   minimise -v + mu max(0, P / P_max - 1) with mu = 1 m/s, which exceeds the limit's
   Lagrange multiplier (about 0.1 m/s per unit of relative violation) several times, so the
   penalised minimiser is the constrained one; only feasible evaluations count as found.
+  A generation in which a rollout fails (the batched `simulate` raises) is evaluated again
+  by `jaxsnake.sweep`, which flags the failed rollouts; they count as infeasible.
 
 For each problem the best known value is the best feasible speed of all runs; each run
 reports its best feasible speed, and the rollouts and wall time it needed to come within
 1 % of the best known value. Compilation is done before the timed runs (and reported
 apart); the best gait of each run is re-simulated with `jaxsnake.simulate` to confirm its
 speed and power. The machine is shared: wall times are noisy.
+
+**Random starts (G19).** From `random_starts` starts (8 in the full run) drawn uniformly in
+the problem's bounds with a fixed seed (`RANDOM_SEED`; the amplitudes and the angular
+frequency, the bounded leaves; the free phases keep the initial gait's values, as
+`optimise_gait` draws its own starts), each method runs once from each start with the
+budget of the comparison above (Adam `adam_steps` gradient evaluations, CMA-ES
+`cma_generations` generations with its mean at the start and step 0.25). Per start and
+method: the wall time and rollouts until the best feasible speed so far is within 1 % of
+the best known value (or not reached within the budget), the final iterate's speed, and
+whether the iterates settle. The iterates are Adam's parameters at each gradient
+evaluation and CMA-ES's distribution mean after each generation (the means of the last
+generations are evaluated after the run, outside its timing); they *settle* when, over the
+last `SETTLE_FRACTION` (10 %) of the iterations, their speeds span (max - min) less than
+`SETTLE_TOLERANCE` (0.1 %) of the final iterate's speed.
 
 Writes `benchmarks/results/optimisation.{json,md,png}` (``--quick``: ``optimisation-quick.*``),
 atomically.
@@ -60,21 +77,32 @@ from benchmarks._util import (  # noqa: E402
     machine_info,
     markdown_table,
 )
-from benchmarks.workload import integrate_batch  # noqa: E402
-from jaxsnake._optimise import benchmark_problem, gait_leaf_names, optimise_gait  # noqa: E402
+from jaxsnake import benchmark_problem, optimise_gait  # noqa: E402
 
 RESULTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
 PENALTY = 1.0  # m/s per unit of relative power violation, for CMA-ES
 TOL = dict(rtol=1e-6, atol=1e-8)
+CMA_SIGMA = 0.25  # CMA-ES's initial step, in the coordinates of `Coding`
+RANDOM_SEED = 20190619  # the random starts' draws
+SETTLE_FRACTION = 0.1  # the iterates settle when, over this last fraction of iterations,
+SETTLE_TOLERANCE = 1e-3  # their speeds span less than this fraction of the final one
 
+# `random_starts`: the random-start comparison, with the same `adam_steps` and
+# `cma_generations` per start as the runs above it.
 FULL = {
-    "G3": dict(adam_steps=150, starts=4, cma_generations=100, cma_seeds=(1, 2)),
-    "G19": dict(adam_steps=200, starts=3, cma_generations=220, cma_seeds=(1, 2)),
+    "G3": dict(adam_steps=150, starts=4, cma_generations=100, cma_seeds=(1, 2), random_starts=0),
+    "G19": dict(adam_steps=200, starts=3, cma_generations=220, cma_seeds=(1, 2), random_starts=8),
 }
 QUICK = {
-    "G3": dict(adam_steps=8, starts=2, cma_generations=4, cma_seeds=(1,)),
-    "G19": dict(adam_steps=8, starts=2, cma_generations=4, cma_seeds=(1,)),
+    "G3": dict(adam_steps=8, starts=2, cma_generations=4, cma_seeds=(1,), random_starts=0),
+    "G19": dict(adam_steps=8, starts=2, cma_generations=4, cma_seeds=(1,), random_starts=2),
 }
+
+
+def gait_leaf_names(gait) -> tuple[str, ...]:
+    """The names of a gait's leaves as `benchmark_problem`'s bounds key them (its fields)."""
+    flat, _ = jax.tree_util.tree_flatten_with_path(gait)
+    return tuple(jax.tree_util.keystr(path).lstrip(".") for path, _ in flat)
 
 
 # ----------------------------------------------------------------------------------------
@@ -132,14 +160,38 @@ class Coding:
 
 
 @eqx.filter_jit
-def evaluate(gaits, robot, controller, objective, constraint, x0, ts):
+def _evaluate_together(gaits, robot, controller, objective, constraint, t1, ts):
     """Speed and power constraint g of a batch of gaits, integrated as one system."""
-    trajectory = integrate_batch(
-        robot, gaits, controller, x0, ts[-1], ts, solver=diffrax.Tsit5(), **TOL
+    batch = jax.tree_util.tree_leaves(gaits)[0].shape[0]
+    trajectory = jaxsnake.simulate(
+        robot, gaits, controller, t1, ts=ts, solver=diffrax.Tsit5(), chunk_size=batch, **TOL
     )
     f = eqx.filter_vmap(lambda tr: objective(tr))(trajectory)
     g = eqx.filter_vmap(lambda tr: constraint(tr))(trajectory)
-    return f, g, trajectory.success
+    return f, g
+
+
+def evaluate(gaits, robot, controller, objective, constraint, ts):
+    """Speed, power constraint g and success of each of a batch of gaits (NumPy arrays).
+
+    The batch is one system of the batched `jaxsnake.simulate`, which raises if any rollout
+    fails; the batch is then integrated again by `jaxsnake.sweep` (in one chunk), which
+    flags the rollouts that fail on their own, so that one bad candidate costs CMA-ES that
+    candidate rather than the run.
+    """
+    t1 = float(ts[-1])
+    try:
+        f, g = _evaluate_together(gaits, robot, controller, objective, constraint, t1, ts)
+        f, g = np.asarray(f), np.asarray(g)
+        return f, g, np.ones(f.shape, bool)
+    except eqx.EquinoxRuntimeError:
+        batch = jax.tree_util.tree_leaves(gaits)[0].shape[0]
+        trajectory = jaxsnake.sweep(
+            robot, gaits, controller, t1, ts=ts, solver=diffrax.Tsit5(), chunk_size=batch, **TOL
+        )
+        f = np.asarray(eqx.filter_vmap(lambda tr: objective(tr))(trajectory))
+        g = np.asarray(eqx.filter_vmap(lambda tr: constraint(tr))(trajectory))
+        return f, g, np.asarray(trajectory.success)
 
 
 # ----------------------------------------------------------------------------------------
@@ -147,8 +199,10 @@ def evaluate(gaits, robot, controller, objective, constraint, x0, ts):
 # ----------------------------------------------------------------------------------------
 
 
-def run_adam(name, starts, steps, seed=0):
-    robot, gait, controller, objective, constraints, bounds = benchmark_problem(name)
+def run_adam(name, starts, steps, seed=0, gait=None):
+    """`optimise_gait` with K = `starts` from the problem's initial gait, or from `gait`."""
+    robot, gait0, controller, objective, constraints, bounds = benchmark_problem(name)
+    gait = gait0 if gait is None else gait
     kwargs = dict(constraints=constraints, bounds=bounds, starts=starts, **TOL)
     key = jax.random.PRNGKey(seed)
     t0 = time.perf_counter()
@@ -159,7 +213,7 @@ def run_adam(name, starts, steps, seed=0):
     total = time.perf_counter() - t0
     h = result.history
     feasible_best = np.where(h.feasible, h.objective, -np.inf).max(axis=1)
-    return {
+    run = {
         "method": "adam" if starts == 1 else f"adam-{starts}",
         "kind": "gradient",
         "starts": starts,
@@ -173,31 +227,35 @@ def run_adam(name, starts, steps, seed=0):
         "best_gait": result.gait if result.feasible else None,
         "best": result.objective if result.feasible else None,
     }
+    if starts == 1:
+        # The iterate at each gradient evaluation: its speed and whether it was feasible.
+        run["iterate_objective"] = h.objective[:, 0].tolist()
+        run["iterate_feasible"] = h.feasible[:, 0].tolist()
+    return run
 
 
-def run_cma(name, generations, seed):
+def run_cma(name, generations, seed, start=None):
+    """CMA-ES from the problem's initial gait, or with its mean at the gait `start`."""
     import cma
 
     robot, gait, controller, objective, constraints, bounds = benchmark_problem(name)
     (power,) = constraints
     coding = Coding(gait, bounds)
+    mean0 = coding.encode(gait if start is None else start)
     ts = jnp.asarray(sorted(set(objective.times) | set(power.times)))
     options = {"bounds": coding.bounds(), "seed": seed, "verbose": -9}
-    es = cma.CMAEvolutionStrategy(coding.encode(gait), 0.25, options)
-    x0 = jnp.zeros((es.popsize, 2 * robot.n_links + 4))
-    args = (robot, controller, objective, power, x0, ts)
+    es = cma.CMAEvolutionStrategy(mean0, CMA_SIGMA, options)
+    args = (robot, controller, objective, power, ts)
     t0 = time.perf_counter()
-    jax.block_until_ready(
-        evaluate(coding.decode(np.tile(coding.encode(gait), (es.popsize, 1))), *args)
-    )
+    evaluate(coding.decode(np.tile(mean0, (es.popsize, 1))), *args)
     compile_s = time.perf_counter() - t0
-    rollouts, best_so_far, wall = [], [], []
+    rollouts, best_so_far, wall, means = [], [], [], []
     best, best_x = -np.inf, None
     count = 0
     t0 = time.perf_counter()
     for _ in range(generations):
         X = np.asarray(es.ask())
-        f, g, ok = (np.asarray(a) for a in evaluate(coding.decode(X), *args))
+        f, g, ok = evaluate(coding.decode(X), *args)
         f = np.where(ok, f, -np.inf)
         relative = np.where(ok, g / float(power.max_power), np.inf)
         feasible = ok & (g <= 0)
@@ -205,6 +263,7 @@ def run_cma(name, generations, seed):
             best, best_x = float(f[k]), X[k].copy()
         penalised = -f + PENALTY * np.maximum(relative, 0.0)
         es.tell(list(X), [float(v) if np.isfinite(v) else 1e3 for v in penalised])
+        means.append(np.asarray(es.result.xfavorite))  # the mean, within the bounds
         count += len(X)
         rollouts.append(count)
         best_so_far.append(best)
@@ -213,6 +272,13 @@ def run_cma(name, generations, seed):
     best_gait = None
     if best_x is not None:
         best_gait = jax.tree_util.tree_map(lambda a: a[0], coding.decode(best_x))
+    # The means of the last generations, evaluated now (outside the timing), in batches of
+    # the population's size so that the compiled evaluation is reused.
+    tail = settle_window(generations)
+    M = np.asarray(means[-tail:])
+    pad = -len(M) % es.popsize
+    f, g, ok = evaluate(coding.decode(np.concatenate([M, np.repeat(M[-1:], pad, 0)])), *args)
+    f, g, ok = f[: len(M)], g[: len(M)], ok[: len(M)]
     return {
         "method": f"cma-{seed}",
         "kind": "cma-es",
@@ -226,7 +292,83 @@ def run_cma(name, generations, seed):
         "gradient_evaluations": 0,
         "best_gait": best_gait,
         "best": best if np.isfinite(best) else None,
+        # The distribution mean's speed over the last generations (None where it failed).
+        "iterate_objective_tail": [float(v) if k else None for v, k in zip(f, ok, strict=True)],
+        "iterate_feasible_tail": (ok & (g <= 0)).tolist(),
+        "final_sigma": float(es.sigma),
     }
+
+
+def settle_window(iterations: int) -> int:
+    """The last iterations over which settling is judged: `SETTLE_FRACTION` of them, >= 2."""
+    return min(iterations, max(2, int(np.ceil(SETTLE_FRACTION * iterations))))
+
+
+def settling(run) -> dict:
+    """The final iterate's speed and feasibility, and whether the iterates settle: over the
+    last `settle_window` iterations their speeds span (max - min) less than
+    `SETTLE_TOLERANCE` of the final one (a failed iterate in the window: not settled)."""
+    if "iterate_objective" in run:
+        n = settle_window(len(run["iterate_objective"]))
+        values = run["iterate_objective"][-n:]
+        final_feasible = bool(run["iterate_feasible"][-1])
+    else:
+        values = run["iterate_objective_tail"]
+        final_feasible = bool(run["iterate_feasible_tail"][-1])
+    values = np.asarray([np.nan if v is None else v for v in values], float)
+    final = float(values[-1])
+    spread = (
+        float((values.max() - values.min()) / abs(final)) if np.all(np.isfinite(values)) else None
+    )
+    return {
+        "final_objective": final if np.isfinite(final) else None,
+        "final_feasible": final_feasible,
+        "settle_iterations": len(values),
+        "settle_spread": spread,
+        "settled": spread is not None and spread < SETTLE_TOLERANCE,
+    }
+
+
+def draw_random_starts(name, count, seed=RANDOM_SEED):
+    """`count` gaits of problem `name` with every bounded leaf drawn uniformly in its bounds
+    (fixed seed); free leaves keep the initial gait's values, frozen ones too."""
+    _, gait, _, _, _, bounds = benchmark_problem(name)
+    rng = np.random.default_rng(seed)
+    leaves, treedef = jax.tree_util.tree_flatten(gait)
+    names = gait_leaf_names(gait)
+    starts = []
+    for _ in range(count):
+        drawn = []
+        for leaf_name, leaf in zip(names, leaves, strict=True):
+            bound = bounds.get(leaf_name, "free")
+            if isinstance(bound, tuple):
+                lo, hi = bound
+                drawn.append(
+                    jnp.asarray(rng.uniform(lo, hi, np.shape(leaf)), jnp.result_type(leaf))
+                )
+            else:
+                drawn.append(leaf)
+        starts.append(jax.tree_util.tree_unflatten(treedef, drawn))
+    return starts
+
+
+def run_random_starts(name, settings):
+    """Adam and CMA-ES from each of `settings["random_starts"]` random starts, with the
+    budgets per start of the comparison from the initial gait. CMA-ES from start k uses
+    seed k + 1 (seed 0 would make `cma` draw its own)."""
+    runs = []
+    for k, start in enumerate(draw_random_starts(name, settings["random_starts"])):
+        adam = run_adam(name, 1, settings["adam_steps"], gait=start)
+        cma_run = run_cma(name, settings["cma_generations"], k + 1, start=start)
+        for run in (adam, cma_run):
+            run["start"] = k
+            run["start_parameters"] = gait_summary(start)
+            runs.append(run)
+            print(
+                f"  start {k} {run['kind']:8s} best {run['best']}  ({run['total_wall_s']:.1f} s)",
+                flush=True,
+            )
+    return runs
 
 
 def verify(name, gait):
@@ -258,6 +400,106 @@ def gait_summary(gait):
 # ----------------------------------------------------------------------------------------
 # Reporting
 # ----------------------------------------------------------------------------------------
+
+
+def summarise_random_starts(runs) -> dict:
+    """Per method: how many starts reached 1 % and settled, and the median and worst wall
+    time and rollouts to 1 % over all starts (a start that never reached it counts as
+    infinitely slow, so a median or worst of None means "not reached")."""
+    out = {}
+    for kind in dict.fromkeys(r["kind"] for r in runs):
+        mine = [r for r in runs if r["kind"] == kind]
+        wall = [np.inf if r["wall_s_to_1pct"] is None else r["wall_s_to_1pct"] for r in mine]
+        count = [np.inf if r["rollouts_to_1pct"] is None else r["rollouts_to_1pct"] for r in mine]
+        out[kind] = {
+            "starts": len(mine),
+            "reached_1pct": sum(r["wall_s_to_1pct"] is not None for r in mine),
+            "settled": sum(r["settled"] for r in mine),
+            "median_wall_s_to_1pct": float(np.median(wall)),
+            "worst_wall_s_to_1pct": float(np.max(wall)),
+            "median_rollouts_to_1pct": float(np.median(count)),
+            "worst_rollouts_to_1pct": float(np.max(count)),
+            "rollouts_per_start": int(mine[0]["rollouts"][-1]),
+            "median_total_wall_s": float(np.median([r["total_wall_s"] for r in mine])),
+        }
+    return out
+
+
+def random_starts_section(name, data) -> str:
+    """The Markdown section of the random-start comparison."""
+    info = data["random_starts"]
+    runs = info["runs"]
+    popsize = next(r["popsize"] for r in runs if r["kind"] == "cma-es")
+    rows = []
+    for run in runs:
+        final = run["final_objective"]
+        if final is not None:
+            final = f"{final:.5f}" + ("" if run["final_feasible"] else " (infeasible)")
+        spread = run["settle_spread"]
+        settled = ("yes" if run["settled"] else "no") + (
+            f" ({spread:.1e})" if spread is not None else " (a failed iterate)"
+        )
+        rows.append(
+            [
+                run["start"],
+                "Adam" if run["kind"] == "gradient" else "CMA-ES",
+                "not reached" if run["wall_s_to_1pct"] is None else run["wall_s_to_1pct"],
+                "not reached" if run["rollouts_to_1pct"] is None else run["rollouts_to_1pct"],
+                None if run["best"] is None else f"{run['best']:.5f}",
+                final,
+                settled,
+            ]
+        )
+    table = markdown_table(
+        [
+            "start",
+            "method",
+            "time to 1% (s)",
+            "rollouts to 1%",
+            "best feasible v (m/s)",
+            "final objective (m/s)",
+            "settled (spread)",
+        ],
+        rows,
+    )
+
+    def seconds(v):
+        return "not reached" if not np.isfinite(v) else f"{v:.3g} s"
+
+    def count(v):
+        return "not reached" if not np.isfinite(v) else f"{v:.0f}"
+
+    lines = []
+    for kind, summary in info["summary"].items():
+        label = "Adam" if kind == "gradient" else "CMA-ES"
+        lines.append(
+            f"- {label}: {summary['reached_1pct']} of {summary['starts']} starts reached 1 % "
+            f"within {summary['rollouts_per_start']} rollouts; time to 1 % median "
+            f"{seconds(summary['median_wall_s_to_1pct'])}, worst "
+            f"{seconds(summary['worst_wall_s_to_1pct'])} (rollouts median "
+            f"{count(summary['median_rollouts_to_1pct'])}, worst "
+            f"{count(summary['worst_rollouts_to_1pct'])}); the iterates settled from "
+            f"{summary['settled']} of {summary['starts']} starts; a whole run took "
+            f"{summary['median_total_wall_s']:.3g} s (median)."
+        )
+    window = 100 * info["settle_fraction"]
+    return (
+        f"## {name} from {info['count']} random starts\n\n"
+        f"The starts are drawn uniformly in the problem's bounds (seed {info['seed']}: the "
+        "amplitudes and the angular frequency; the free phases keep the initial gait's "
+        "values). From each, Adam runs "
+        f"{info['adam_steps']} gradient evaluations and CMA-ES {info['cma_generations']} "
+        f"generations of {popsize} ({info['cma_generations'] * popsize} rollouts; "
+        f"{info['count'] * info['cma_generations'] * popsize} over all starts), its mean at "
+        f"the start and its step {info['cma_sigma']}: the budgets per run of the table above. "
+        "'to 1%' is measured against the same best known value. The final objective is the "
+        "speed of the last iterate (Adam's parameters at its last gradient evaluation, "
+        "CMA-ES's distribution mean after its last generation). The iterates settle when, "
+        f"over the last {window:.0f} % of the iterations, their speeds span less than "
+        f"{100 * info['settle_tolerance']:.1f} % of the final one (the spread, max - min over "
+        "the final speed, in brackets). The runs are one after another on the shared "
+        f"machine.\n\n{table}\n\n" + "\n".join(lines)
+    )
 
 
 def plot(results, path):
@@ -316,9 +558,11 @@ def main(argv=None) -> int:
             run = run_cma(name, s["cma_generations"], seed)
             runs.append(run)
             print(f"  {run['method']:8s} best {run['best']}  ({run['total_wall_s']:.1f} s)")
-        values = [r["best"] for r in runs if r["best"] is not None]
+        random_runs = run_random_starts(name, s) if s["random_starts"] else []
+        # One best known value per problem, over the random starts' runs too.
+        values = [r["best"] for r in runs + random_runs if r["best"] is not None]
         best_known = max(values) if values else None
-        for run in runs:
+        for run in runs + random_runs:
             run["rollouts_to_1pct"], run["wall_s_to_1pct"] = (
                 within(run, 0.99 * best_known) if best_known is not None else (None, None)
             )
@@ -337,6 +581,20 @@ def main(argv=None) -> int:
             "initial_power": p0,
             "runs": runs,
         }
+        if random_runs:
+            for run in random_runs:
+                run.update(settling(run))
+            results[name]["random_starts"] = {
+                "count": s["random_starts"],
+                "seed": RANDOM_SEED,
+                "adam_steps": s["adam_steps"],
+                "cma_generations": s["cma_generations"],
+                "cma_sigma": CMA_SIGMA,
+                "settle_fraction": SETTLE_FRACTION,
+                "settle_tolerance": SETTLE_TOLERANCE,
+                "summary": summarise_random_starts(random_runs),
+                "runs": random_runs,
+            }
     elapsed = time.perf_counter() - started
 
     stem = "optimisation-quick" if args.quick else "optimisation"
@@ -388,6 +646,9 @@ def main(argv=None) -> int:
         "re-simulate a hair above 1 W; Adam's stay 1e-3 inside it (the augmented "
         "Lagrangian's margin)."
     )
+    for name, data in results.items():
+        if "random_starts" in data:
+            notes += "\n\n" + random_starts_section(name, data)
     text = (
         f"# Gait optimisation: Adam through the rollout against CMA-ES{' (quick)' if args.quick else ''}\n\n"
         f"Machine: {info['platform']}, {info['cpu_model']}, {info['cpu_count']} CPUs "

@@ -7,12 +7,13 @@ frequency ~ U(1, 3) and phase shift ~ U(0.3, 0.9) drawn per rollout (fixed seed)
 t1 = 10 s, rtol = 1e-6, atol = 1e-8, float64. Row b of the drawn parameters is the same
 whatever the batch size, so a subset of W is its first rows.
 
-Both benchmark scripts integrate batches through the engine directly (`integrate_batch`),
-and the profile times pieces of it that no public call exposes (the scaling section reads
-the compiled batch's memory, `rollout_memory_bytes`; `large_robots.py` forces the form of
-the products with K and V, `product_form`). Every such use of a private
-jaxsnake module is at the bottom of this file, each with the public call that does not yet
-offer it, so that replacing them later is one edit here.
+`throughput.py`, `optimisation.py` and `large_robots.py` run rollouts through public calls
+only: `jaxsnake.sweep`, and `jaxsnake.simulate` on a batch (with `chunk_size` equal to the
+batch where a batch is integrated as one system). What they need that no public call
+offers is at the bottom of this file, each with the reason: the default chunk size of
+`sweep`, the engine's vector field alone, the polynomial sin and cos, and forcing the form
+of the products with K and V. Besides the atomic file helper that `_util.py` shares with
+the package, those are these scripts' only uses of jaxsnake's private modules.
 """
 
 from __future__ import annotations
@@ -20,7 +21,6 @@ from __future__ import annotations
 import contextlib
 import inspect
 
-import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -126,61 +126,55 @@ def timed_sweep(robot, gait, ctrl, t1, *, repeats, ts=None, **kwargs):
 
 
 # ----------------------------------------------------------------------------------------
-# jaxsnake internals: the only uses of private modules in the benchmarks
+# W as one system, through the batched `jaxsnake.simulate`
 # ----------------------------------------------------------------------------------------
-
-# `jaxsnake.sweep` does not report the chunk size it picks.
-DEFAULT_CHUNK_SIZE = _sweep.DEFAULT_CHUNK_SIZE
-
-
-def integrate_batch(robot, gaits, ctrl, x0, t1, ts, *, solver=None, rtol=RTOL, atol=ATOL):
-    """Rollouts of one robot and controller under a batch of gaits (every array leaf of
-    `gaits` leads with B), integrated from t = 0 as one system, reverse-differentiable
-    (`RecursiveCheckpointAdjoint`), with failures reported in `success` rather than raised.
-
-    `solver=None` is `jaxsnake.default_solver`'s choice. **Returns:** a batched `Trajectory`.
-    """
-    # `jaxsnake.sweep` cuts a batch into chunks (grouped by gait rate) and
-    # `jaxsnake.simulate` runs one rollout: no public call integrates a whole batch as one
-    # system, which the gradient section, the profile and `optimisation.py` time.
-    batch = x0.shape[0]
-    robot = _engine.broadcast_batch_axis(robot, batch)
-    ctrl = _engine.broadcast_batch_axis(ctrl, batch)
-    options = _engine.resolve_options(
-        robot, ctrl, solver=solver, rtol=rtol, atol=atol,
-        adjoint=diffrax.RecursiveCheckpointAdjoint(),
-    )  # fmt: skip
-    return _engine.integrate(robot, gaits, ctrl, x0, 0.0, t1, ts, options, throw=False)
 
 
 def rollout_memory_bytes(robot, gaits, ctrl, t1, ts=None) -> float | None:
-    """Working memory per rollout of `integrate_batch` on the rollouts of `gaits` (W's
-    gaits: the per-rollout parameters lead with B, scalars are shared): the compiled call's temporary buffers as XLA's
-    `memory_analysis()` reports them (its arguments and outputs left out), divided by B.
-    None where the backend reports no analysis.
+    """Working memory per rollout of the rollouts of `gaits` (W's gaits: the per-rollout
+    parameters lead with B, scalars are shared) integrated as one system, the public
+    batched `jaxsnake.simulate` with `chunk_size` = B: the compiled call's temporary
+    buffers as XLA's `memory_analysis()` reports them (its arguments and outputs left out),
+    divided by B. None where the backend reports no analysis.
 
-    Compiled only, never run: it costs one compilation.
+    Compiled only, never run: it costs one compilation. `jaxsnake.sweep` compiles its own
+    chunk function, which this one integrates the same way (one chunk, one system).
     """
-    # No public call exposes the compiled rollout, and `jaxsnake.sweep` compiles its own.
     ts = jnp.asarray([t1]) if ts is None else jnp.asarray(ts)
     batch = max(jnp.shape(a)[0] for a in jax.tree_util.tree_leaves(gaits) if jnp.ndim(a) > 0)
-    x0 = jnp.zeros((batch, 2 * robot.n_links + 4))
-    arrays, static = eqx.partition(broadcast_leaves(gaits, batch), eqx.is_array)
+    arrays, static = eqx.partition(gaits, eqx.is_array)
 
-    def rollouts(arrays, x0):
-        trajectory = integrate_batch(robot, eqx.combine(arrays, static), ctrl, x0, t1, ts)
+    def rollouts(arrays):
+        trajectory = jaxsnake.simulate(
+            robot, eqx.combine(arrays, static), ctrl, t1, ts=ts, rtol=RTOL, atol=ATOL,
+            chunk_size=batch,
+        )  # fmt: skip
         return trajectory.x, trajectory.u
 
-    analysis = jax.jit(rollouts).lower(arrays, x0).compile().memory_analysis()
+    analysis = jax.jit(rollouts).lower(arrays).compile().memory_analysis()
     return None if analysis is None else analysis.temp_size_in_bytes / batch
+
+
+# ----------------------------------------------------------------------------------------
+# jaxsnake internals: what no public call offers
+# ----------------------------------------------------------------------------------------
+# With `_util.py`'s atomic file helper, these are the only uses of jaxsnake's private
+# modules by `throughput.py`, `optimisation.py` and `large_robots.py`.
+
+#: The rollouts `jaxsnake.sweep` integrates together per device when `chunk_size` is not
+#: given. Internal because `sweep` neither exports nor reports the chunk size it picks.
+DEFAULT_CHUNK_SIZE = _sweep.DEFAULT_CHUNK_SIZE
 
 
 @contextlib.contextmanager
 def product_form(form: str):
     """Within the block, the products with K, K^T and V are `"dense"` (the cached N x N
-    matrices) or `"linear"` (the O(N) passes along the chain) whatever N. Trace inside it."""
-    # jaxsnake picks the form by N alone (`kinematics.DENSE_PRODUCT_MAX_LINKS`, where the
-    # two cross); no public call forces one, which `large_robots.py` compares.
+    matrices) or `"linear"` (the O(N) passes along the chain) whatever N. Trace inside it.
+
+    Internal because jaxsnake picks the form by N alone
+    (`kinematics.DENSE_PRODUCT_MAX_LINKS`, where the two cross) and no public call forces
+    one, which `large_robots.py` must do to compare them at the same N.
+    """
     saved = kinematics.DENSE_PRODUCT_MAX_LINKS
     kinematics.DENSE_PRODUCT_MAX_LINKS = {"dense": 2**62, "linear": 1}[form]
     try:
@@ -191,14 +185,23 @@ def product_form(form: str):
 
 def vector_field(robot, gait, ctrl, t, y):
     """The engine's vector field on a batch-minor state `(2N+6, B)`: the closed loop (2.35)
-    and its two work quadratures; every array leaf of robot, gait and controller leads with B."""
-    # No public call evaluates the engine's vector field alone (the profile times it).
+    and its two work quadratures; every array leaf of robot, gait and controller leads with B.
+
+    Internal because the cost per evaluation of the field the engine integrates, apart from
+    the solver's steps around it, is what the profile and `large_robots.py` time: the public
+    `jaxsnake.dynamics` is the open-loop model (2.35) of one rollout given its torques,
+    without the controller, the batch-minor layout or the quadratures, and every public
+    rollout call wraps the field in a solve.
+    """
     return _engine._vector_field(t, y, (robot, gait, ctrl))
 
 
 def polynomial_sincos(x):
-    """sin and cos from multiplies and adds only: the vectorisable kernels jaxsnake uses."""
-    # jaxsnake does not export them (the profile times them against XLA's sin and cos).
+    """sin and cos from multiplies and adds only: the vectorisable kernels jaxsnake uses.
+
+    Internal because jaxsnake does not export them, and the profile times them alone against
+    XLA's sin and cos (inside a rollout they cannot be told apart from the rest of the field).
+    """
     return _trig.sincos(x)
 
 

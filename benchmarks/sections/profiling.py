@@ -29,7 +29,6 @@ from benchmarks.workload import (
     broadcast_leaves,
     controller,
     draw_parameters,
-    integrate_batch,
     make_gait,
     make_robot,
     polynomial_sincos,
@@ -96,16 +95,18 @@ def _trig_micro(batch: int) -> dict:
 
 
 def _engine_objective(batch: int, ts):
-    """W through `integrate_batch` (one system): final CM positions, steps, forward velocity."""
+    """W as one system: the public batched `jaxsnake.simulate` with `chunk_size` = B, as a
+    function of the gait parameters (for the final CM positions, steps, forward velocity)."""
     params = jnp.asarray(draw_parameters(batch))
     robot, ctrl = make_robot(), controller()
-    x0 = jnp.zeros((batch, 2 * N_LINKS + 4))
 
     def solve(amplitude, angular_frequency, phase_shift):
         gait = jaxsnake.LateralUndulation(
             amplitude, angular_frequency, phase_shift, jnp.zeros_like(amplitude)
         )
-        return integrate_batch(robot, gait, ctrl, x0, T1, ts)
+        return jaxsnake.simulate(
+            robot, gait, ctrl, T1, ts=ts, rtol=RTOL, atol=ATOL, chunk_size=batch
+        )
 
     return solve, (params[:, 0], params[:, 1], params[:, 2])
 
