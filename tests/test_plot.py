@@ -249,7 +249,7 @@ def test_save_figure_leaves_nothing_behind_on_failure(tmp_path):
 # ----------------------------------------------------------------------------------------
 
 STICK_N = 6
-STEP = 0.002  # the constant step of MoreauTimeStepping; the save times lie on its grid
+STEP = 1e-3  # the default constant step of MoreauTimeStepping; the save times lie on its grid
 G = 9.81
 MU_T, MU_N = 0.1, 1.0
 
@@ -340,7 +340,7 @@ def test_stick_masks_agree_with_the_state_and_are_the_schemes_stick(coulomb_roll
     np.testing.assert_allclose(fractions["across"], masks.across[inside].mean(axis=0))
     np.testing.assert_allclose(fractions["along"], 0.0)
     np.testing.assert_allclose(fractions["sliding"], 1.0 - fractions["across"])
-    assert plot.stick_masks(coulomb_rollout, window=(1.0, 2.0)).ts.shape == (501,)
+    assert plot.stick_masks(coulomb_rollout, window=(1.0, 2.0)).ts.shape == (round(1.0 / STEP) + 1,)
 
 
 def test_a_sliding_straight_robot_sticks_across_then_along_at_v_over_mu_g(sliding_rollout):
