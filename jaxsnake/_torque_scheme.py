@@ -28,7 +28,8 @@ of the vector field at the start of the step, and no Newton iteration is needed.
   leaves, per rollout, the $(N+2)\times(N+2)$ system
   $(\mathbf I - \tau\mathbf A_v - \tau^2\mathbf A_x)\,\delta\mathbf v = \dots$ with
   $\tau = \gamma h$ and $\mathbf A_x, \mathbf A_v$ the Jacobian of the accelerations with
-  respect to the positions and the velocities; it is factorised (LU) once per step.
+  respect to the positions and the velocities; it is factorised (LU) and inverted once
+  per step, so that each stage's solve is one small matrix-vector product.
 - The method is Rodas5P (Steinebach 2023): eight stages, order 5 with an embedded order
   4 for the step-size control, stiffly accurate and L-stable, with conditions that keep
   its order for stiff components that follow a moving slow solution (the fast joint modes
@@ -67,7 +68,7 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from .control import TorquePD, joint_state
-from .dynamics import mass_matrix
+from .dynamics import DENSE_SOLVE_MAX_LINKS, mass_matrix
 from .robot import SnakeRobot
 
 __all__ = ["ClosedLoopRosenbrock"]
@@ -445,9 +446,10 @@ class ClosedLoopRosenbrock(diffrax.AbstractAdaptiveSolver):
       of a `TorquePD` through $\mathbf M_\theta$; for comparison, see the module
       documentation).
 
-    **Raises:** `ValueError` for an unknown `method` or `jacobian`; `TypeError`, when the
-    solve is set up, for arguments other than the engine's, or for
-    `jacobian="pd_torque"` with a controller that is not a `TorquePD`.
+    **Raises:** `ValueError` for an unknown `method` or `jacobian`; when the solve is set
+    up, `TypeError` for arguments other than the engine's or for `jacobian="pd_torque"`
+    with a controller that is not a `TorquePD`, and `ValueError` for a robot of more than
+    `DENSE_SOLVE_MAX_LINKS` links (the Jacobian is dense).
     """
 
     term_structure: ClassVar = diffrax.AbstractTerm
@@ -474,6 +476,12 @@ class ClosedLoopRosenbrock(diffrax.AbstractAdaptiveSolver):
         del terms, t0, t1
         _check_args(args, self.jacobian)
         n = args[0].n_links
+        if n > DENSE_SOLVE_MAX_LINKS:
+            raise ValueError(
+                f"n_links = {n} is more than {DENSE_SOLVE_MAX_LINKS}, the most links for "
+                "ClosedLoopRosenbrock: its Jacobian of the closed loop is dense, "
+                f"{2 * n + 6} x {2 * n + 5} per rollout"
+            )
         if jnp.ndim(y0) != 2 or jnp.shape(y0)[0] != 2 * n + 6:
             raise ValueError(
                 f"y0 must be the engine's batch-minor state, shape ({2 * n + 6}, B) for "

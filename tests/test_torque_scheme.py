@@ -223,3 +223,11 @@ def test_outside_the_engine_it_says_how_to_use_it():
     args = _engine.add_batch_axis((robot, _gait(), js.TorquePD(5.0, 0.5)))
     with pytest.raises(ValueError, match=r"y0 must be the engine's batch-minor state"):
         ClosedLoopRosenbrock().init(term, 0.0, 1.0, jnp.ones((2 * N + 4, 1)), args)
+
+
+def test_a_robot_too_large_for_its_dense_jacobian_is_refused():
+    robot = js.SnakeRobot(4001, 0.07, 1.0, js.ViscousFriction(1.0, 10.0))
+    with pytest.raises(ValueError, match=r"n_links = 4001 is more than 4000"):
+        js.simulate(
+            robot, _gait(), js.LinearisingPD(20.0, 5.0), 1e-3, solver=ClosedLoopRosenbrock()
+        )
