@@ -41,6 +41,7 @@ from ._optimise import optimise_gait as optimise_gait
 from ._simulate import simulate as simulate
 from ._sweep import sweep as sweep
 from ._time_stepping import MoreauTimeStepping as MoreauTimeStepping
+from ._torque_scheme import ClosedLoopRosenbrock as ClosedLoopRosenbrock
 from ._trajectory import Trajectory as Trajectory
 from ._trajectory import steady_window as steady_window
 from ._trajectory import summary_metrics as summary_metrics

@@ -53,8 +53,9 @@ from ._checks import (
 )
 from ._schema import supports_batch_minor
 from ._time_stepping import DEFAULT_STEP, MoreauTimeStepping, supports_time_stepping
+from ._torque_scheme import ClosedLoopRosenbrock
 from ._trajectory import Trajectory
-from .control import AbstractController, AbstractTorqueController, joint_state
+from .control import AbstractController, AbstractTorqueController, TorquePD, joint_state
 from .dynamics import DENSE_SOLVE_MAX_LINKS, check_dense_solve
 from .gaits import AbstractGait
 from .kinematics import DENSE_PRODUCT_MAX_LINKS
@@ -100,7 +101,13 @@ def default_solver(robot: SnakeRobot, controller: AbstractController) -> diffrax
       as `LinearisingPD`: stick and slip are resolved in every step as a small convex
       problem, with no stability bound. Under a torque controller such a law is refused
       with a `ValueError` that says what to do instead.
-    - `diffrax.Kvaerno5` (implicit, L-stable, 5th order) when the controller sets the
+    - For `TorquePD`: `jaxsnake.ClosedLoopRosenbrock` (linearly implicit, L-stable, 5th
+      order, the exact Jacobian of the closed loop, a batch sharing one step) when its
+      damping on the link inertia, $4\max k_d / J$, exceeds 500/s (5000/s with
+      `max_torque`, whose saturation kinks shrink a shared step; any rate under a smoothed
+      friction law, itself stiff), or when the gains are traced; `diffrax.Tsit5` otherwise
+      (the tables in `benchmarks/results/solver-table.md` and `torque-scheme.md`).
+    - `diffrax.Kvaerno5` (implicit, L-stable, 5th order) when another controller sets the
       torques directly (`TorquePD`, `controller.is_stiff`): its gains act on the small
       link inertia $J = ml^2/3$, which makes the closed loop stiff.
     - `diffrax.Tsit5` (explicit, 5th order) for a friction law that declares itself
@@ -126,11 +133,42 @@ def default_solver(robot: SnakeRobot, controller: AbstractController) -> diffrax
             "under a torque controller give the friction law a smoothing (m/s), or pass a "
             "solver yourself"
         )
+    if isinstance(controller, TorquePD):
+        rate = torque_damping_rate(robot, controller)
+        # Each saturation kink shrinks a step the batch shares, so under `max_torque` the
+        # Rosenbrock solver pays off only at stiffer gains; a smoothed friction law is
+        # stiff by itself, and the Rosenbrock solver takes it at any gain.
+        threshold = (
+            TORQUE_STIFF_RATE_SATURATED
+            if controller.max_torque is not None
+            else (0.0 if robot.friction.nonsmooth else TORQUE_STIFF_RATE)
+        )
+        if rate is None or rate > threshold:
+            return ClosedLoopRosenbrock()
+        return diffrax.Tsit5()
     if controller.is_stiff:
         return diffrax.Kvaerno5()
     if robot.friction.nonsmooth:
         return diffrax.Tsit5()
     return diffrax.Dopri8()
+
+
+# Above these damping rates 4 max(k_d) / J (1/s) the closed loop of `TorquePD` is stiff
+# enough that the Rosenbrock solver beats Tsit5 (`benchmarks/results/solver-table.md` and
+# `torque-scheme.md`, W's robot with kd = kp / 10: Tsit5 was the cheaper at kp = 1, a rate of
+# 245/s, and the Rosenbrock solver from kp = 5, 1227/s, on; under max_torque Tsit5 still at
+# kp = 5 and the Rosenbrock solver from kp = 50, 12 250/s, on).
+TORQUE_STIFF_RATE = 500.0
+TORQUE_STIFF_RATE_SATURATED = 5000.0
+
+
+def torque_damping_rate(robot: SnakeRobot, controller) -> float | None:
+    """The fastest decay rate of a joint's PD term on a link's inertia, 4 max(k_d) / J
+    (1/s), or None when the gains or the inertia are traced."""
+    leaves = (controller.kd, robot.inertia)
+    if any(isinstance(a, jax.core.Tracer) for a in leaves):
+        return None
+    return float(4 * np.max(np.asarray(controller.kd)) / np.min(np.asarray(robot.inertia)))
 
 
 class SolveOptions(eqx.Module):

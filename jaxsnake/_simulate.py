@@ -92,8 +92,8 @@ def simulate(
       at rest, straight, at the origin.
     - `ts`: save times in `[t0, t1]`; defaults to `(t1,)`.
     - `solver`: a Diffrax solver; defaults to `default_solver(robot, controller)`
-      (Dopri8; Tsit5 under Coulomb friction; Kvaerno5 for torque controllers such as
-      `TorquePD`).
+      (Dopri8; `MoreauTimeStepping` under exact Coulomb friction, Tsit5 under smoothed;
+      `ClosedLoopRosenbrock` or Tsit5 for `TorquePD`, by how stiff its gains make it).
     - `rtol`, `atol`: tolerances of the adaptive step-size controller.
     - `max_steps`: the solver's step budget (default 65536).
     - `adjoint`: how gradients pass through the solve. The default

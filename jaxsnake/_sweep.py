@@ -25,10 +25,11 @@ How the batch is run:
   rollout engine: one adaptive step for the whole chunk, accepted only
   when every rollout's own error norm is within tolerance, so the chunk runs as dense
   array arithmetic. With `engine="per_rollout"` every rollout of a chunk has its own
-  adaptive steps, integrated side by side under `jax.vmap`; implicit solvers
-  (`diffrax.Kvaerno5`, the default for stiff problems such as `TorquePD`) always work
-  this way, so that the Newton iterations see B small Jacobians rather than one dense
-  $(BD)^2$ one.
+  adaptive steps, integrated side by side under `jax.vmap`; Diffrax's implicit solvers
+  (`diffrax.Kvaerno5`) always work this way, so that the Newton iterations see B small
+  Jacobians rather than one dense $(BD)^2$ one. jaxsnake's own schemes for the stiff and
+  nonsmooth cases (`ClosedLoopRosenbrock`, `MoreauTimeStepping`) solve rollout by rollout
+  inside one shared step, so they run on the shared engine.
 - **Order.** With the shared engine a chunk's step is the smallest its rollouts need, and
   with the per-rollout engine a chunk runs until its slowest rollout is done, so the
   rollouts are grouped before they are cut into chunks: sorted by how fast their gait

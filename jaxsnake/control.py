@@ -146,7 +146,8 @@ class TorquePD(AbstractTorqueController):
     saturated at $\pm$ `max_torque` when given.
 
     Realistic gains against the small link inertia $J = ml^2/3$ make the closed loop
-    stiff; `jaxsnake.simulate` then picks an implicit solver.
+    stiff; `jaxsnake.simulate` then picks the linearly implicit `ClosedLoopRosenbrock`
+    (see `jaxsnake.default_solver`).
 
     **Arguments:** `kp` (N m/rad), positive; `kd` (N m s/rad), non-negative; `max_torque`
     (N m), positive, or None.

@@ -109,7 +109,8 @@ def test_torque_pd_agrees_with_scipy_on_the_independent_reference():
         atol=1e-13,
     ).y.T
     controller = jaxsnake.TorquePD(kp, kd)
-    assert isinstance(jaxsnake.default_solver(robot, controller), diffrax.Kvaerno5)
+    # Gentle gains on a heavy link (4 kd / J = 7.4/s): the default is explicit, Tsit5.
+    assert isinstance(jaxsnake.default_solver(robot, controller), diffrax.Tsit5)
     trajectory = jaxsnake.simulate(
         robot,
         jaxsnake.LateralUndulation(**GAIT),

@@ -272,7 +272,8 @@ def test_failing_rollout_is_flagged_and_others_are_correct(reference, engine):
     [
         (js.LinearisingPD(20.0, 5.0), None, "per_rollout", True),
         (js.LinearisingPD(20.0, 5.0), None, "shared", False),  # Tsit5: the chunk as one system
-        (js.TorquePD(2.0, 0.2), None, "shared", True),  # Kvaerno5: each rollout on its own
+        (js.TorquePD(2.0, 0.2), None, "shared", False),  # Tsit5 at these gentle gains
+        (js.TorquePD(2.0, 0.2), diffrax.Kvaerno5(), "shared", True),  # implicit: one by one
         (js.LinearisingPD(20.0, 5.0), diffrax.Kvaerno3(), "shared", True),
         (js.TorquePD(2.0, 0.2), diffrax.Dopri5(), "shared", False),
     ],
