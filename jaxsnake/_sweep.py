@@ -480,8 +480,9 @@ def sweep(
     n_failed = int(batch - out["success"].sum())
     if n_failed:
         warnings.warn(
-            f"sweep: {n_failed} of {batch} rollouts failed (step budget exhausted or a "
-            "non-finite state); their Trajectory.success is False and their states are NaN",
+            f"sweep: {n_failed} of {batch} rollouts failed (step budget exhausted, a "
+            "non-finite state, or a solver step that did not converge); their "
+            "Trajectory.success is False and their states are NaN",
             RuntimeWarning,
             stacklevel=2,
         )

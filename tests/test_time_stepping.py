@@ -420,7 +420,8 @@ def test_a_failed_walk_is_reported_not_returned():
     solver = jaxsnake.MoreauTimeStepping(max_iterations=1)
     with pytest.raises(eqx.EquinoxRuntimeError):
         jaxsnake.simulate(robot, gait, CONTROLLER, 0.2, solver=solver)
-    swept = jaxsnake.sweep(robot, gait, CONTROLLER, 0.2, solver=solver)
+    with pytest.warns(RuntimeWarning, match="did not converge"):
+        swept = jaxsnake.sweep(robot, gait, CONTROLLER, 0.2, solver=solver)
     assert not bool(swept.success[0])
 
 

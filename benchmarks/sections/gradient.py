@@ -74,11 +74,19 @@ def run(cfg, results, cache):
         "relative_difference_fd": abs(ad - fd) / max(abs(fd), 1e-300),
     }
     out["met"] = bool(out["ratio_cpu"] <= 3.0)
+    # Working memory per rollout of each compiled call (XLA's temporary buffers, arguments
+    # and outputs left out), read from the compilation: what the gradient's route keeps.
+    for name, fn in (("forward", forward), ("value_and_grad", value_and_grad)):
+        analysis = fn.lower(*args).compile().memory_analysis()
+        temp = getattr(analysis, "temp_size_in_bytes", None) if analysis is not None else None
+        out[f"{name}_memory_mib_per_rollout"] = None if temp is None else temp / 2**20 / batch
     log(
         f"    forward {t_fwd.wall_median:.2f} s, value_and_grad {t_grad.wall_median:.2f} s wall "
         f"(ratio {out['ratio_wall']:.2f} wall, {out['ratio_cpu']:.2f} CPU); compile forward "
         f"{t_fwd.compile_estimate:.1f} s, gradient {t_grad.compile_estimate:.1f} s; "
         f"AD vs FD {out['relative_difference_fd']:.1e}; forward / sweep "
-        f"{out['forward_over_sweep_cpu']:.2f} CPU, {out['forward_over_sweep_wall']:.2f} wall"
+        f"{out['forward_over_sweep_cpu']:.2f} CPU, {out['forward_over_sweep_wall']:.2f} wall; "
+        f"memory per rollout {out['forward_memory_mib_per_rollout']} MiB forward, "
+        f"{out['value_and_grad_memory_mib_per_rollout']} MiB gradient"
     )
     results["gradient"] = out
