@@ -339,8 +339,11 @@ def test_the_smoothed_law_converges_to_the_exact_scheme():
 def test_the_scheme_converges_at_first_order_in_its_step():
     robot = robot_with(jaxsnake.CoulombFriction(0.1, 1.0), n=5)
     gait = jaxsnake.LateralUndulation(0.4, 2.0, 0.6)
+    # The step as an array, so that the four rollouts share one compilation.
     final = {
-        h: np.asarray(jaxsnake.simulate(robot, gait, CONTROLLER, 2.0, dt0=h).x[-1, 5:7])
+        h: np.asarray(
+            jaxsnake.simulate(robot, gait, CONTROLLER, 2.0, dt0=jnp.asarray(h)).x[-1, 5:7]
+        )
         for h in (4e-3, 2e-3, 1e-3, 1.25e-4)
     }
     reference = final[1.25e-4]
