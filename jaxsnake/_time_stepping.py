@@ -90,6 +90,11 @@ class MoreauTimeStepping(diffrax.AbstractSolver):
     `jaxsnake.sweep` for `CoulombFriction` and `DirectionalCoulombFriction` without
     smoothing under `LinearisingPD`.
 
+    The work quadratures of the `Trajectory` come from the scheme's own friction forces.
+    Its torques `u` at the save times do not: they are recomputed from the closed loop at
+    each saved state with the law's sign function, which does not know the force that
+    holds a stuck component, so for links that stick they are not the scheme's torques.
+
     **Arguments:**
 
     - `stick_velocity`: the band $|v| < \delta$ (m/s) in which a stuck link is held by a
