@@ -38,6 +38,7 @@ import numpy as np  # noqa: E402
 
 import jaxsnake  # noqa: E402
 from benchmarks._util import atomic_write_json, atomic_write_text, log, machine_info  # noqa: E402
+from benchmarks.sections.exact_friction import average_forward_velocity  # noqa: E402
 from benchmarks.workload import draw_parameters, make_gait, make_robot  # noqa: E402
 
 try:  # the structure-exploiting scheme for torque control, where this version has it
@@ -88,11 +89,6 @@ def run_case(robot, gaits, controller, solver, t1, ts, **kwargs):
     )
     jax.block_until_ready(trajectory.x)
     return trajectory, time.perf_counter() - started, time.process_time() - cpu
-
-
-def average_velocity(robot, trajectory):
-    fv = jax.vmap(jax.vmap(lambda x: jaxsnake.forward_velocity(robot, x)))(trajectory.x)
-    return np.asarray(jnp.mean(fv, axis=1))
 
 
 def reference(robot, gaits, controller, t1, ts):
@@ -168,7 +164,8 @@ def main():
                     continue
                 ok = np.asarray(trajectory.success)
                 if exact:
-                    v, v_ref = average_velocity(robot, trajectory), average_velocity(robot, ref)
+                    v = average_forward_velocity(trajectory, robot)
+                    v_ref = average_forward_velocity(ref, robot)
                     err = float(np.max(np.abs(v - v_ref[:rows_used]) / np.abs(v_ref[:rows_used])))
                     met = err <= VELOCITY_TARGET
                 else:
