@@ -37,7 +37,7 @@ __all__ = [
 OUTPUTS = PER_ROLLOUT_FIELDS
 # The version of the chunk files' layout; it enters the key, so files written under
 # another layout sit in another folder and are never read.
-_FORMAT = "jaxsnake-sweep-2"
+_FORMAT = "jaxsnake-sweep-3"
 # The entries of a chunk file besides `OUTPUTS`.
 _FORMAT_ENTRY, _KEY_ENTRY, _CHECKSUM_ENTRY = "format", "sweep_key", "checksum"
 

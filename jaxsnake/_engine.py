@@ -52,7 +52,12 @@ from ._checks import (
     check_shape,
 )
 from ._schema import supports_batch_minor
-from ._time_stepping import DEFAULT_STEP, MoreauTimeStepping, supports_time_stepping
+from ._time_stepping import (
+    DEFAULT_STEP,
+    MoreauTimeStepping,
+    contact_impulse_size,
+    supports_time_stepping,
+)
 from ._torque_scheme import ClosedLoopRosenbrock
 from ._trajectory import Trajectory
 from .control import AbstractController, AbstractTorqueController, TorquePD, joint_state
@@ -123,9 +128,14 @@ def default_solver(robot: SnakeRobot, controller: AbstractController) -> diffrax
 
     The measurements behind this rule are in `benchmarks/results/throughput.md`.
     """
-    if supports_time_stepping(robot, controller):
+    exact = robot.friction.sliding_force_bounds(robot.mass) is not None
+    if robot.has_obstacles:
+        if supports_time_stepping(robot, controller):
+            return MoreauTimeStepping()
+        raise ValueError(_OBSTACLES_NEED_TIME_STEPPING.format(robot=_described(robot, controller)))
+    if exact and supports_time_stepping(robot, controller):
         return MoreauTimeStepping()
-    if robot.friction.sliding_force_bounds(robot.mass) is not None:
+    if exact:
         raise ValueError(
             f"{type(robot.friction).__name__} without smoothing under "
             f"{type(controller).__name__}: exact Coulomb friction is resolved by "
@@ -151,6 +161,21 @@ def default_solver(robot: SnakeRobot, controller: AbstractController) -> diffrax
     if robot.friction.nonsmooth:
         return diffrax.Tsit5()
     return diffrax.Dopri8()
+
+
+_OBSTACLES_NEED_TIME_STEPPING = (
+    "obstacles (pegs, walls) are resolved by MoreauTimeStepping, which needs a linearising "
+    "controller such as LinearisingPD and exact Coulomb friction (CoulombFriction or "
+    "DirectionalCoulombFriction without smoothing) or ViscousFriction; got {robot}"
+)
+
+
+def _described(robot, controller) -> str:
+    smoothed = getattr(robot.friction, "smoothing", None) is not None
+    return (
+        f"{type(robot.friction).__name__}{' with smoothing' if smoothed else ''} and "
+        f"{type(controller).__name__}"
+    )
 
 
 # Above these damping rates 4 max(k_d) / J (1/s) the closed loop of `TorquePD` is stiff
@@ -219,10 +244,13 @@ def resolve_options(
     if isinstance(solver, MoreauTimeStepping) and not supports_time_stepping(robot, controller):
         raise ValueError(
             "solver MoreauTimeStepping needs an exact Coulomb-type friction law (CoulombFriction "
-            "or DirectionalCoulombFriction without smoothing) and a linearising controller "
-            f"such as LinearisingPD, got {type(robot.friction).__name__}"
-            f"{' with smoothing' if getattr(robot.friction, 'smoothing', None) is not None else ''}"
-            f" and {type(controller).__name__}"
+            "or DirectionalCoulombFriction without smoothing) or ViscousFriction, and a "
+            f"linearising controller such as LinearisingPD, got {_described(robot, controller)}"
+        )
+    if robot.has_obstacles and not isinstance(solver, MoreauTimeStepping):
+        raise ValueError(
+            f"solver {type(solver).__name__} cannot resolve obstacle contacts: "
+            + _OBSTACLES_NEED_TIME_STEPPING.format(robot=_described(robot, controller))
         )
     _check_implicit_size(robot, solver)
     if isinstance(controller, AbstractTorqueController):
@@ -408,7 +436,10 @@ def _vector_field(t, y, args):
     else:
         x_dot, _, power, absolute_power = _per_rollout(robot, gait, controller, t, y[:size].T)
         x_dot = x_dot.T
-    return jnp.concatenate([x_dot, power[None], absolute_power[None]], axis=0)
+    # The contact impulses (under obstacles) are accumulated by MoreauTimeStepping's own
+    # step, never by this field.
+    rest = jnp.zeros((contact_impulse_size(robot),) + power.shape, y.dtype)
+    return jnp.concatenate([x_dot, power[None], absolute_power[None], rest], axis=0)
 
 
 def _batch_rms_max(error: Array) -> Array:
@@ -461,7 +492,9 @@ def integrate(
     dtype = x0.dtype
     # Batch-minor, (2N+6, B): every component's rollouts lie contiguous in memory, so that
     # the vector field and the solver's stage arithmetic run as dense vector operations.
-    y0 = jnp.concatenate([x0, jnp.zeros((x0.shape[0], 2), dtype)], axis=1).T
+    # Then the two work quadratures, and under obstacles the contact impulses.
+    impulses = contact_impulse_size(robot)
+    y0 = jnp.concatenate([x0, jnp.zeros((x0.shape[0], 2 + impulses), dtype)], axis=1).T
     dt0, max_steps = options.dt0, options.max_steps
     if isinstance(options.solver, MoreauTimeStepping):
         step_control = diffrax.ConstantStepSize()
@@ -511,7 +544,16 @@ def integrate(
         success=success,
         robot=robot,
         num_steps=jnp.broadcast_to(solution.stats["num_steps"], (batch,)),
+        contact_impulse=_contact_impulses(robot, ys[..., size + 2 :]),
     )
+
+
+def _contact_impulses(robot, impulses):
+    """`(B, T, 2 K N)` accumulated in the state -> `(B, T, N, K, 2)`."""
+    k = 0 if robot.environment is None else robot.environment.n_obstacles
+    n = robot.n_links
+    impulses = impulses.reshape(impulses.shape[:2] + (2, k, n))
+    return jnp.moveaxis(impulses, (2, 3, 4), (4, 3, 2))
 
 
 def integrate_single(

@@ -209,6 +209,7 @@ def _solve_local(robot, gait, controller, x0, t0, t1, ts, options, separate):
         period=trajectory.period,
         success=ok,
         num_steps=trajectory.num_steps,
+        contact_impulse=nan_unless_ok(trajectory.contact_impulse),
     )
 
 
@@ -444,6 +445,7 @@ def sweep(
         os.makedirs(directory, exist_ok=True)
 
     n_save = ts.shape[0]
+    n_obstacles = 0 if robot.environment is None else robot.environment.n_obstacles
     shapes = lambda n: dict(
         x=(n, n_save, state_size),
         u=(n, n_save, robot.n_links - 1),
@@ -452,6 +454,7 @@ def sweep(
         period=(n,),
         success=(n,),
         num_steps=(n,),
+        contact_impulse=(n, n_save, robot.n_links, n_obstacles, 2),
     )
 
     from tqdm.auto import tqdm
@@ -500,4 +503,5 @@ def sweep(
         success=jnp.asarray(out["success"]),
         robot=robot_batched,
         num_steps=jnp.asarray(out["num_steps"]),
+        contact_impulse=jnp.asarray(out["contact_impulse"]),
     )

@@ -54,10 +54,12 @@ import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+from jaxtyping import Array
 
 from ._schema import supports_batch_minor
 from ._trig import sincos
 from .control import AbstractController, AbstractLinearisingController
+from .environment import contact_geometry
 from .kinematics import cumulative_sum, k_products, k_transpose_products, v_products
 from .robot import SnakeRobot
 
@@ -72,10 +74,13 @@ DEFAULT_STICK_VELOCITY = 1e-8  # m/s
 
 
 def supports_time_stepping(robot: SnakeRobot, controller: AbstractController) -> bool:
-    """Whether `MoreauTimeStepping` applies: an exact, rate-independent friction law (one
-    that gives `sliding_force_bounds`) under a linearising controller (2.44)."""
+    """Whether `MoreauTimeStepping` applies: a linearising controller (2.44) and a friction
+    law whose dissipation is piecewise quadratic, an exact rate-independent law (one that
+    gives `sliding_force_bounds`) or a linear viscous one (`viscous_coefficients`)."""
+    friction = robot.friction
     return isinstance(controller, AbstractLinearisingController) and (
-        robot.friction.sliding_force_bounds(robot.mass) is not None
+        friction.sliding_force_bounds(robot.mass) is not None
+        or friction.viscous_coefficients() is not None
     )
 
 
@@ -125,10 +130,8 @@ class MoreauTimeStepping(diffrax.AbstractSolver):
         return 1
 
     def init(self, terms, t0, t1, y0, args):
-        # The previous step's impulse and its stuck components: the warm start of the walk.
-        robot = args[0]
-        batch = y0.shape[1:]
-        return jnp.zeros((3,) + batch, y0.dtype), jnp.zeros((2 * robot.n_links,) + batch, bool)
+        # The previous step's impulse, pieces and contact forces: the warm start of the walk.
+        return initial_solver_state(args[0], y0.shape[1:], y0.dtype)
 
     def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
         del terms, made_jump
@@ -171,6 +174,112 @@ def _joint_accelerations(robot, gait, controller, t, x):
     return per_rollout(robot, gait, controller, x)
 
 
+# The ground and contact components of the step's convex problem. Each is a scalar
+# velocity v_k = a_k + j_k . dnu with a convex, piecewise-quadratic dissipation whose force
+# -dD/dv is constant below `lo` (mode -1, force `outer_mean - outer_half`), affine within
+# [lo, hi] (mode 0, `offset + slope v`, slope <= 0) and constant above `hi` (mode 1,
+# `outer_mean + outer_half`).
+class Pieces(eqx.Module):
+    lo: Array
+    hi: Array
+    offset: Array
+    slope: Array
+    outer_mean: Array
+    outer_half: Array
+
+
+def _coulomb_pieces(upper, lower, delta):
+    """A sliding law of force -F+ for v > 0 and +F- for v < 0, stuck (a stiff linear force)
+    within |v| < delta."""
+    weight, bias = 0.5 * (upper + lower), 0.5 * (upper - lower)
+    # The edges are numbers, not arrays, so that a walk over sliding laws alone compares
+    # with constants.
+    return Pieces(
+        lo=-delta,
+        hi=delta,
+        offset=-bias,
+        slope=-weight / delta,
+        outer_mean=-bias,
+        outer_half=-weight,
+    )
+
+
+def _viscous_pieces(coefficient, like):
+    """A linear force -c v: one piece over the whole line."""
+    c = coefficient * jnp.ones_like(like)
+    inf = jnp.full_like(c, jnp.inf)
+    zero = jnp.zeros_like(c)
+    return Pieces(lo=-inf, hi=inf, offset=zero, slope=-c, outer_mean=zero, outer_half=zero)
+
+
+def _contact_pieces(gap_average, stiffness, damping, h):
+    r"""The normal force $\max(0, -\kappa(\tilde g + \tfrac h4 v) - c v)$ of a contact whose
+    averaged gap is $\tilde g + \tfrac h4 v$: active (mode 0) below the velocity `hi` at
+    which it vanishes, zero above."""
+    rate = stiffness * h / 4 + damping
+    offset = -stiffness * gap_average
+    zero = jnp.zeros_like(offset)
+    return Pieces(
+        lo=jnp.full_like(offset, -jnp.inf),
+        hi=offset / rate,
+        offset=offset,
+        slope=-rate * jnp.ones_like(offset),
+        outer_mean=zero,
+        outer_half=zero,
+    )
+
+
+def _concatenate_pieces(*parts: Pieces) -> Pieces:
+    def concatenate(*fields):
+        shapes = [jnp.shape(part.offset) for part in parts]
+        return jnp.concatenate(
+            [jnp.broadcast_to(f, shape) for f, shape in zip(fields, shapes, strict=True)]
+        )
+
+    return jax.tree_util.tree_map(concatenate, *parts)
+
+
+def _ground_pieces(robot, normal_load_mass, like, stick_velocity):
+    bounds = robot.friction.sliding_force_bounds(normal_load_mass)
+    if bounds is not None:
+        forward, backward, normal = bounds
+        ones = jnp.ones_like(like)
+        upper = jnp.concatenate([forward * ones, normal * ones])
+        lower = jnp.concatenate([backward * ones, normal * ones])
+        return _coulomb_pieces(upper, lower, stick_velocity)
+    ct, cn = robot.friction.viscous_coefficients()
+    return _concatenate_pieces(_viscous_pieces(ct, like), _viscous_pieces(cn, like))
+
+
+def component_count(robot: SnakeRobot) -> tuple[int, int]:
+    """(ground components 2N, contact pairs C N): the step's problem has 2N + 2 C N
+    components, a normal and a tangential one per contact."""
+    n = robot.n_links
+    if not robot.has_obstacles:
+        return 2 * n, 0
+    environment = robot.environment
+    return 2 * n, (environment.n_pegs + 2 * environment.n_walls) * n
+
+
+def contact_impulse_size(robot: SnakeRobot) -> int:
+    """The entries of the engine's state that accumulate the contact impulses: (x, y) per
+    obstacle and link, 2 K N (0 without obstacles)."""
+    if not robot.has_obstacles:
+        return 0
+    return 2 * robot.environment.n_obstacles * robot.n_links
+
+
+def initial_solver_state(robot: SnakeRobot, batch: tuple[int, ...], dtype):
+    """The warm start before the first step: no impulse, every component classified by
+    its velocity (mode 2), no contact force."""
+    ground, contacts = component_count(robot)
+    return (
+        jnp.zeros((3,) + batch, dtype),
+        jnp.full((ground + 2 * contacts,) + batch, 2, jnp.int32),
+        jnp.zeros((contacts,) + batch, dtype),
+    )
+
+
 def moreau_step(
     robot,
     gait,
@@ -183,14 +292,15 @@ def moreau_step(
     stick_velocity=DEFAULT_STICK_VELOCITY,
     max_iterations=None,
 ):
-    r"""One step of the scheme on the engine's batch-minor state `y`, `(2N+6, B)`: the state
-    of (2.35) and the two work quadratures. Every array leaf of the models leads with B.
+    r"""One step of the scheme on the engine's batch-minor state `y`, `(2N+6+I, B)`: the
+    state of (2.35), the two work quadratures and the I = `contact_impulse_size` contact
+    impulse quadratures. Every array leaf of the models leads with B.
 
-    `warm_start` is the previous step's `(impulse, stuck)`.
+    `warm_start` is the previous step's `(impulse, modes, contact normal forces)`.
 
-    **Returns:** `(y1, (impulse, stuck), converged)`: the new state, the velocity change
-    $\Delta\nu$ of the friction impulse `(3, B)`, which components stick `(2N, B)`, and
-    whether each rollout's walk ended.
+    **Returns:** `(y1, warm_start, converged)`: the new state, this step's warm start for
+    the next (the velocity change $\Delta\nu$ `(3, B)`, each component's piece, each
+    contact's normal force), and whether each rollout's walk ended.
     """
     n = robot.n_links
     size = 2 * n + 4
@@ -198,6 +308,8 @@ def moreau_step(
     theta_dot, p_dot = y[n + 2 : 2 * n + 2], y[2 * n + 2 : size]
     l, m = robot.half_length, robot.mass
     ml2 = m * l**2
+    environment = robot.environment
+    obstacles = robot.has_obstacles
 
     # 1. The midpoint configuration.
     theta_mid = theta + 0.5 * h * theta_dot
@@ -206,7 +318,8 @@ def moreau_step(
     u_bar = _joint_accelerations(robot, gait, controller, t + 0.5 * h, x_mid)
 
     # 2. The friction-free accelerations of (2.45) at the midpoint (as in
-    # `linearised_dynamics_batch_minor`, with f_R = 0).
+    # `linearised_dynamics_batch_minor`, with f_R = 0), and the slope's in-plane gravity,
+    # which has no moment about the CM.
     s, c = sincos(theta_mid)
     zero = jnp.zeros((1,) + u_bar.shape[1:], y.dtype)
     actuated = jnp.concatenate([cumulative_sum(u_bar, reverse=True), zero])
@@ -219,45 +332,102 @@ def moreau_step(
     inertia = jnp.sum(mass_ones, axis=0)  # e^T M_theta e, the first entry of M_22
     theta_n_ddot_free = -(jnp.sum(mass_actuated, axis=0) + jnp.sum(coriolis, axis=0)) / inertia
     theta_dot_free = theta_dot + h * (actuated + theta_n_ddot_free)
+    p_dot_free = p_dot
+    if environment is not None:
+        a_x, a_y = environment.slope_acceleration()
+        p_dot_free = p_dot + h * jnp.stack(
+            [a_x * jnp.ones_like(inertia), a_y * jnp.ones_like(inertia)]
+        )
 
-    # 3. The friction impulse. Link CMs relative to the CM (2.11) and velocities (2.12).
-    k_t_c, k_t_s, k_t_sw, k_t_cw = k_transpose_products(
-        c, s, s * theta_dot_free, c * theta_dot_free
+    # 3. The impulse. Link CMs relative to the CM (2.11) and velocities (2.12).
+    k_t_c, k_t_s, k_t_sw, k_t_cw, *k_t_old = k_transpose_products(
+        c,
+        s,
+        s * theta_dot_free,
+        c * theta_dot_free,
+        *((s * theta_dot, c * theta_dot) if obstacles else ()),
     )
     rel_x, rel_y = -l * k_t_c, -l * k_t_s
-    v_x = l * k_t_sw + p_dot[0]
-    v_y = -l * k_t_cw + p_dot[1]
+    v_x = l * k_t_sw + p_dot_free[0]
+    v_y = -l * k_t_cw + p_dot_free[1]
     # d v_i / d theta_dot_N = z x (r_i - p); d v_i / d p_dot = identity.
     perp_x, perp_y = -rel_y, rel_x
-    ones = jnp.ones_like(s)
     jac = (
         jnp.concatenate([c * perp_x + s * perp_y, -s * perp_x + c * perp_y]),
         jnp.concatenate([c, -s]),
         jnp.concatenate([s, c]),
     )
     free = jnp.concatenate([c * v_x + s * v_y, -s * v_x + c * v_y])
-    forward, backward, normal = robot.friction.sliding_force_bounds(m)
-    upper = jnp.concatenate([forward * ones, normal * ones])
-    lower = jnp.concatenate([backward * ones, normal * ones])
+    pieces = _ground_pieces(robot, robot.normal_load_mass, s, stick_velocity)
+    warm_impulse, warm_modes, warm_normal = warm_start
+    if obstacles:
+        contact = _contacts(
+            environment,
+            robot,
+            h,
+            p_mid,
+            rel_x,
+            rel_y,
+            c,
+            s,
+            theta_dot_free,
+            v_x,
+            v_y,
+            theta_dot,
+            l * k_t_old[0] + p_dot[0],
+            -l * k_t_old[1] + p_dot[1],
+            warm_normal,
+            stick_velocity,
+        )
+        jac = tuple(jnp.concatenate([a, b]) for a, b in zip(jac, contact.jac, strict=True))
+        free = jnp.concatenate([free, contact.free])
+        pieces = _concatenate_pieces(pieces, contact.pieces)
     total_mass = n * m * jnp.ones_like(inertia)
     metric = (inertia, total_mass, total_mass)
-    iterations = 8 * n + 32 if max_iterations is None else max_iterations
-    impulse, force, stuck, converged = friction_impulse(
-        jac, free, upper, lower, metric, h, warm_start, stick_velocity, iterations
+    iterations = 4 * free.shape[0] + 32 if max_iterations is None else max_iterations
+    impulse, force, modes, converged = piecewise_impulse(
+        jac, free, pieces, metric, h, (warm_impulse, warm_modes), stick_velocity, iterations
     )
 
     # 4. The new velocities and configuration.
     theta_dot_new = theta_dot_free + impulse[0]
-    p_dot_new = p_dot + impulse[1:]
+    p_dot_new = p_dot_free + impulse[1:]
     theta_new = theta_mid + 0.5 * h * theta_dot_new
     p_new = p_mid + 0.5 * h * p_dot_new
 
-    # The joint torques of (2.33a) over the step, for the work quadratures.
-    f_t, f_n = force[:n], force[n:]
+    # The joint torques of (2.33a) over the step, for the work quadratures: the ground's
+    # forces (and the slope's gravity) at the link CMs, and the contact forces with their
+    # moments about the link CMs.
+    f_t, f_n = force[:n], force[n : 2 * n]
     f_x, f_y = c * f_t - s * f_n, s * f_t + c * f_n
+    if environment is not None:
+        f_x, f_y = f_x + m * a_x, f_y + m * a_y
+    link_moment = 0.0
+    impulses = []
+    if obstacles:
+        pairs = contact.normal_x.shape[0]
+        lam, f_tangent = force[2 * n : 2 * n + pairs], force[2 * n + pairs :]
+        shape = contact.normal_x.shape
+        nx, ny = (
+            contact.normal_x.reshape((-1, n) + shape[1:]),
+            contact.normal_y.reshape((-1, n) + shape[1:]),
+        )
+        lam = lam.reshape(nx.shape)
+        f_tangent = f_tangent.reshape(nx.shape)
+        cf_x, cf_y = lam * nx - f_tangent * ny, lam * ny + f_tangent * nx  # (C, N, *B)
+        lever_x = contact.lever_x.reshape(nx.shape)
+        lever_y = contact.lever_y.reshape(nx.shape)
+        f_x, f_y = f_x + jnp.sum(cf_x, axis=0), f_y + jnp.sum(cf_y, axis=0)
+        link_moment = jnp.sum(lever_x * cf_y - lever_y * cf_x, axis=0)
+        # Per obstacle: a wall's two contacts (tail, head) summed.
+        impulses = [
+            h * _per_obstacle(environment, cf_x).reshape((-1,) + shape[1:]),
+            h * _per_obstacle(environment, cf_y).reshape((-1,) + shape[1:]),
+        ]
+        warm_normal = lam.reshape((-1,) + shape[1:])
     k_f_x, k_f_y = k_products(f_x, f_y)
     theta_n_ddot = theta_n_ddot_free + impulse[0] / h
-    bias = coriolis - l * (s * k_f_x - c * k_f_y)
+    bias = coriolis - l * (s * k_f_x - c * k_f_y) - link_moment
     u = cumulative_sum(mass_actuated + theta_n_ddot * mass_ones + bias)[:-1]
     rate = 0.5 * (theta_dot + theta_dot_new)
     power = u * (rate[:-1] - rate[1:])
@@ -268,14 +438,92 @@ def moreau_step(
             theta_dot_new,
             p_dot_new,
             y[size : size + 1] + h * jnp.sum(power, axis=0),
-            y[size + 1 :] + h * jnp.sum(jnp.abs(power), axis=0),
+            y[size + 1 : size + 2] + h * jnp.sum(jnp.abs(power), axis=0),
         ]
+        + ([y[size + 2 :] + jnp.concatenate(impulses)] if obstacles else [])
     )
-    return y_new, (impulse, stuck), converged
+    return y_new, (impulse, modes, warm_normal), converged
+
+
+class _Contacts(eqx.Module):
+    jac: tuple[Array, Array, Array]
+    free: Array
+    pieces: Pieces
+    normal_x: Array
+    normal_y: Array
+    lever_x: Array
+    lever_y: Array
+
+
+def _per_obstacle(environment, values):
+    """`(C, N, *B)` per contact -> `(K, N, *B)` per obstacle (a wall's two contacts summed)."""
+    pegs = values[: environment.n_pegs]
+    walls = values[environment.n_pegs :]
+    walls = walls.reshape((environment.n_walls, 2) + walls.shape[1:]).sum(axis=1)
+    return jnp.concatenate([pegs, walls])
+
+
+def _contacts(
+    environment,
+    robot,
+    h,
+    p_mid,
+    rel_x,
+    rel_y,
+    c,
+    s,
+    theta_dot_free,
+    v_x,
+    v_y,
+    theta_dot_old,
+    v_x_old,
+    v_y_old,
+    warm_normal,
+    stick_velocity,
+) -> _Contacts:
+    r"""The normal and tangential components of every link's contact with every obstacle,
+    at the midpoint configuration: their Jacobians, free velocities and pieces
+    (`jaxsnake.environment` for the model)."""
+    gap, nx, ny, lever_x, lever_y = contact_geometry(
+        environment, p_mid[0] + rel_x, p_mid[1] + rel_y, c, s, robot.half_length
+    )  # (C, N, *B)
+    # The contact point relative to the robot's CM, and its velocity: the link's plus
+    # theta_dot_i z x lever, at the friction-free end of the step and at its start.
+    arm_x, arm_y = rel_x + lever_x, rel_y + lever_y
+    point_vx = v_x - theta_dot_free * lever_y
+    point_vy = v_y + theta_dot_free * lever_x
+    old_normal_velocity = nx * (v_x_old - theta_dot_old * lever_y) + ny * (
+        v_y_old + theta_dot_old * lever_x
+    )
+    # Rows of d v / d (theta_dot_N, p_dot): z x arm and the identity, projected.
+    zx, zy = -arm_y, arm_x
+    flat = lambda a: a.reshape((-1,) + a.shape[2:])
+    normal_jac = (flat(nx * zx + ny * zy), flat(nx), flat(ny))
+    tangent_jac = (flat(-ny * zx + nx * zy), flat(-ny), flat(nx))
+    normal_free = flat(nx * point_vx + ny * point_vy)
+    tangent_free = flat(-ny * point_vx + nx * point_vy)
+    stiffness = environment.contact_stiffness
+    damping = 2 * environment.contact_damping_ratio * jnp.sqrt(stiffness * robot.mass)
+    # The averaged gap (g_n + g_{n+1}) / 2 = g_mid + (h / 4) (v_{n+1} - v_n).
+    gap_average = flat(gap - 0.25 * h * old_normal_velocity)
+    bound = environment.contact_friction * warm_normal
+    pieces = _concatenate_pieces(
+        _contact_pieces(gap_average, stiffness, damping, h),
+        _coulomb_pieces(bound, bound, stick_velocity),
+    )
+    return _Contacts(
+        jac=tuple(jnp.concatenate([a, b]) for a, b in zip(normal_jac, tangent_jac, strict=True)),
+        free=jnp.concatenate([normal_free, tangent_free]),
+        pieces=pieces,
+        normal_x=flat(nx),
+        normal_y=flat(ny),
+        lever_x=flat(lever_x),
+        lever_y=flat(lever_y),
+    )
 
 
 # ----------------------------------------------------------------------------------------
-# The convex friction step
+# The convex step
 # ----------------------------------------------------------------------------------------
 
 
@@ -298,37 +546,58 @@ def _solve_symmetric_3x3(h00, h01, h02, h11, h12, h22, b0, b1, b2):
 
 def friction_impulse(jac, free, upper, lower, metric, h, warm_start, stick_velocity, iterations):
     r"""The minimiser $\Delta\nu$ of
-    $\tfrac12\Delta\nu^T\mathbf M\Delta\nu + h\sum_k D_k(a_k + \mathbf j_k\cdot\Delta\nu)$.
+    $\tfrac12\Delta\nu^T\mathbf M\Delta\nu + h\sum_k D_k(a_k + \mathbf j_k\cdot\Delta\nu)$
+    for sliding laws alone: `piecewise_impulse` with the pieces of
+    $D_k(v) = w_k\,\mathrm{huber}_\delta(v) + b_k v$, $w = (F^+ + F^-)/2$, $b = (F^+ - F^-)/2$,
+    the dissipation of the sliding law, exact outside $|v| < \delta$.
 
     **Arguments:** `jac`, three arrays `(K, *B)`: the rows of $\mathbf j_k$; `free`, the
     friction-free component velocities $a_k$; `upper`, `lower`: $F_k^+$ and $F_k^-$;
     `metric`: the diagonal of $\mathbf M$ (three arrays `*B`); `h`; `warm_start`, the
-    previous step's impulse `(3, *B)` and stuck components `(K, *B)`, where the walk
-    starts; `stick_velocity` $\delta$; `iterations`, the most iterations.
+    previous step's impulse `(3, *B)` and stuck components `(K, *B)`; `stick_velocity`
+    $\delta$; `iterations`, the most iterations.
 
-    $D_k(v) = w_k\,\mathrm{huber}_\delta(v) + b_k v$ with $w = (F^+ + F^-)/2$,
-    $b = (F^+ - F^-)/2$: the dissipation of the sliding law, exact outside $|v| < \delta$.
-
-    **Returns:** `(impulse (3, *B), force (K, *B), stuck (K, *B), converged (*B))`: the
-    link-frame force components are $-\partial D_k$.
+    **Returns:** `(impulse (3, *B), force (K, *B), stuck (K, *B), converged (*B))`.
     """
-    delta = stick_velocity
-    weight = 0.5 * (upper + lower)
-    bias = 0.5 * (upper - lower)
+    impulse, stuck = warm_start
+    pieces = _coulomb_pieces(upper, lower, stick_velocity)
+    modes = jnp.where(stuck, 0, 2).astype(jnp.int32)
+    impulse, force, modes, converged = piecewise_impulse(
+        jac, free, pieces, metric, h, (impulse, modes), stick_velocity, iterations
+    )
+    return impulse, force, modes == 0, converged
+
+
+def piecewise_impulse(jac, free, pieces, metric, h, warm_start, stick_velocity, iterations):
+    r"""The minimiser $\Delta\nu$ of
+    $\tfrac12\Delta\nu^T\mathbf M\Delta\nu + h\sum_k D_k(a_k + \mathbf j_k\cdot\Delta\nu)$,
+    each $D_k$ convex and piecewise quadratic (`Pieces`: its force $-D_k'$ constant below and
+    above a middle piece, affine on it).
+
+    **Arguments:** `jac`, three arrays `(K, *B)`: the rows of $\mathbf j_k$; `free`, the
+    component velocities $a_k$ without the impulse; `pieces`; `metric`: the diagonal of
+    $\mathbf M$ (three arrays `*B`); `h`; `warm_start`, the previous step's impulse
+    `(3, *B)` and each component's piece `(K, *B)` (held there at the start when 0, the
+    middle piece; classified by its velocity otherwise), where the walk starts;
+    `stick_velocity`, the scale of the tolerance with which a velocity lies on a piece;
+    `iterations`, the most iterations.
+
+    **Returns:** `(impulse (3, *B), force (K, *B), modes (K, *B), converged (*B))`: the
+    components' forces $-D_k'$ and pieces at the minimiser.
+    """
     component = jnp.arange(free.shape[0]).reshape((-1,) + (1,) * (free.ndim - 1))
 
-    def pieces(jac, free, weight, bias, metric):
+    def closures(jac, free, pieces, metric):
         j0, j1, j2 = jac
         m0, m1, m2 = metric
-        stiffness = h * weight / delta
+        stiffness = -h * pieces.slope
 
         def velocity(x):
             return free + j0 * x[0] + j1 * x[1] + j2 * x[2]
 
         def force(v, mode):
-            # -dD/dv: the stiff linear force inside the band, the sliding force outside.
-            slide = jnp.where(mode == 0, v / delta, mode.astype(v.dtype))
-            return -(weight * slide + bias)
+            outer = pieces.outer_mean + mode.astype(v.dtype) * pieces.outer_half
+            return jnp.where(mode == 0, pieces.offset + pieces.slope * v, outer)
 
         def newton_step(x, v, mode):
             f = force(v, mode)
@@ -351,16 +620,28 @@ def friction_impulse(jac, free, upper, lower, metric, h, warm_start, stick_veloc
 
         return velocity, force, newton_step
 
-    frozen = jax.lax.stop_gradient((jac, free, weight, bias, metric))
-    velocity, _, newton_step = pieces(*frozen)
+    frozen = jax.lax.stop_gradient((jac, free, pieces, metric))
+    velocity, _, newton_step = closures(*frozen)
     j0, j1, j2 = frozen[0]
+    lo, hi = (
+        e if isinstance(e, float) else jax.lax.stop_gradient(e) for e in (pieces.lo, pieces.hi)
+    )
+
+    def tolerance(edge):
+        if isinstance(edge, float):
+            return 1e-6 * stick_velocity + 1e-12 * abs(edge)
+        return 1e-6 * stick_velocity + 1e-12 * jnp.where(jnp.isfinite(edge), jnp.abs(edge), 0.0)
+
+    tol_lo, tol_hi = tolerance(lo), tolerance(hi)
 
     def classify(v):
-        return jnp.where(v >= delta, 1, jnp.where(v <= -delta, -1, 0)).astype(jnp.int32)
+        return jnp.where(v >= hi, 1, jnp.where(v <= lo, -1, 0)).astype(jnp.int32)
 
     def on_own_piece(v, mode):
         return jnp.where(
-            mode == 0, jnp.abs(v) <= delta * (1 + 1e-6), mode * v >= delta * (1 - 1e-6)
+            mode == 0,
+            (v >= lo - tol_lo) & (v <= hi + tol_hi),
+            jnp.where(mode > 0, v >= hi - tol_hi, v <= lo + tol_lo),
         )
 
     def walk(carry):
@@ -368,10 +649,10 @@ def friction_impulse(jac, free, upper, lower, metric, h, warm_start, stick_veloc
         d = newton_step(x, v, mode)
         q = j0 * d[0] + j1 * d[1] + j2 * d[2]
         inverse_q = 1.0 / jnp.where(q == 0, 1.0, q)
-        to_upper = (delta - v) * inverse_q
-        to_lower = (-delta - v) * inverse_q
-        # A sliding component moving towards zero enters its band at the near edge; a
-        # stuck one leaves at the edge it moves towards.
+        to_upper = (hi - v) * inverse_q
+        to_lower = (lo - v) * inverse_q
+        # A component above or below the middle piece moving towards it enters it at the
+        # near edge; one on the middle piece leaves it at the edge it moves towards.
         entering = ((mode == 1) & (q < 0)) | ((mode == -1) & (q > 0))
         leaving = (mode == 0) & (q != 0)
         t_edge = jnp.where(
@@ -400,11 +681,12 @@ def friction_impulse(jac, free, upper, lower, metric, h, warm_start, stick_veloc
         i, _, _, _, ended = carry
         return (i < iterations) & ~ended
 
-    # The walk starts from the previous step's impulse, with the components that stuck
-    # in the previous step held stuck and the others sliding the way they move.
-    x0, stuck0 = jax.lax.stop_gradient(warm_start)
+    # The walk starts from the previous step's impulse, with the components that were on
+    # their middle piece (stuck, or a contact pressing) held there and the others
+    # classified by their velocity.
+    x0, modes0 = jax.lax.stop_gradient(warm_start)
     v0 = velocity(x0)
-    mode0 = jnp.where(stuck0, 0, classify(v0))
+    mode0 = jnp.where(modes0 == 0, 0, classify(v0))
     carry = (0, x0, v0, mode0, jnp.asarray(False))
     _, x, _, mode, _ = jax.lax.while_loop(running, walk, carry)
     v_next = velocity(x + newton_step(x, velocity(x), mode))
@@ -412,7 +694,7 @@ def friction_impulse(jac, free, upper, lower, metric, h, warm_start, stick_veloc
 
     # One Newton step on the final piece with gradients: its value is the minimiser (the
     # step is zero there) and its derivative that of the optimality conditions.
-    velocity, force, newton_step = pieces(jac, free, weight, bias, metric)
+    velocity, force, newton_step = closures(jac, free, pieces, metric)
     x = jax.lax.stop_gradient(x)
     impulse = x + newton_step(x, velocity(x), mode)
-    return impulse, force(velocity(impulse), mode), mode == 0, converged
+    return impulse, force(velocity(impulse), mode), mode, converged

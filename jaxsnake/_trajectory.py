@@ -36,7 +36,16 @@ __all__ = [
 STANDARD_GRAVITY = 9.81
 # The fields of a `Trajectory` that hold one value (or array) per rollout; `ts` and `robot`
 # come from a rollout's inputs.
-PER_ROLLOUT_FIELDS = ("x", "u", "work", "absolute_work", "period", "success", "num_steps")
+PER_ROLLOUT_FIELDS = (
+    "x",
+    "u",
+    "work",
+    "absolute_work",
+    "period",
+    "success",
+    "num_steps",
+    "contact_impulse",
+)
 
 
 def _batchable(method):
@@ -72,6 +81,10 @@ class Trajectory(eqx.Module):
     - `robot`: the robot simulated.
     - `num_steps`: the solver steps the rollout took (shared by the rollouts that were
       integrated as one system).
+    - `contact_impulse`: the impulse $\int_{t_0}^{t}\mathbf f\,ds$ (N s) of each obstacle
+      on each link, global `(x, y)`, shape `(T, N, K, 2)`, obstacles in the order of
+      `jaxsnake.environment` (pegs, then walls); K = 0 without obstacles.
+      `contact_forces` gives the mean forces between save times.
     """
 
     ts: Float[Array, "*batch T"]
@@ -83,6 +96,7 @@ class Trajectory(eqx.Module):
     success: Bool[Array, "*batch"]
     robot: SnakeRobot
     num_steps: Array
+    contact_impulse: Float[Array, "*batch T n K 2"]
 
     @property
     def n_links(self) -> int:
@@ -122,6 +136,13 @@ class Trajectory(eqx.Module):
     def forward_velocity(self) -> Array:
         """Forward velocity $\\bar v_t$ (2.5), shape `(T,)`."""
         return jax.vmap(lambda x: _forward_velocity(self.robot, x))(self.x)
+
+    def contact_forces(self) -> Array:
+        """The mean force (N) of each obstacle on each link over each interval between save
+        times, global `(x, y)`: shape `(T-1, N, K, 2)`, row k over `(ts[k], ts[k+1])`,
+        from the scheme's own contact impulses."""
+        dt = jnp.diff(self.ts, axis=-1)[..., None, None, None]
+        return jnp.diff(self.contact_impulse, axis=-4) / dt
 
     @_batchable
     def constraint_forces(self) -> tuple[Array, Array]:

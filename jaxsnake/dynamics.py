@@ -20,8 +20,9 @@ from .kinematics import (
     _v_matrix,
     check_state,
     constant,
-    friction_forces,
+    ground_forces,
     k_products,
+    link_velocities,
     split_state,
     v_products,
 )
@@ -35,6 +36,12 @@ __all__ = [
     "link_accelerations",
     "constraint_forces",
 ]
+
+
+def _ground_forces(robot: SnakeRobot, x: Array):
+    r"""$\mathbf f_R$ of (2.33) at `x`: ground friction and, on a slope, in-plane gravity."""
+    theta = split_state(robot, x)[0]
+    return ground_forces(robot, theta, *link_velocities(robot, x))
 
 
 def check_torque(robot: SnakeRobot, u) -> Array:
@@ -113,7 +120,7 @@ def link_accelerations(
     x = check_state(robot, x)
     u = check_torque(robot, u)
     theta, _, theta_dot, _ = split_state(robot, x)
-    f_x, f_y = friction_forces(robot, x)
+    f_x, f_y = _ground_forces(robot, x)
     # W theta_dot^2 (2.34b) as products with V, without building W.
     s, c = sincos(theta)
     v_c2, v_s2 = v_products(c * theta_dot**2, s * theta_dot**2)
@@ -171,7 +178,7 @@ def constraint_forces(
     x = check_state(robot, x)
     theta, _, theta_dot, _ = split_state(robot, x)
     theta_ddot, _ = link_accelerations(robot, x, u)
-    f_x, f_y = friction_forces(robot, x)
+    f_x, f_y = _ground_forces(robot, x)
     a = constant(_addition(robot.n_links), x)
     d = constant(_difference(robot.n_links), x)
     s, c = sincos(theta)

@@ -59,6 +59,13 @@ class AbstractFriction(eqx.Module):
         del mass
         return None
 
+    def viscous_coefficients(self) -> tuple[Array, Array] | None:
+        r"""$(c_t, c_n)$ of a linear viscous law (2.25), whose force is
+        $-\mathrm{diag}(c_t, c_n)\mathbf v$, or None (the default) for other laws.
+        `jaxsnake.MoreauTimeStepping` takes such a law as one more quadratic term of its
+        step's convex problem."""
+        return None
+
     @abc.abstractmethod
     def link_frame_force(
         self, mass: Float[Array, ""], v_t: Float[Array, " n"], v_n: Float[Array, " n"]
@@ -143,6 +150,9 @@ class ViscousFriction(AbstractFriction):
     def __check_init__(self):
         check_nonnegative("ct", self.ct)
         check_nonnegative("cn", self.cn)
+
+    def viscous_coefficients(self):
+        return self.ct, self.cn
 
     def link_frame_force(self, mass, v_t, v_n):
         del mass

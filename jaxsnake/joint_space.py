@@ -27,9 +27,10 @@ from .kinematics import (
     check_state,
     constant,
     cumulative_sum,
-    friction_forces,
+    ground_forces,
     k_products,
     k_transpose_products,
+    link_velocities,
     split_state,
     v_products,
 )
@@ -141,7 +142,8 @@ def _partition(robot: SnakeRobot, z: Array):
     """The blocks of (2.41) and the friction force, all evaluated at `z`."""
     n = robot.n_links
     m_bar, w_bar, g_bar, _ = joint_space_model(robot, z)
-    f_x, f_y = friction_forces(robot, _link_state(robot, z))
+    x = _link_state(robot, z)
+    f_x, f_y = ground_forces(robot, split_state(robot, x)[0], *link_velocities(robot, x))
     g_f = g_bar @ jnp.concatenate([f_x, f_y])
     a, u = slice(0, n - 1), slice(n - 1, n + 2)
     return m_bar[a, a], m_bar[a, u], m_bar[u, a], m_bar[u, u], w_bar[a] + g_f[a], w_bar[u] + g_f[u]
@@ -254,7 +256,7 @@ def linearised_dynamics_batch_minor(
     )
     x_dot_links = l * k_t_s + p_dot[0]
     y_dot_links = -l * k_t_c + p_dot[1]
-    f_x, f_y = robot.friction(robot.mass, theta, x_dot_links, y_dot_links)
+    f_x, f_y = ground_forces(robot, theta, x_dot_links, y_dot_links)
     k_f_x, k_f_y, *v_products_ = k_products(f_x, f_y, *k_t_v)
     if dense:
         v_products_ = v_products(*v_inputs)

@@ -42,6 +42,7 @@ __all__ = [
     "heading",
     "forward_velocity",
     "friction_forces",
+    "ground_forces",
 ]
 
 
@@ -351,10 +352,24 @@ def friction_forces(
 ) -> tuple[Float[Array, " n"], Float[Array, " n"]]:
     r"""Global-frame ground friction forces on the links, $(\mathbf f_{R,x}, \mathbf f_{R,y})$ (2.16).
 
-    The law is `robot.friction`: (2.19) for Coulomb, (2.25) for viscous friction.
+    The law is `robot.friction`: (2.19) for Coulomb, (2.25) for viscous friction. On a slope
+    (`robot.environment`) a Coulomb law presses with the normal load $m g\cos\beta$.
 
     **Returns:** `(f_x, f_y)`, each of shape `(N,)`.
     """
     x = check_state(robot, x)
     x_dot, y_dot = link_velocities(robot, x)
-    return robot.friction(robot.mass, split_state(robot, x)[0], x_dot, y_dot)
+    return robot.friction(robot.normal_load_mass, split_state(robot, x)[0], x_dot, y_dot)
+
+
+def ground_forces(robot: SnakeRobot, theta: Array, x_dot: Array, y_dot: Array):
+    r"""The ground's forces on the links: friction (2.16) and, on a slope, the in-plane
+    gravity $m g\sin\beta\,\mathbf d$ (`jaxsnake.environment`). The external force
+    $\mathbf f_R$ of (2.33) and (2.40). Any trailing batch layout (`theta`, `x_dot`, `y_dot`
+    of shape `(N, *batch)`, the robot's leaves broadcasting with `batch`).
+    """
+    f_x, f_y = robot.friction(robot.normal_load_mass, theta, x_dot, y_dot)
+    if robot.environment is not None:
+        a_x, a_y = robot.environment.slope_acceleration()
+        f_x, f_y = f_x + robot.mass * a_x, f_y + robot.mass * a_y
+    return f_x, f_y

@@ -10,6 +10,7 @@ from jaxtyping import Array, Float
 
 from ._checks import as_count, as_float_array, check_positive, is_traced, largest_integer
 from ._schema import INTEGER, Parameter
+from .environment import Environment
 from .friction import AbstractFriction
 
 __all__ = ["SnakeRobot"]
@@ -33,6 +34,8 @@ class SnakeRobot(eqx.Module):
       `ViscousFriction` or `CoulombFriction`.
     - `inertia`: the moment of inertia $J$ of each link about its CM (kg m²), positive;
       defaults to $J = m l^2 / 3$ as in Sect. 2.3.
+    - `environment`: a `jaxsnake.Environment` (a slope, pegs, walls), or None (default)
+      for the book's open, level plane.
     """
 
     config_parameters: ClassVar[tuple[Parameter, ...]] = (
@@ -47,8 +50,9 @@ class SnakeRobot(eqx.Module):
     mass: Float[Array, "*batch"]
     inertia: Float[Array, "*batch"]
     friction: AbstractFriction
+    environment: Environment | None
 
-    def __init__(self, n_links, half_length, mass, friction, inertia=None):
+    def __init__(self, n_links, half_length, mass, friction, inertia=None, environment=None):
         # The state of 2N + 4 entries must be indexable by JAX's default integer.
         n_links = as_count("n_links", n_links, minimum=2, maximum=(largest_integer() - 4) // 2)
         if not isinstance(friction, AbstractFriction):
@@ -60,6 +64,11 @@ class SnakeRobot(eqx.Module):
         self.half_length = as_float_array("half_length", half_length)
         self.mass = as_float_array("mass", mass)
         self.friction = friction
+        if environment is not None and not isinstance(environment, Environment):
+            raise TypeError(
+                f"environment must be a jaxsnake.Environment or None, got {type(environment).__name__}"
+            )
+        self.environment = environment
         if inertia is None:
             check_positive("half_length", self.half_length)
             check_positive("mass", self.mass)
@@ -83,6 +92,18 @@ class SnakeRobot(eqx.Module):
     def state_size(self) -> int:
         """Length 2N + 4 of the state of (2.35) and (2.47)."""
         return 2 * self.n_links + 4
+
+    @property
+    def normal_load_mass(self) -> Float[Array, "*batch"]:
+        r"""The mass whose weight presses a link on the ground: $m\cos\beta$ on a slope of
+        angle $\beta$, $m$ on the level; the friction laws take it as their `mass`."""
+        if self.environment is None:
+            return self.mass
+        return self.mass * self.environment.normal_load_factor()
+
+    @property
+    def has_obstacles(self) -> bool:
+        return self.environment is not None and self.environment.has_obstacles
 
     @property
     def total_mass(self) -> Float[Array, "*batch"]:

@@ -64,10 +64,25 @@ def test_exact_coulomb_under_torque_control_is_refused_with_advice():
         jaxsnake.default_solver(robot, jaxsnake.TorquePD(1.0, 0.1))
 
 
-@pytest.mark.parametrize(
-    "friction",
-    [jaxsnake.ViscousFriction(1.0, 10.0), jaxsnake.CoulombFriction(0.1, 1.0, smoothing=0.01)],
-)
+def test_viscous_friction_under_time_stepping_converges_to_the_smooth_solution():
+    # A linear viscous law is one quadratic term of the step's problem; the scheme is
+    # first order, so its error at 1 ms is ~1e-3 of the motion and halves with the step.
+    robot = robot_with(jaxsnake.ViscousFriction(1.0, 10.0))
+    gait = jaxsnake.LateralUndulation(0.4, 2.0, 0.6)
+    reference = jaxsnake.simulate(robot, gait, CONTROLLER, 3.0, rtol=1e-10, atol=1e-10)
+    errors = []
+    for h in (2e-3, 1e-3):
+        trajectory = jaxsnake.simulate(
+            robot, gait, CONTROLLER, 3.0, solver=jaxsnake.MoreauTimeStepping(), dt0=jnp.asarray(h)
+        )
+        errors.append(float(jnp.max(jnp.abs(trajectory.position[-1] - reference.position[-1]))))
+    travelled = float(jnp.linalg.norm(reference.position[-1]))  # from rest at the origin
+    assert travelled > 0.02
+    assert errors[1] < 5e-3 * travelled
+    assert 1.6 < errors[0] / errors[1] < 2.5
+
+
+@pytest.mark.parametrize("friction", [jaxsnake.CoulombFriction(0.1, 1.0, smoothing=0.01)])
 def test_time_stepping_refuses_laws_it_cannot_resolve(friction):
     with pytest.raises(ValueError, match="MoreauTimeStepping needs"):
         jaxsnake.simulate(
@@ -281,7 +296,7 @@ def test_friction_power_is_never_positive_along_a_rollout():
     warm = solver.init(None, 0.0, 1.0, y, args)
     h = 2e-3
     captured = []
-    original = _time_stepping.friction_impulse
+    original = _time_stepping.piecewise_impulse
 
     def capture(jac, free, *rest):
         out = original(jac, free, *rest)
@@ -295,11 +310,11 @@ def test_friction_power_is_never_positive_along_a_rollout():
         y, warm, _ = _time_stepping.moreau_step(*args, t, h, y, warm)
         return (y, warm), captured[-1]
 
-    _time_stepping.friction_impulse = capture
+    _time_stepping.piecewise_impulse = capture
     try:
         _, (power, converged) = jax.lax.scan(step, (y, warm), jnp.arange(1500) * h)
     finally:
-        _time_stepping.friction_impulse = original
+        _time_stepping.piecewise_impulse = original
     assert bool(jnp.all(converged))
     assert float(jnp.max(power)) <= 1e-12
 
