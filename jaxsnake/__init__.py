@@ -10,6 +10,7 @@ Modelling, Mechatronics, and Control* (Springer 2013), chapter 2, as pure functi
 | `ViscousFriction` | (2.20)–(2.25) |
 | `CoulombFriction` | (2.17)–(2.19) |
 | `MoreauTimeStepping` | (2.17)–(2.19) under (2.44)–(2.45), exact stick and slip |
+| `Environment` | slopes, pegs and walls beyond the chapter's level plane |
 | `link_positions`, `link_velocities` | (2.11), (2.12)–(2.14) |
 | `heading`, `forward_velocity` | (2.2), (2.5) |
 | `friction_forces` | (2.16) |
@@ -52,6 +53,7 @@ from .control import LinearisingPD as LinearisingPD
 from .control import TorquePD as TorquePD
 from .dynamics import constraint_forces as constraint_forces
 from .dynamics import dynamics as dynamics
+from .environment import Environment as Environment
 from .friction import AbstractFriction as AbstractFriction
 from .friction import CoulombFriction as CoulombFriction
 from .friction import DirectionalCoulombFriction as DirectionalCoulombFriction

@@ -195,6 +195,48 @@ CONSTRUCTORS = {
             friction=st.one_of(NOT_A_MODEL, st.just(GAIT)),
         ),
     ),
+    "Environment": (
+        js.Environment,
+        dict(
+            slope=0.1,
+            downhill=0.5,
+            pegs=[[0.0, 0.3, 0.05]],
+            walls=[[0.0, -0.5, 1.5]],
+            link_half_width=0.03,
+            contact_stiffness=1e5,
+            contact_damping_ratio=1.0,
+            contact_friction=0.2,
+            g=9.81,
+        ),
+        dict(
+            slope=st.one_of(bad_value("nonnegative"), st.sampled_from([1.5708, 2.0, 1e3])),
+            downhill=bad_value("finite"),
+            pegs=st.one_of(
+                NOT_A_NUMBER.filter(lambda v: v is not None),
+                NON_FINITE,
+                st.sampled_from(
+                    [
+                        [0.0, 1.0, 0.1],
+                        [[0.0, 0.0]],
+                        [[0.0, 0.0, -0.1]],
+                        [[0.0, 0.0, 0.0]],
+                        [[math.nan, 0.0, 0.1]],
+                        [[0.0, math.inf, 0.1]],
+                    ]
+                ),
+            ),
+            walls=st.one_of(
+                NOT_A_NUMBER.filter(lambda v: v is not None),
+                NON_FINITE,
+                st.sampled_from([[0.0, 1.0, 0.1], [[0.0, 0.0]], [[0.0, 0.0, math.nan]]]),
+            ),
+            link_half_width=bad_value("positive"),
+            contact_stiffness=bad_value("positive"),
+            contact_damping_ratio=bad_value("nonnegative"),
+            contact_friction=bad_value("nonnegative"),
+            g=bad_value("positive"),
+        ),
+    ),
     "ViscousFriction": (
         js.ViscousFriction,
         dict(ct=1.0, cn=10.0),
@@ -251,6 +293,33 @@ CONSTRUCTORS = {
             gait=NOT_A_MODEL,
             gain=bad_value("nonnegative"),
             heading=bad_value("finite"),
+            max_offset=bad_value("positive", optional=True),
+        ),
+    ),
+    "PathFollowing": (
+        js.PathFollowing,
+        dict(
+            gait=GAIT, waypoints=[[0.0, 0.0], [1.0, 0.0]], look_ahead=1.0, gain=0.2, max_offset=0.3
+        ),
+        dict(
+            gait=NOT_A_MODEL,
+            waypoints=st.one_of(
+                NOT_A_NUMBER,
+                NON_FINITE,
+                st.sampled_from(
+                    [
+                        [0.0, 1.0],
+                        [[0.0, 0.0]],
+                        np.zeros((0, 2)),
+                        [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]],
+                        [[0.0, 0.0], [math.nan, 1.0]],
+                        [[0.0, 0.0], [1.0, 0.0], [1.0, 0.0]],
+                        [[-1e308, 0.0], [1e308, 0.0]],
+                    ]
+                ),
+            ),
+            look_ahead=bad_value("positive"),
+            gain=bad_value("nonnegative"),
             max_offset=bad_value("positive", optional=True),
         ),
     ),
