@@ -436,9 +436,9 @@ def _vector_field(t, y, args):
     else:
         x_dot, _, power, absolute_power = _per_rollout(robot, gait, controller, t, y[:size].T)
         x_dot = x_dot.T
-    # The contact impulses (under obstacles) are accumulated by MoreauTimeStepping's own
-    # step, never by this field.
-    rest = jnp.zeros((contact_impulse_size(robot),) + power.shape, y.dtype)
+    # What MoreauTimeStepping carries besides (the contact impulses, its step's torques) is
+    # set by its own step, never by this field.
+    rest = jnp.zeros((y.shape[0] - size - 2,) + power.shape, y.dtype)
     return jnp.concatenate([x_dot, power[None], absolute_power[None], rest], axis=0)
 
 
@@ -494,7 +494,19 @@ def integrate(
     # the vector field and the solver's stage arithmetic run as dense vector operations.
     # Then the two work quadratures, and under obstacles the contact impulses.
     impulses = contact_impulse_size(robot)
-    y0 = jnp.concatenate([x0, jnp.zeros((x0.shape[0], 2 + impulses), dtype)], axis=1).T
+    time_stepping = isinstance(options.solver, MoreauTimeStepping)
+    # MoreauTimeStepping also carries its last step's torques (it starts from the closed
+    # loop's at x0), which know the forces that hold stuck links and press on obstacles.
+    torques0 = (
+        [
+            eqx.filter_vmap(_torques_at_save_times, in_axes=(_MAPPED, _MAPPED, _MAPPED, None, 0))(
+                robot, gait, controller, jnp.reshape(t0, (1,)), x0[:, None]
+            )[:, 0]
+        ]
+        if time_stepping
+        else []
+    )
+    y0 = jnp.concatenate([x0, jnp.zeros((x0.shape[0], 2 + impulses), dtype)] + torques0, axis=1).T
     dt0, max_steps = options.dt0, options.max_steps
     if isinstance(options.solver, MoreauTimeStepping):
         step_control = diffrax.ConstantStepSize()
@@ -526,9 +538,12 @@ def integrate(
     xs = ys[..., :size]
     finite = jnp.all(jnp.isfinite(ys), axis=(1, 2))
     success = finite & (solution.result == diffrax.RESULTS.successful)
-    us = eqx.filter_vmap(_torques_at_save_times, in_axes=(_MAPPED, _MAPPED, _MAPPED, None, 0))(
-        robot, gait, controller, ts, xs
-    )
+    if time_stepping:
+        us = ys[..., ys.shape[-1] - (robot.n_links - 1) :]
+    else:
+        us = eqx.filter_vmap(_torques_at_save_times, in_axes=(_MAPPED, _MAPPED, _MAPPED, None, 0))(
+            robot, gait, controller, ts, xs
+        )
     period = gait.period
     batch = x0.shape[0]
     period = (
@@ -544,7 +559,7 @@ def integrate(
         success=success,
         robot=robot,
         num_steps=jnp.broadcast_to(solution.stats["num_steps"], (batch,)),
-        contact_impulse=_contact_impulses(robot, ys[..., size + 2 :]),
+        contact_impulse=_contact_impulses(robot, ys[..., size + 2 : size + 2 + impulses]),
     )
 
 

@@ -95,10 +95,9 @@ class MoreauTimeStepping(diffrax.AbstractSolver):
     `jaxsnake.sweep` for `CoulombFriction` and `DirectionalCoulombFriction` without
     smoothing under `LinearisingPD`.
 
-    The work quadratures of the `Trajectory` come from the scheme's own friction forces.
-    Its torques `u` at the save times do not: they are recomputed from the closed loop at
-    each saved state with the law's sign function, which does not know the force that
-    holds a stuck component, so for links that stick they are not the scheme's torques.
+    The work quadratures and the torques `u` of the `Trajectory` are the scheme's own: `u`
+    at a save time is the torque of the step that ends there (linearly interpolated
+    between steps), with the friction that holds stuck links and the contact forces.
 
     **Arguments:**
 
@@ -292,9 +291,10 @@ def moreau_step(
     stick_velocity=DEFAULT_STICK_VELOCITY,
     max_iterations=None,
 ):
-    r"""One step of the scheme on the engine's batch-minor state `y`, `(2N+6+I, B)`: the
-    state of (2.35), the two work quadratures and the I = `contact_impulse_size` contact
-    impulse quadratures. Every array leaf of the models leads with B.
+    r"""One step of the scheme on the engine's batch-minor state `y`, `(2N+6+I+N-1, B)`:
+    the state of (2.35), the two work quadratures, the I = `contact_impulse_size` contact
+    impulse quadratures and the last step's joint torques. Every array leaf of the models
+    leads with B.
 
     `warm_start` is the previous step's `(impulse, modes, contact normal forces)`.
 
@@ -440,7 +440,10 @@ def moreau_step(
             y[size : size + 1] + h * jnp.sum(power, axis=0),
             y[size + 1 : size + 2] + h * jnp.sum(jnp.abs(power), axis=0),
         ]
-        + ([y[size + 2 :] + jnp.concatenate(impulses)] if obstacles else [])
+        + ([y[size + 2 : -(n - 1)] + jnp.concatenate(impulses)] if obstacles else [])
+        # This step's joint torques, which hold stuck links and press on obstacles: the
+        # torques the `Trajectory` reports.
+        + [u]
     )
     return y_new, (impulse, modes, warm_normal), converged
 

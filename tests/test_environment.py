@@ -238,7 +238,7 @@ def peg_row(spacing=0.25, offset=0.11, radius=0.03):
 def test_with_isotropic_friction_only_obstacles_propel_the_robot():
     gait = jaxsnake.LateralUndulation(0.5, 2.0, 0.6)
     friction = jaxsnake.ViscousFriction(3.0, 3.0)  # c_t = c_n: p'' = -(c / m) p'
-    ts = jnp.linspace(0.0, 6.0, 61)
+    ts = jnp.linspace(0.0, 6.0, 1201)
     x0 = state(10, angle=np.pi)  # heading towards -x
     robots = [
         jaxsnake.SnakeRobot(10, 0.07, 1.0, friction),
@@ -252,8 +252,13 @@ def test_with_isotropic_friction_only_obstacles_propel_the_robot():
     assert float(jnp.max(jnp.abs(open_ground.x[:, 10:12]))) < 1e-12
     # Among the pegs the same gait moves it forward, over three periods.
     assert float(pegs.average_forward_velocity(periods=3)) > 0.02
-    # The contacts' impulse and the ground's account for the momentum.
     assert float(jnp.max(jnp.abs(pegs.contact_impulse))) > 0.1
+    # The saved torques are the scheme's, which push on the pegs: their power integrates
+    # to the work quadrature.
+    phi_dot = pegs.joint_angles()[1]
+    power = jnp.sum(pegs.u * phi_dot, axis=-1)
+    work = jnp.sum(0.5 * (power[1:] + power[:-1]) * jnp.diff(pegs.ts))
+    assert float(work) == pytest.approx(float(pegs.work[-1]), rel=0.02)
 
 
 def test_a_lossless_contact_keeps_the_energy_balance_of_the_rest_of_the_system():

@@ -292,7 +292,7 @@ def test_friction_power_is_never_positive_along_a_rollout():
     gait = jaxsnake.LateralUndulation(0.25, 1.2, 0.4)
     args = add_batch_axis((robot, gait, CONTROLLER))
     solver = jaxsnake.MoreauTimeStepping()
-    y = jnp.zeros((2 * 6 + 6, 1))
+    y = jnp.zeros((2 * 6 + 6 + 5, 1))  # the state, the work quadratures, the torques
     warm = solver.init(None, 0.0, 1.0, y, args)
     h = 2e-3
     captured = []
