@@ -32,9 +32,10 @@ no stability bound on the step.
 - **Penetration.** A contact held with force $\lambda$ penetrates $\lambda/\kappa$ (0.1 mm
   at 10 N with the default $\kappa = 10^5$ N/m). A body of mass $M$ arriving at normal
   speed $v$ penetrates at most $v\sqrt{M/\kappa}$, the depth that stores its kinetic
-  energy. The controller holds the shape (2.44) whatever the contact force, so a gait that
-  wedges the body between obstacles is resisted only by the contacts' stiffness: the
-  force, not the penetration, is what grows.
+  energy. The linearising controller holds the shape (2.44) whatever the contact force,
+  so a gait whose shape does not fit between obstacles penetrates them as deep as the
+  shape demands, with a force of $\kappa$ times that depth, which its torques supply
+  (a stiffer contact makes the same depth press harder).
 - **Energy.** With `contact_damping_ratio` $\zeta = 0$ and no contact friction the
   contact stores and returns energy, $\kappa\bar g\,(g_{n+1} - g_n) =
   \tfrac\kappa2(g_{n+1}^2 - g_n^2)$ per step, so it is conservative up to the scheme's
