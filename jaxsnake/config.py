@@ -18,12 +18,25 @@ type = "lateral_undulation"
 amplitude = 0.5235987755982988
 angular_frequency = 3.141592653589793
 phase_shift = 0.5235987755982988
-offset = 0.0       # heading_gain (and heading) wrap the gait in HeadingControl
+offset = 0.0       # heading_gain (and heading) wrap the gait in HeadingControl;
+# path = [[0.0, 0.5], [10.0, 0.5]]  # m, waypoints [x, y]: with look_ahead (m) and
+# look_ahead = 0.5                  # path_gain, they wrap the gait in PathFollowing
+# path_gain = 0.5                   # instead (one or the other, not both)
 
 [controller]       # type = "linearising_pd" | "torque_pd"
 type = "linearising_pd"
 kp = 20.0
 kd = 5.0
+
+[environment]      # optional: jaxsnake.Environment; without it the plane is level and open
+slope = 0.0        # rad, the tilt of the plane
+downhill = 0.0     # rad, the direction of steepest descent in the plane
+pegs = [[0.5, 0.11, 0.03], [0.625, -0.11, 0.03]]  # rows [x, y, radius] (m)
+walls = [[0.0, -0.5, 1.5707963267948966]]        # rows [x, y, angle of the normal] (m, rad)
+link_half_width = 0.03       # m
+contact_stiffness = 100000.0 # N/m
+contact_damping_ratio = 1.0
+contact_friction = 0.0
 
 [simulation]
 t1 = 20.0
@@ -39,10 +52,16 @@ amplitude = [0.3, 0.5, 0.7]                       # a list of values...
 phase_shift = { start = 0.2, stop = 0.8, num = 4 } # ...or an evenly spaced range
 window = 4.0                                      # s, averages over [t1 - window, t1]
 chunk_size = 128                                  # rollouts integrated together
+# environment.slope = [0.0, 0.1]  # a parameter by its table (or plainly: slope = [...])
 ```
 
+Obstacles (pegs, walls) are resolved only by `MoreauTimeStepping`, under `linearising_pd`
+with exact Coulomb friction (no `smoothing`) or viscous friction; other combinations are
+refused at load, naming the key to change.
+
 `load_config` merges a file over `default_config()` (a table whose `model` or `type`
-differs from the default's is merged over that model's own defaults) and validates it;
+differs from the default's is merged over that model's own defaults; an `[environment]`
+table over the defaults of `Environment`) and validates it;
 `validate` raises `ConfigError` naming the offending key as `section.key`; `build` turns a
 configuration into the robot, gait, controller and the keyword arguments of
 `jaxsnake.simulate`.
@@ -63,9 +82,10 @@ import tomlkit
 
 from ._files import write_text_atomic
 from ._schema import INTEGER, NUMBER, NUMBERS, REQUIRED, Parameter, config_models
-from .control import AbstractController
+from .control import AbstractController, AbstractLinearisingController
+from .environment import DEFAULT_CONTACT_STIFFNESS, DEFAULT_LINK_HALF_WIDTH, Environment
 from .friction import AbstractFriction
-from .gaits import AbstractGait, HeadingControl
+from .gaits import AbstractGait, HeadingControl, PathFollowing
 from .robot import SnakeRobot
 
 __all__ = [
@@ -103,8 +123,16 @@ class ConfigError(ValueError):
 # ----------------------------------------------------------------------------------------
 
 FLOAT, INT, STR, FLOATS, TABLE = NUMBER, INTEGER, "string", NUMBERS, "table"
+# Arrays of rows: the obstacles of [environment] and the path of [gait].
+PEGS = "list of [x, y, radius] rows"
+WALLS = "list of [x, y, angle] rows"
+POINTS = "list of [x, y] points"
+_ROW_WIDTHS = {PEGS: 3, WALLS: 3, POINTS: 2}
 
-SECTIONS = ("robot", "friction", "gait", "controller", "simulation", "sweep")
+SECTIONS = ("robot", "friction", "gait", "controller", "environment", "simulation", "sweep")
+# The tables a configuration may leave out: without [environment] the robot is on the
+# chapter's open, level plane; [sweep] is for sweep configurations only.
+OPTIONAL_SECTIONS = ("environment", "sweep")
 # The tables whose `model` or `type` key names a class, and the family it is taken from.
 _FAMILIES = {
     "friction": ("model", AbstractFriction),
@@ -129,6 +157,37 @@ _SIMULATION = (
         "the constant step of MoreauTimeStepping (default 1 ms), the first step of the others",
         default=None,
     ),
+)  # fmt: skip
+# The keys of the [gait] table that wrap its gait in `PathFollowing` (as `HeadingControl`'s
+# wrap it in heading control; the two are exclusive, each setting the reference heading).
+_PATH_FOLLOWING = (
+    Parameter(
+        "waypoints", "", "the path to follow, rows [x, y] (m) (adds path following)",
+        kind=POINTS, config_key="path",
+    ),
+    Parameter("look_ahead", "m", "look-ahead distance of the line-of-sight guidance"),
+    Parameter("gain", "1", "heading gain of path following", config_key="path_gain"),
+)  # fmt: skip
+_STEERING = HeadingControl.config_parameters + _PATH_FOLLOWING
+
+# The [environment] table: the arguments of `jaxsnake.Environment`, whose `g` is left at
+# its default (the Coulomb laws' normal load takes their own `friction.g`).
+_ENVIRONMENT = (
+    Parameter("slope", "rad", "tilt of the plane, 0 <= slope < pi/2", default=0.0),
+    Parameter("downhill", "rad", "direction of steepest descent, from the x axis", default=0.0),
+    Parameter("pegs", "", "discs, rows [x, y, radius] (m)", kind=PEGS),
+    Parameter(
+        "walls", "", "straight walls, rows [x, y, angle]: a point (m), the normal to the free "
+        "side (rad)", kind=WALLS,
+    ),
+    Parameter(
+        "link_half_width", "m", "half-width of a link's capsule", default=DEFAULT_LINK_HALF_WIDTH
+    ),
+    Parameter("contact_stiffness", "N/m", "of a contact", default=DEFAULT_CONTACT_STIFFNESS),
+    Parameter(
+        "contact_damping_ratio", "1", "of a contact; 1 is critical for one link", default=1.0
+    ),
+    Parameter("contact_friction", "1", "Coulomb coefficient at a contact", default=0.0),
 )  # fmt: skip
 _SWEEP_OPTIONS = (
     Parameter("window", "s", "averaging window at the end of the rollout (default: last half)"),
@@ -172,10 +231,11 @@ def _models(section: str) -> dict[str, type]:
 
 
 def _model_parameters(section: str, cls: type) -> tuple[Parameter, ...]:
-    """The parameters of one model's table; a gait's table also takes HeadingControl's."""
+    """The parameters of one model's table; a gait's table also takes HeadingControl's and
+    PathFollowing's."""
     parameters = tuple(cls.config_parameters)
     if section == "gait":
-        parameters += HeadingControl.config_parameters
+        parameters += _STEERING
     return parameters
 
 
@@ -185,6 +245,8 @@ def _parameters_of(section: str, table: Mapping | None = None) -> tuple[Paramete
         return SnakeRobot.config_parameters
     if section == "simulation":
         return _SIMULATION
+    if section == "environment":
+        return _ENVIRONMENT
     return _model_parameters(section, _models(section)[table[_FAMILIES[section][0]]])
 
 
@@ -203,7 +265,7 @@ def _model_defaults(section: str, name: str) -> dict[str, Any]:
 def _parameter_names(section: str) -> dict[str, str]:
     """Configuration keys that differ from the constructor's argument: `{key: argument}`."""
     if section == "gait":
-        return {p.key: p.name for p in HeadingControl.config_parameters if p.key != p.name}
+        return {p.key: p.name for p in _STEERING if p.key != p.name}
     return {}
 
 
@@ -220,7 +282,7 @@ def _comment(section: str, key: str, table: Mapping) -> str | None:
             return None
     elif section == "sweep":
         parameters = _SWEEP_OPTIONS
-    elif section in ("robot", "simulation"):
+    elif section in ("robot", "environment", "simulation"):
         parameters = _parameters_of(section)
     else:
         return None
@@ -317,10 +379,14 @@ def merge(defaults: Mapping, overrides: Mapping) -> dict:
 
     A table whose `model` (friction) or `type` (gait, controller) differs from the default's
     is merged over that model's own defaults instead, so that keys of the default model do
-    not leak into it.
+    not leak into it. An `[environment]` table that `defaults` lacks is merged over the
+    defaults of `jaxsnake.Environment` (a level plane, no obstacles).
     """
     merged = copy.deepcopy(dict(defaults))
     for section, table in overrides.items():
+        if section == "environment" and isinstance(table, Mapping) and section not in merged:
+            # An [environment] table starts from the defaults of `jaxsnake.Environment`.
+            merged[section] = _defaults(_ENVIRONMENT)
         if not isinstance(table, Mapping) or not isinstance(merged.get(section), Mapping):
             merged[section] = copy.deepcopy(table)
             continue
@@ -335,6 +401,11 @@ def merge(defaults: Mapping, overrides: Mapping) -> dict:
                 defaults = _model_defaults(section, kind) if known else {}
                 base = {tag: kind, **defaults}
         merged[section] = {**base, **copy.deepcopy(dict(table))}
+        if section == "environment":  # in the order of the schema, as `dump_config` writes it
+            order = {p.key: k for k, p in enumerate(_ENVIRONMENT)}
+            merged[section] = dict(
+                sorted(merged[section].items(), key=lambda item: order.get(item[0], len(order)))
+            )
     return merged
 
 
@@ -363,8 +434,8 @@ def _describe(value) -> str:
 
 def check_value(name: str, value, kind: str):
     """`value` checked to be of `kind` (`"number"`, finite; `"integer"`; `"string"`;
-    `"list of numbers"`; `"table"`) and converted (int → float for numbers), or
-    `ConfigError` naming the key `name`."""
+    `"list of numbers"`; `"table"`; a list of rows of numbers, `PEGS`, `WALLS` or `POINTS`)
+    and converted (int → float for numbers), or `ConfigError` naming the key `name`."""
     is_number = isinstance(value, (int, float)) and not isinstance(value, bool)
     if kind == FLOAT:
         if not is_number:
@@ -386,11 +457,31 @@ def check_value(name: str, value, kind: str):
                 f"{name} must be a non-empty list of numbers, got {_describe(value)}", name
             )
         return [check_value(f"{name}[{k}]", v, FLOAT) for k, v in enumerate(value)]
+    if kind in _ROW_WIDTHS:
+        return _check_rows(name, value, kind)
     if kind == TABLE:
         if not isinstance(value, Mapping):
             raise ConfigError(f"{name} must be a table, got {_describe(value)}", name)
         return dict(value)
     raise AssertionError(kind)
+
+
+def _check_rows(name: str, value, kind: str) -> list[list[float]]:
+    """A list of rows of `_ROW_WIDTHS[kind]` finite numbers each (`[[x, y, radius], ...]`),
+    converted to floats; an empty list is allowed (no obstacles)."""
+    width = _ROW_WIDTHS[kind]
+    row = kind.split(" ", 2)[-1].rsplit(" ", 1)[0]  # "[x, y, radius]"
+    if not isinstance(value, list):
+        raise ConfigError(f"{name} must be a {kind}, got {_describe(value)}", name)
+    checked = []
+    for k, entry in enumerate(value):
+        if not isinstance(entry, list) or len(entry) != width:
+            raise ConfigError(
+                f"{name}[{k}] must be a row {row} of {width} numbers, got {_describe(entry)}",
+                f"{name}[{k}]",
+            )
+        checked.append([check_value(f"{name}[{k}][{j}]", v, FLOAT) for j, v in enumerate(entry)])
+    return checked
 
 
 def _keys_of(section: str, table: Mapping) -> dict[str, str]:
@@ -491,20 +582,54 @@ def _make_friction(table: Mapping):
         return cls(**_with_parameters(table, "model"))
 
 
-def _make_robot(table: Mapping, friction):
+def _make_robot(table: Mapping, friction, environment=None):
     with _Constructing("robot", table):
-        return SnakeRobot(friction=friction, **table)
+        return SnakeRobot(friction=friction, environment=environment, **table)
+
+
+def _make_environment(table: Mapping | None) -> Environment | None:
+    """The `jaxsnake.Environment` of an `[environment]` table, or None without one."""
+    if table is None:
+        return None
+    # An empty list of pegs or walls is none of them.
+    arguments = {k: (None if k in ("pegs", "walls") and not v else v) for k, v in table.items()}
+    with _Constructing("environment", table):
+        return Environment(**arguments)
 
 
 def _make_gait(table: Mapping, n_links: int):
     parameters = _with_parameters(table, "type")
     heading_keys = {p.key: p.name for p in HeadingControl.config_parameters}
     heading = {heading_keys[k]: parameters.pop(k) for k in heading_keys if k in parameters}
+    path_keys = {p.key: p.name for p in _PATH_FOLLOWING}
+    path = {path_keys[k]: parameters.pop(k) for k in path_keys if k in parameters}
+    if heading and path:
+        key = next(k for k in heading_keys if k in table)
+        raise ConfigError(
+            f"gait.{key}: heading control and path following (gait.path) are exclusive, each "
+            "setting the reference heading; remove gait.heading_gain and gait.heading to "
+            "follow the path, or gait.path, gait.look_ahead and gait.path_gain to hold a heading",
+            f"gait.{key}",
+        )
     if heading and "gain" not in heading:
         raise ConfigError(
             "gait.heading needs gait.heading_gain, the gain of the heading controller",
             "gait.heading",
         )
+    if path:
+        if "waypoints" not in path:
+            key = next(k for k in path_keys if k in table)
+            raise ConfigError(
+                f"gait.{key} needs gait.path, the waypoints [x, y] (m) of the path to follow",
+                f"gait.{key}",
+            )
+        for p in _PATH_FOLLOWING:
+            if p.name not in path:
+                unit = "" if p.unit in ("", "1") else f" ({p.unit})"
+                raise ConfigError(
+                    f"gait.{p.key} is required by gait.path: the {p.description}{unit}",
+                    f"gait.{p.key}",
+                )
     cls = _models("gait")[table["type"]]
     for parameter in cls.config_parameters:
         value = parameters.get(parameter.key)
@@ -519,6 +644,8 @@ def _make_gait(table: Mapping, n_links: int):
         gait = cls(**parameters)
         if heading:
             gait = HeadingControl(gait, gain=heading["gain"], heading=heading.get("heading", 0.0))
+        if path:
+            gait = PathFollowing(gait, **path)
     return gait
 
 
@@ -566,15 +693,37 @@ def _sweepable(config: Mapping) -> dict[str, tuple[str, str]]:
     """Scalar parameters that a sweep may vary: grid name -> (table, key in the table).
 
     Those the configuration sets (an unset option such as `smoothing` has no value to
-    vary), and the robot's `inertia`, which is always a parameter of the robot.
+    vary), the robot's `inertia`, which is always a parameter of the robot, and the numbers
+    of an `[environment]` table, which are always parameters of its `Environment`.
     """
     names = {}
-    for section in ("robot", "friction", "gait", "controller"):
+    for section in ("robot", "friction", "gait", "controller", "environment"):
+        if section not in config:
+            continue
         table = config[section]
         for key, kind in _keys_of(section, table).items():
-            if kind == FLOAT and (key in table or (section, key) == ("robot", "inertia")):
+            # Every number of an Environment is a leaf of the robot, set or not.
+            always = (section, key) == ("robot", "inertia") or section == "environment"
+            if kind == FLOAT and (key in table or always):
                 names[_parameter_names(section).get(key, key)] = (section, key)
     return names
+
+
+# The tables whose parameters a [sweep] table may name by section: a TOML dotted key
+# `environment.slope = [...]` is the table `environment = { slope = [...] }`.
+_SWEPT_SECTIONS = ("robot", "friction", "gait", "controller", "environment")
+
+
+def _swept_entries(table: Mapping) -> list[tuple[str, str | None, str, Any]]:
+    """`(name, section, key, values)` of each entry of a `[sweep]` table, in order: a key
+    given by section (`environment.slope`) with its section, any other with None."""
+    entries = []
+    for key, value in table.items():
+        if key in _SWEPT_SECTIONS and isinstance(value, Mapping):
+            entries += [(f"{key}.{k}", key, k, v) for k, v in value.items()]
+        else:
+            entries.append((key, None, key, value))
+    return entries
 
 
 def _check_sweep(config: Mapping, table) -> dict:
@@ -583,10 +732,10 @@ def _check_sweep(config: Mapping, table) -> dict:
     sweepable = _sweepable(config)
     aliases = _parameter_names("gait")
     options = {p.key: p.kind for p in _SWEEP_OPTIONS}
-    checked, swept = {}, set()
-    for key, value in table.items():
-        name = f"sweep.{key}"
-        if key in options:
+    checked, swept = {}, {}
+    for written, qualifier, key, value in _swept_entries(table):
+        name = f"sweep.{written}"
+        if qualifier is None and key in options:
             checked[key] = check_value(name, value, options[key])
             if checked[key] <= 0:
                 raise ConfigError(f"{name} must be positive, got {value!r}", name)
@@ -597,19 +746,33 @@ def _check_sweep(config: Mapping, table) -> dict:
                     name,
                 )
             continue
-        parameter = aliases.get(key, key)  # heading_gain is HeadingControl's gain
-        if parameter not in sweepable:
+        if qualifier is None:
+            parameter = aliases.get(key, key)  # heading_gain is HeadingControl's gain
+            target = sweepable.get(parameter)
+        else:
+            names = _parameter_names(qualifier)
+            parameter = names.get(key, key)
+            target = (qualifier, key) if sweepable.get(parameter) == (qualifier, key) else None
+        if target is None:
             choices = list(sweepable) + list(options)
+            if qualifier is not None:
+                choices = [k for p, (sec, k) in sweepable.items() if sec == qualifier]
+            hint = ""
+            if "environment" not in config and key in {p.key for p in _ENVIRONMENT}:
+                hint = f"; {key} is a parameter of an [environment] table, which this lacks"
             raise ConfigError(
-                f"{name}: not a parameter that can be swept{suggest(key, choices)} (with this "
-                f"configuration: {', '.join(sweepable)}; options: {', '.join(options)})",
+                f"{name}: not a parameter that can be swept{suggest(key, choices)}{hint} (with "
+                f"this configuration: {', '.join(sweepable)}; options: {', '.join(options)})",
                 name,
             )
-        if parameter in swept:
-            raise ConfigError(f"{name}: {parameter} is swept twice", name)
-        swept.add(parameter)
+        if target in swept:
+            raise ConfigError(
+                f"{name}: {target[0]}.{target[1]} is swept twice (also as sweep.{swept[target]})",
+                name,
+            )
+        swept[target] = written
         values = _check_sweep_values(name, value)
-        section, config_key = sweepable[parameter]
+        section, config_key = target
         for v in _grid_values(values):
             trial = copy.deepcopy(dict(config))
             trial[section] = {**trial[section], config_key: float(v)}
@@ -619,7 +782,10 @@ def _check_sweep(config: Mapping, table) -> dict:
                 raise ConfigError(
                     f"{name}: the value {float(v)!r} is impossible: {error}", name
                 ) from None
-        checked[key] = values
+        if qualifier is None:
+            checked[key] = values
+        else:
+            checked.setdefault(qualifier, {})[key] = values
     if not swept:
         raise ConfigError(
             "[sweep] names no parameter to sweep; add e.g. amplitude = [0.3, 0.5, 0.7]", "sweep"
@@ -728,10 +894,14 @@ def validate(config: Mapping) -> CheckedConfig:
                 f"{', '.join(SECTIONS)})",
                 section,
             )
-    for section in SECTIONS[:-1]:
-        if section not in config:
+    for section in SECTIONS:
+        if section not in config and section not in OPTIONAL_SECTIONS:
             raise ConfigError(f"[{section}] is missing", section)
-    checked = {section: _check_table(section, config[section]) for section in SECTIONS[:-1]}
+    checked = {
+        section: _check_table(section, config[section])
+        for section in SECTIONS
+        if section in config and section != "sweep"
+    }
     for key in (p.key for p in _SIMULATION if p.default is not None):
         if key not in checked["simulation"]:
             raise ConfigError(f"simulation.{key} is missing", f"simulation.{key}")
@@ -745,7 +915,8 @@ def validate(config: Mapping) -> CheckedConfig:
 
 def _build_checked(config: Mapping):
     friction = _make_friction(config["friction"])
-    robot = _make_robot(config["robot"], friction)
+    environment = _make_environment(config.get("environment"))
+    robot = _make_robot(config["robot"], friction, environment)
     gait = _make_gait(config["gait"], robot.n_links)
     controller = _make_controller(config["controller"])
     _check_simulation(config["simulation"])
@@ -760,6 +931,8 @@ def _check_size(robot, controller, simulation: Mapping) -> None:
     from ._time_stepping import MoreauTimeStepping, supports_time_stepping
 
     solver = _solver(simulation["solver"])
+    if robot.has_obstacles:
+        _check_obstacles(robot, controller, solver)
     exact = robot.friction.sliding_force_bounds(robot.mass) is not None
     if exact and not supports_time_stepping(robot, controller) and solver is None:
         raise ConfigError(
@@ -772,13 +945,53 @@ def _check_size(robot, controller, simulation: Mapping) -> None:
     if isinstance(solver, MoreauTimeStepping) and not supports_time_stepping(robot, controller):
         raise ConfigError(
             "simulation.solver: MoreauTimeStepping needs exact coulomb or directional_coulomb "
-            "friction (no smoothing) and a linearising controller such as linearising_pd",
+            "friction (no smoothing) or viscous friction, and a linearising controller such as "
+            "linearising_pd",
             "simulation.solver",
         )
     try:
         resolve_options(robot, controller, solver=solver)
     except ValueError as error:
         raise ConfigError(f"robot.{error}", "robot.n_links") from None
+
+
+_OBSTACLES = (
+    "obstacles (environment.pegs, environment.walls) are resolved only by MoreauTimeStepping, "
+    "under a linearising controller such as linearising_pd with exact coulomb or "
+    "directional_coulomb friction (no smoothing) or viscous friction"
+)
+
+
+def _check_obstacles(robot, controller, solver) -> None:
+    """Refuse, naming the key to change, obstacles with a controller, a friction law or a
+    solver that `MoreauTimeStepping` cannot take (`jaxsnake.default_solver` and
+    `resolve_options` raise ValueError for them)."""
+    from ._time_stepping import MoreauTimeStepping, supports_time_stepping
+
+    if not isinstance(controller, AbstractLinearisingController):
+        raise ConfigError(
+            f"controller.type: {_OBSTACLES}; {_model_label(controller)} sets the torques "
+            'directly: use type = "linearising_pd", or remove the obstacles',
+            "controller.type",
+        )
+    if not supports_time_stepping(robot, controller):
+        if getattr(robot.friction, "smoothing", None) is not None:
+            raise ConfigError(
+                f"friction.smoothing: {_OBSTACLES}; remove friction.smoothing (the exact "
+                "law's stick and slip are resolved with the contacts)",
+                "friction.smoothing",
+            )
+        raise ConfigError(
+            f"friction.model: {_OBSTACLES}; {_model_label(robot.friction)} friction is none of "
+            "them",
+            "friction.model",
+        )
+    if solver is not None and not isinstance(solver, MoreauTimeStepping):
+        raise ConfigError(
+            f"simulation.solver: {type(solver).__name__} cannot resolve the contacts: "
+            f'{_OBSTACLES}; use solver = "auto" or "MoreauTimeStepping"',
+            "simulation.solver",
+        )
 
 
 def _model_label(model) -> str:
@@ -822,20 +1035,58 @@ def build(config: Mapping):
 
 def sweep_grid(config: Mapping) -> dict:
     """The grid of a sweep configuration: parameter name -> 1-d NumPy array of values, in
-    the order of the `[sweep]` table. Names are the models' parameter names (the
-    `heading_gain` of a configuration is the `gain` of `HeadingControl`)."""
+    the order of the `[sweep]` table, as `jaxsnake.grid_sweep` takes it. Names are the
+    models' parameter names (the `heading_gain` of a configuration is the `gain` of
+    `HeadingControl`; `environment.slope` is `slope`), or, for a name that two models of
+    the configuration share (the `g` of a Coulomb law and of an `Environment`), the
+    parameter's path (`robot.friction.g`)."""
     import numpy as np
 
     config = validate(config)
     if "sweep" not in config:
         raise ConfigError("[sweep] is missing: a sweep needs a table of values to sweep", "sweep")
+    sweepable = _sweepable(config)
     aliases = _parameter_names("gait")
     options = {p.key for p in _SWEEP_OPTIONS}
-    return {
-        aliases.get(key, key): np.asarray(_grid_values(values), dtype=float)
-        for key, values in config["sweep"].items()
-        if key not in options
-    }
+    paths = _scalar_leaf_paths(config)
+    grid = {}
+    for _, qualifier, key, values in _swept_entries(config["sweep"]):
+        if qualifier is None and key in options:
+            continue
+        parameter = (aliases if qualifier is None else _parameter_names(qualifier)).get(key, key)
+        section = sweepable[parameter][0]
+        grid[_grid_name(paths, section, parameter)] = np.asarray(_grid_values(values), dtype=float)
+    return grid
+
+
+# The pytree path (`jaxsnake._parameters`) under which each table's parameters lie.
+_SECTION_PATHS = {
+    "robot": "robot.",
+    "friction": "robot.friction.",
+    "environment": "robot.environment.",
+    "gait": "gait.",
+    "controller": "controller.",
+}
+
+
+def _scalar_leaf_paths(config: Mapping) -> list[str]:
+    """The paths of the scalar array leaves of the models a checked configuration builds."""
+    from ._parameters import parameter_leaves
+
+    leaves, _ = parameter_leaves(_build_checked(config))
+    return [leaf.path for leaf in leaves if leaf.is_array and leaf.natural_ndim == 0]
+
+
+def _grid_name(paths: list[str], section: str, parameter: str) -> str:
+    """`parameter` itself where it names one leaf of `paths`, else its path in `section`."""
+    matches = [p for p in paths if p.rsplit(".", 1)[-1] == parameter]
+    if len(matches) <= 1:
+        return parameter
+    prefix = _SECTION_PATHS[section]
+    own = [p for p in matches if p.startswith(prefix)]
+    if section == "robot":  # the robot's own fields, not its friction's or environment's
+        own = [p for p in own if p == prefix + parameter]
+    return own[0] if len(own) == 1 else parameter
 
 
 def sweep_options(config: Mapping) -> dict:
@@ -875,6 +1126,8 @@ def _toml_item(value):
     if isinstance(value, list):
         array = tomlkit.array()
         array.extend(_toml_item(v) for v in value)
+        if value and all(isinstance(v, list) for v in value):
+            array.multiline(True)  # rows (pegs, walls, a path): one a line
         return array
     return tomlkit.item(value)
 

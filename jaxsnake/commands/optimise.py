@@ -35,6 +35,10 @@ phase_shift = [0.1, 1.5]
 offset = "fixed"
 ```
 
+For a gait that `heading_gain` or `path` in `[gait]` steers, the bounds name the steered
+gait's parameters `gait.amplitude`, ..., and the steering's own (`gain`, `heading`,
+`waypoints`, `look_ahead`) are fixed unless `[optimise.bounds]` gives them bounds.
+
 A bad configuration is reported as one message naming the key (exit code 2). A run that
 finds no feasible gait writes its results, says so in one line, and exits with code 1; a
 run whose every rollout fails writes nothing and says why (exit code 1).
@@ -122,13 +126,22 @@ def gait_table(gait) -> dict:
     """The `[gait]` table of a configuration describing `gait`."""
     import numpy as np
 
-    from ..gaits import EelLike, HeadingControl, JointGait, LateralUndulation
+    from ..gaits import EelLike, HeadingControl, JointGait, LateralUndulation, PathFollowing
 
     heading = {}
     if isinstance(gait, HeadingControl):
         heading = {"heading_gain": float(gait.gain), "heading": float(gait.heading)}
         if gait.max_offset is not None:
             raise ValueError("a HeadingControl gait with max_offset has no configuration table")
+        gait = gait.gait
+    elif isinstance(gait, PathFollowing):
+        heading = {
+            "path": np.asarray(gait.waypoints, dtype=float).tolist(),
+            "look_ahead": float(gait.look_ahead),
+            "path_gain": float(gait.gain),
+        }
+        if gait.max_offset is not None:
+            raise ValueError("a PathFollowing gait with max_offset has no configuration table")
         gait = gait.gait
     if isinstance(gait, LateralUndulation):
         kind = "eel_like" if isinstance(gait, EelLike) else "lateral_undulation"
@@ -213,6 +226,7 @@ def load_optimise_config(path: str | None, *, problem: str | None = None) -> dic
         options = copy.deepcopy(defaults[SECTION])
         if config["gait"]["type"] != defaults["gait"]["type"]:
             options["bounds"] = {}
+        options["bounds"] = _steered_bounds(config, options["bounds"])
         for key, value in table.items():
             if key not in _KEYS:
                 raise ConfigError(
@@ -231,6 +245,22 @@ def load_optimise_config(path: str | None, *, problem: str | None = None) -> dic
     except ConfigError as error:
         raise ConfigError(f"{prefix}{error}", error.key) from None
     return config
+
+
+def _steered_bounds(config: Mapping, bounds: dict) -> dict:
+    """The problem's bounds for the gait of `config`: for a gait that heading control or
+    path following steers (`heading_gain`, `path` in `[gait]`), keyed by the steered
+    gait's leaves (`gait.amplitude`), with the steering's own leaves (its gain, heading,
+    path and look-ahead) fixed unless `[optimise.bounds]` frees them."""
+    from .._optimise import gait_leaf_names
+    from ..config import build
+    from ..gaits import HeadingControl, PathFollowing
+
+    _, gait, _, _ = build(config)
+    if not isinstance(gait, (HeadingControl, PathFollowing)):
+        return bounds
+    steering = {name: FIXED for name in gait_leaf_names(gait) if not name.startswith("gait.")}
+    return {**steering, **{f"gait.{k}": v for k, v in bounds.items()}}
 
 
 def check_options(config: Mapping) -> None:
@@ -466,7 +496,8 @@ def optimise_and_write(
 
 
 def _gait_columns(gaits) -> list[tuple[str, object]]:
-    """(column name, array with leading (S, K)) for every gait leaf, vectors split per joint."""
+    """(column name, array with leading (S, K)) for every gait leaf, vectors split per joint
+    (`offsets_1`) and arrays per entry (a path's `waypoints_2_1`, the x of its second point)."""
     import jax
     import numpy as np
 
@@ -475,10 +506,9 @@ def _gait_columns(gaits) -> list[tuple[str, object]]:
     leaves = [np.asarray(a) for a in jax.tree_util.tree_leaves(gaits)]
     columns = []
     for name, leaf in zip(gait_leaf_names(gaits), leaves, strict=True):
-        if leaf.ndim == 2:
-            columns.append((name, leaf))
-        else:
-            columns += [(f"{name}_{i + 1}", leaf[..., i]) for i in range(leaf.shape[-1])]
+        for index in np.ndindex(leaf.shape[2:]):
+            suffix = "".join(f"_{i + 1}" for i in index)
+            columns.append((name + suffix, leaf[(..., *index)]))
     return columns
 
 

@@ -3,8 +3,10 @@
 `jaxsnake simulate --config run.toml --out DIR` writes to DIR: `path.png` (the CM path and
 the robot at several instants), `tracking.png` (joint angles against their references),
 `torques.png` (joint torques and actuator power), `animation.gif`, `trajectory.npz` (the
-arrays `ts`, `x`, `u`, `work`, `absolute_work`) and `config.toml` (the full configuration
-used, defaults included). Start from `jaxsnake simulate --print-config > run.toml`.
+arrays `ts`, `x`, `u`, `work`, `absolute_work`, and `contact_impulse` of shape
+`(T, N, K, 2)` when the `[environment]` has K > 0 pegs and walls) and `config.toml` (the
+full configuration used, defaults included). Start from
+`jaxsnake simulate --print-config > run.toml`.
 
 The configuration is checked before anything is simulated or written; a bad one is
 reported as one message naming the key (exit code 2). A simulation that cannot finish (the
@@ -97,13 +99,30 @@ def _parameters(model) -> str:
     return ", ".join(parts)
 
 
+def _path_text(waypoints) -> str:
+    """`(x, y) → (x, y)`: a path's waypoints, the first two and the last of a long one."""
+    import numpy as np
+
+    points = [f"({_number(x)}, {_number(y)})" for x, y in np.asarray(waypoints)]
+    if len(points) > 4:
+        points = [*points[:2], f"… {len(points) - 3} more …", points[-1]]
+    return " → ".join(points)
+
+
 def _gait_text(gait) -> str:
-    from ..gaits import HeadingControl, JointGait, LateralUndulation
+    from ..gaits import HeadingControl, JointGait, LateralUndulation, PathFollowing
 
     if isinstance(gait, HeadingControl):
         return (
             f"{_gait_text(gait.gait)}; heading control, gain {_number(gait.gain)}, heading "
             f"{_degrees(gait.heading)}"
+        )
+    if isinstance(gait, PathFollowing):
+        n = gait.waypoints.shape[-2]
+        return (
+            f"{_gait_text(gait.gait)}; path following along {n} waypoints "
+            f"{_path_text(gait.waypoints)} m, look-ahead {_number(gait.look_ahead)} m, "
+            f"gain {_number(gait.gain)}"
         )
     kind = _model_name(gait)
     if isinstance(gait, LateralUndulation):
@@ -118,6 +137,24 @@ def _gait_text(gait) -> str:
             f"{_number(gait.angular_frequency)} rad/s"
         )
     return f"{kind}: {_parameters(gait)}"
+
+
+def _environment_text(environment) -> str:
+    """The slope and the obstacles of an `Environment`, in one line."""
+    slope = float(environment.slope)
+    text = f"slope {_degrees(slope)} ({_number(slope)} rad)"
+    if slope:
+        text += f", downhill {_degrees(environment.downhill)}"
+    pegs, walls = environment.n_pegs, environment.n_walls
+    text += f"; {pegs} peg{'' if pegs == 1 else 's'}, {walls} wall{'' if walls == 1 else 's'}"
+    if environment.has_obstacles:
+        text += (
+            f"; link half-width {_number(environment.link_half_width)} m, contact stiffness "
+            f"{_number(environment.contact_stiffness)} N/m, damping ratio "
+            f"{_number(environment.contact_damping_ratio)}, contact friction "
+            f"{_number(environment.contact_friction)}"
+        )
+    return text
 
 
 def describe(robot, gait, controller, sim_kwargs: dict) -> list[str]:
@@ -143,7 +180,7 @@ def describe(robot, gait, controller, sim_kwargs: dict) -> list[str]:
         accuracy = f"constant step {_number(1e3 * step)} ms"
     else:
         accuracy = f"rtol {sim_kwargs['rtol']:g}, atol {sim_kwargs['atol']:g}"
-    return [
+    lines = [
         f"robot       {robot.n_links} links, half length {_number(robot.half_length)} m, "
         f"mass {_number(robot.mass)} kg per link, {inertia}",
         f"friction    {_model_name(robot.friction)}: {_parameters(robot.friction)}",
@@ -152,15 +189,22 @@ def describe(robot, gait, controller, sim_kwargs: dict) -> list[str]:
         f"horizon     t = {_number(sim_kwargs['t0'])}–{_number(sim_kwargs['t1'])} s, "
         f"{len(sim_kwargs['ts'])} save times, solver {solver}, {accuracy}",
     ]
+    if robot.environment is not None:
+        lines.insert(2, f"environment {_environment_text(robot.environment)}")
+    return lines
 
 
 def save_trajectory(trajectory, path: str) -> None:
-    """`ts`, `x`, `u`, `work` and `absolute_work` of a rollout as an `.npz`, atomically."""
+    """`ts`, `x`, `u`, `work` and `absolute_work` of a rollout as an `.npz`, atomically,
+    with `contact_impulse` `(T, N, K, 2)` (N s, pegs then walls) when there are K > 0
+    obstacles."""
     import numpy as np
 
     from .._files import write_npz_atomic
 
-    fields = ("ts", "x", "u", "work", "absolute_work")
+    fields = ["ts", "x", "u", "work", "absolute_work"]
+    if trajectory.contact_impulse.shape[-2] > 0:
+        fields.append("contact_impulse")
     write_npz_atomic(path, {name: np.asarray(getattr(trajectory, name)) for name in fields})
 
 
