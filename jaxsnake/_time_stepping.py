@@ -71,6 +71,7 @@ __all__ = ["MoreauTimeStepping", "DEFAULT_STEP", "supports_time_stepping"]
 # 2 ms the directional one misses its target).
 DEFAULT_STEP = 1e-3
 DEFAULT_STICK_VELOCITY = 1e-8  # m/s
+DEFAULT_CONTACTS_PER_LINK = 6
 
 
 def supports_time_stepping(robot: SnakeRobot, controller: AbstractController) -> bool:
@@ -104,11 +105,19 @@ class MoreauTimeStepping(diffrax.AbstractSolver):
     - `stick_velocity`: the band $|v| < \delta$ (m/s) in which a stuck link is held by a
       stiff linear force (the largest speed at which a stuck link creeps), default 1e-8.
     - `max_iterations`: the most active-set iterations per step; the step fails (reported,
-      never silent) if the walk has not ended by then. Default: $8N + 32$.
+      never silent) if the walk has not ended by then. Default: four per component of the
+      step's problem, plus 32.
+    - `contacts_per_link`: among obstacles (`jaxsnake.Environment`), each step resolves
+      only the contacts of each link that are nearest (smallest gap at the step's
+      midpoint), this many of them, so that far obstacles cost nothing; a step in which
+      a link penetrates more obstacles than this fails (reported, never silent). Default
+      6: a link touching two walls at both ends and two pegs at once. None resolves every
+      contact.
     """
 
     stick_velocity: float = eqx.field(static=True, default=DEFAULT_STICK_VELOCITY)
     max_iterations: int | None = eqx.field(static=True, default=None)
+    contacts_per_link: int | None = eqx.field(static=True, default=DEFAULT_CONTACTS_PER_LINK)
 
     term_structure: ClassVar = diffrax.AbstractTerm
     interpolation_cls: ClassVar = diffrax.LocalLinearInterpolation
@@ -118,19 +127,19 @@ class MoreauTimeStepping(diffrax.AbstractSolver):
             raise ValueError(
                 f"stick_velocity must be a positive number (m/s), got {self.stick_velocity!r}"
             )
-        if self.max_iterations is not None and not (
-            isinstance(self.max_iterations, int) and self.max_iterations > 0
-        ):
-            raise ValueError(
-                f"max_iterations must be a positive integer or None, got {self.max_iterations!r}"
-            )
+        for name in ("max_iterations", "contacts_per_link"):
+            value = getattr(self, name)
+            if value is not None and not (
+                isinstance(value, int) and not isinstance(value, bool) and value > 0
+            ):
+                raise ValueError(f"{name} must be a positive integer or None, got {value!r}")
 
     def order(self, terms):
         return 1
 
     def init(self, terms, t0, t1, y0, args):
         # The previous step's impulse, pieces and contact forces: the warm start of the walk.
-        return initial_solver_state(args[0], y0.shape[1:], y0.dtype)
+        return initial_solver_state(args[0], y0.shape[1:], y0.dtype, self.contacts_per_link)
 
     def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
         del terms, made_jump
@@ -145,6 +154,7 @@ class MoreauTimeStepping(diffrax.AbstractSolver):
             solver_state,
             stick_velocity=self.stick_velocity,
             max_iterations=self.max_iterations,
+            contacts_per_link=self.contacts_per_link,
         )
         result = diffrax.RESULTS.where(
             jnp.all(converged), diffrax.RESULTS.successful, diffrax.RESULTS.nonlinear_divergence
@@ -250,14 +260,14 @@ def _ground_pieces(robot, normal_load_mass, like, stick_velocity):
     return _concatenate_pieces(_viscous_pieces(ct, like), _viscous_pieces(cn, like))
 
 
-def component_count(robot: SnakeRobot) -> tuple[int, int]:
-    """(ground components 2N, contact pairs C N): the step's problem has 2N + 2 C N
-    components, a normal and a tangential one per contact."""
-    n = robot.n_links
+def contacts_resolved(robot: SnakeRobot, contacts_per_link: int | None) -> tuple[int, int]:
+    """(C, M): the contacts of a link with every obstacle, and how many of them (the
+    nearest) each step resolves; (0, 0) without obstacles."""
     if not robot.has_obstacles:
-        return 2 * n, 0
+        return 0, 0
     environment = robot.environment
-    return 2 * n, (environment.n_pegs + 2 * environment.n_walls) * n
+    every = environment.n_pegs + 2 * environment.n_walls
+    return every, every if contacts_per_link is None else min(every, contacts_per_link)
 
 
 def contact_impulse_size(robot: SnakeRobot) -> int:
@@ -268,14 +278,17 @@ def contact_impulse_size(robot: SnakeRobot) -> int:
     return 2 * robot.environment.n_obstacles * robot.n_links
 
 
-def initial_solver_state(robot: SnakeRobot, batch: tuple[int, ...], dtype):
+def initial_solver_state(robot: SnakeRobot, batch: tuple[int, ...], dtype, contacts_per_link):
     """The warm start before the first step: no impulse, every component classified by
-    its velocity (mode 2), no contact force."""
-    ground, contacts = component_count(robot)
+    its velocity (mode 2), no contact force. The step's problem has 2N ground components
+    and a normal and a tangential one for each of the M N contacts it resolves; the
+    contact forces are kept for all C N contacts."""
+    every, resolved = contacts_resolved(robot, contacts_per_link)
+    n = robot.n_links
     return (
         jnp.zeros((3,) + batch, dtype),
-        jnp.full((ground + 2 * contacts,) + batch, 2, jnp.int32),
-        jnp.zeros((contacts,) + batch, dtype),
+        jnp.full((2 * n + 2 * resolved * n,) + batch, 2, jnp.int32),
+        jnp.zeros((every * n,) + batch, dtype),
     )
 
 
@@ -290,6 +303,7 @@ def moreau_step(
     *,
     stick_velocity=DEFAULT_STICK_VELOCITY,
     max_iterations=None,
+    contacts_per_link=DEFAULT_CONTACTS_PER_LINK,
 ):
     r"""One step of the scheme on the engine's batch-minor state `y`, `(2N+6+I+N-1, B)`:
     the state of (2.35), the two work quadratures, the I = `contact_impulse_size` contact
@@ -378,7 +392,11 @@ def moreau_step(
             -l * k_t_old[1] + p_dot[1],
             warm_normal,
             stick_velocity,
+            contacts_per_link,
         )
+        if contact.selected is not None:
+            # The contacts resolved change from step to step: theirs start unclassified.
+            warm_modes = warm_modes.at[2 * n :].set(2)
         jac = tuple(jnp.concatenate([a, b]) for a, b in zip(jac, contact.jac, strict=True))
         free = jnp.concatenate([free, contact.free])
         pieces = _concatenate_pieces(pieces, contact.pieces)
@@ -419,12 +437,17 @@ def moreau_step(
         lever_y = contact.lever_y.reshape(nx.shape)
         f_x, f_y = f_x + jnp.sum(cf_x, axis=0), f_y + jnp.sum(cf_y, axis=0)
         link_moment = jnp.sum(lever_x * cf_y - lever_y * cf_x, axis=0)
+        if contact.selected is None:
+            scatter = lambda a: a
+        else:
+            scatter = lambda a: _scatter(a, contact.selected, contact.count)
         # Per obstacle: a wall's two contacts (tail, head) summed.
         impulses = [
-            h * _per_obstacle(environment, cf_x).reshape((-1,) + shape[1:]),
-            h * _per_obstacle(environment, cf_y).reshape((-1,) + shape[1:]),
+            h * _per_obstacle(environment, scatter(cf_x)).reshape((-1,) + shape[1:]),
+            h * _per_obstacle(environment, scatter(cf_y)).reshape((-1,) + shape[1:]),
         ]
-        warm_normal = lam.reshape((-1,) + shape[1:])
+        warm_normal = scatter(lam).reshape((-1,) + shape[1:])
+        converged = converged & ~contact.overflow
     k_f_x, k_f_y = k_products(f_x, f_y)
     theta_n_ddot = theta_n_ddot_free + impulse[0] / h
     bias = coriolis - l * (s * k_f_x - c * k_f_y) - link_moment
@@ -456,6 +479,16 @@ class _Contacts(eqx.Module):
     normal_y: Array
     lever_x: Array
     lever_y: Array
+    count: int = eqx.field(static=True)  # C, the contacts of a link
+    selected: Array | None  # (N, *B, M): which of the C each resolved one is, or None (all)
+    overflow: Array | bool  # (*B): a link penetrates an obstacle beyond the M nearest
+
+
+def _scatter(values, selected, count):
+    """`(M, N, *B)` values of the resolved contacts -> `(C, N, *B)`, zero elsewhere."""
+    hits = selected[..., None] == jnp.arange(count)  # (N, *B, M, C)
+    full = jnp.sum(jnp.where(hits, jnp.moveaxis(values, 0, -1)[..., None], 0.0), axis=-2)
+    return jnp.moveaxis(full, -1, 0)
 
 
 def _per_obstacle(environment, values):
@@ -483,6 +516,7 @@ def _contacts(
     v_y_old,
     warm_normal,
     stick_velocity,
+    contacts_per_link,
 ) -> _Contacts:
     r"""The normal and tangential components of every link's contact with every obstacle,
     at the midpoint configuration: their Jacobians, free velocities and pieces
@@ -490,6 +524,19 @@ def _contacts(
     gap, nx, ny, lever_x, lever_y = contact_geometry(
         environment, p_mid[0] + rel_x, p_mid[1] + rel_y, c, s, robot.half_length
     )  # (C, N, *B)
+    count = gap.shape[0]
+    warm_normal = warm_normal.reshape(gap.shape)
+    selected, overflow = None, False
+    if contacts_per_link is not None and contacts_per_link < count:
+        # The nearest M contacts of each link; a link that penetrates the next one too
+        # would need more, so that step fails.
+        moved = [jnp.moveaxis(a, 0, -1) for a in (gap, nx, ny, lever_x, lever_y, warm_normal)]
+        nearest, order = jax.lax.top_k(-jax.lax.stop_gradient(moved[0]), contacts_per_link + 1)
+        overflow = jnp.any(nearest[..., -1] >= 0, axis=0)
+        selected = order[..., :-1]
+        gap, nx, ny, lever_x, lever_y, warm_normal = (
+            jnp.moveaxis(jnp.take_along_axis(a, selected, axis=-1), -1, 0) for a in moved
+        )
     # The contact point relative to the robot's CM, and its velocity: the link's plus
     # theta_dot_i z x lever, at the friction-free end of the step and at its start.
     arm_x, arm_y = rel_x + lever_x, rel_y + lever_y
@@ -509,7 +556,7 @@ def _contacts(
     damping = 2 * environment.contact_damping_ratio * jnp.sqrt(stiffness * robot.mass)
     # The averaged gap (g_n + g_{n+1}) / 2 = g_mid + (h / 4) (v_{n+1} - v_n).
     gap_average = flat(gap - 0.25 * h * old_normal_velocity)
-    bound = environment.contact_friction * warm_normal
+    bound = flat(environment.contact_friction * warm_normal)
     pieces = _concatenate_pieces(
         _contact_pieces(gap_average, stiffness, damping, h),
         _coulomb_pieces(bound, bound, stick_velocity),
@@ -522,6 +569,9 @@ def _contacts(
         normal_y=flat(ny),
         lever_x=flat(lever_x),
         lever_y=flat(lever_y),
+        count=count,
+        selected=selected,
+        overflow=overflow,
     )
 
 

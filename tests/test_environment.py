@@ -10,6 +10,7 @@ propulsion under isotropic friction on open ground, and finite differences.
 from __future__ import annotations
 
 import diffrax
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -356,3 +357,38 @@ def test_gradients_with_respect_to_the_gait_and_the_pegs_match_finite_difference
     fd_offset = (distance(0.5, eps) - distance(0.5, -eps)) / (2 * eps)
     assert float(d_amplitude) == pytest.approx(float(fd_amplitude), rel=1e-3, abs=1e-6)
     assert float(d_offset) == pytest.approx(float(fd_offset), rel=1e-3, abs=1e-6)
+
+
+def test_resolving_only_the_nearest_contacts_changes_nothing_until_a_link_needs_more():
+    gait = jaxsnake.LateralUndulation(0.5, 2.0, 0.6)
+    robot = jaxsnake.SnakeRobot(
+        10, 0.07, 1.0, jaxsnake.ViscousFriction(3.0, 3.0), environment=Environment(pegs=peg_row())
+    )
+    x0 = state(10, angle=np.pi)
+    ts = jnp.linspace(0.0, 1.5, 4)
+    runs = [
+        jaxsnake.simulate(
+            robot,
+            gait,
+            CONTROLLER,
+            1.5,
+            x0=x0,
+            ts=ts,
+            solver=jaxsnake.MoreauTimeStepping(contacts_per_link=m),
+        )
+        for m in (None, 2)
+    ]
+    np.testing.assert_allclose(runs[1].x, runs[0].x, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(runs[1].contact_impulse, runs[0].contact_impulse, atol=1e-12)
+    # A link held against a wall at both ends needs two contacts: with one, the step fails
+    # and says so.
+    walled = robot_in(
+        Environment(
+            walls=[[0.0, -0.02, np.pi / 2]], link_half_width=0.02, slope=0.1, downhill=-np.pi / 2
+        )
+    )
+    solver = jaxsnake.MoreauTimeStepping(contacts_per_link=1)
+    with pytest.raises(eqx.EquinoxRuntimeError):
+        jaxsnake.simulate(walled, still_gait(), CONTROLLER, 0.05, solver=solver)
+    with pytest.raises(ValueError, match="contacts_per_link"):
+        jaxsnake.MoreauTimeStepping(contacts_per_link=0)
