@@ -214,7 +214,12 @@ def _simulate_batch(
 
         parts = jax.lax.map(one_chunk, arrays)
         position = jnp.argsort(order)  # where each rollout of the batch was integrated
-        out = {name: a.reshape((-1,) + a.shape[2:])[position] for name, a in parts.items()}
+            # (chunks, chunk, ...) -> (rollouts, ...); explicit sizes, since an output may be
+        # empty (the contact impulses without obstacles).
+        out = {
+            name: a.reshape((a.shape[0] * a.shape[1],) + a.shape[2:])[position]
+            for name, a in parts.items()
+        }
         trajectory = Trajectory(ts=jnp.broadcast_to(ts, (batch, ts.shape[0])), robot=robot, **out)
     x = eqx.error_if(
         trajectory.x,
