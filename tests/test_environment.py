@@ -341,17 +341,19 @@ def test_a_sweep_over_peg_layouts_matches_rollouts_one_by_one():
 def test_gradients_with_respect_to_the_gait_and_the_pegs_match_finite_differences():
     friction = jaxsnake.ViscousFriction(3.0, 3.0)
     x0 = state(6, angle=np.pi)
-    ts = jnp.linspace(0.0, 1.0, 2)
+    ts = jnp.linspace(0.0, 0.6, 2)
+    near = peg_row()[np.abs(peg_row()[:, 0]) < 0.3]  # the pegs the body reaches by 0.6 s
 
     def distance(amplitude, peg_offset):
-        pegs = jnp.asarray(peg_row()).at[:, 1].add(jnp.sign(peg_row()[:, 1]) * peg_offset)
+        pegs = jnp.asarray(near).at[:, 1].add(jnp.sign(near[:, 1]) * peg_offset)
         robot = jaxsnake.SnakeRobot(6, 0.07, 1.0, friction, environment=Environment(pegs=pegs))
         gait = jaxsnake.LateralUndulation(amplitude, 2.0, 0.6)
-        trajectory = jaxsnake.simulate(robot, gait, CONTROLLER, 1.0, x0=x0, ts=ts)
+        trajectory = jaxsnake.simulate(robot, gait, CONTROLLER, 0.6, x0=x0, ts=ts)
         return -trajectory.position[-1, 0]  # forward is -x
 
     value, (d_amplitude, d_offset) = jax.value_and_grad(distance, argnums=(0, 1))(0.5, 0.0)
     assert np.isfinite(float(d_amplitude)) and np.isfinite(float(d_offset))
+    assert abs(float(d_offset)) > 1e-2  # the pegs matter: moving them changes the motion
     eps = 1e-5
     fd_amplitude = (distance(0.5 + eps, 0.0) - distance(0.5 - eps, 0.0)) / (2 * eps)
     fd_offset = (distance(0.5, eps) - distance(0.5, -eps)) / (2 * eps)
