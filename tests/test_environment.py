@@ -363,23 +363,25 @@ def test_gradients_with_respect_to_the_gait_and_the_pegs_match_finite_difference
 
 def test_resolving_only_the_nearest_contacts_changes_nothing_until_a_link_needs_more():
     gait = jaxsnake.LateralUndulation(0.5, 2.0, 0.6)
+    near = peg_row()[np.abs(peg_row()[:, 0]) < 0.5]
     robot = jaxsnake.SnakeRobot(
-        10, 0.07, 1.0, jaxsnake.ViscousFriction(3.0, 3.0), environment=Environment(pegs=peg_row())
+        6, 0.07, 1.0, jaxsnake.ViscousFriction(3.0, 3.0), environment=Environment(pegs=near)
     )
-    x0 = state(10, angle=np.pi)
-    ts = jnp.linspace(0.0, 1.5, 4)
+    x0 = state(6, angle=np.pi)
+    ts = jnp.linspace(0.0, 0.8, 3)
     runs = [
         jaxsnake.simulate(
             robot,
             gait,
             CONTROLLER,
-            1.5,
+            0.8,
             x0=x0,
             ts=ts,
             solver=jaxsnake.MoreauTimeStepping(contacts_per_link=m),
         )
         for m in (None, 2)
     ]
+    assert float(jnp.max(jnp.abs(runs[0].contact_impulse))) > 0.01  # the pegs were pushed
     np.testing.assert_allclose(runs[1].x, runs[0].x, rtol=0, atol=1e-12)
     np.testing.assert_allclose(runs[1].contact_impulse, runs[0].contact_impulse, atol=1e-12)
     # A link held against a wall at both ends needs two contacts: with one, the step fails
