@@ -10,6 +10,8 @@ import sys
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import matplotlib.figure
+import matplotlib.quiver
 import numpy as np
 import pytest
 import xarray as xr
@@ -429,3 +431,212 @@ def test_stick_slip_refuses_bad_input_by_name(coulomb_rollout, kwargs, name):
     for function in (plot.stick_masks, plot.stick_fractions, plot.plot_stick_slip):
         with pytest.raises(ValueError, match=name):
             function(coulomb_rollout, **kwargs)
+
+
+# ----------------------------------------------------------------------------------------
+# Environments: pegs, walls, a slope, the capsules and the contact forces
+# ----------------------------------------------------------------------------------------
+
+WIDTH = 0.03  # the capsules' half-width
+PEGS = np.array([[0.0, 0.055, 0.02], [0.1, -0.065, 0.02], [3.0, 3.0, 0.02]])
+WALLS = np.array([[0.0, -0.3, np.pi / 2]])  # the line y = -0.3, free side above
+SLOPE, DOWNHILL = 0.05, np.pi / 2  # downhill along +y: towards the first peg
+
+
+def environment_robot(pegs=PEGS, walls=WALLS):
+    environment = jaxsnake.Environment(
+        slope=SLOPE, downhill=DOWNHILL, pegs=pegs, walls=walls, link_half_width=WIDTH
+    )
+    return jaxsnake.SnakeRobot(
+        N, HALF_LENGTH, 1.0, jaxsnake.ViscousFriction(3.0, 3.0), environment=environment
+    )
+
+
+def one_of(batch, b):
+    return jax.tree_util.tree_map(lambda a: a[b] if eqx.is_array(a) else a, batch)
+
+
+@pytest.fixture(scope="module")
+def environment_rollouts():
+    """`(touching, apart)`: 1 s among the obstacles, the slope pulling the body onto the
+    first peg; and the same with every obstacle 10 m away, never touched (one batch)."""
+    far = np.array([10.0, 10.0, 0.0])
+    layouts = jnp.asarray(np.stack([PEGS, PEGS + far]))
+    walls = jnp.asarray(np.stack([WALLS, WALLS - np.array([0.0, 10.0, 0.0])]))
+    robot = environment_robot(layouts, walls)
+    gait = jaxsnake.LateralUndulation(0.5, 2 * np.pi, 0.6)
+    batch = jaxsnake.simulate(
+        robot, gait, jaxsnake.LinearisingPD(20.0, 5.0), 1.0, ts=jnp.linspace(0.0, 1.0, 11)
+    )
+    assert bool(jnp.all(batch.success))
+    return one_of(batch, 0), one_of(batch, 1)
+
+
+def by_gid(artists, gid):
+    return [a for a in artists if a.get_gid() == gid]
+
+
+def contact_quiver(ax):
+    (quiver,) = by_gid(ax.collections, "contact forces")
+    return quiver
+
+
+def test_the_environment_is_drawn_pegs_walls_slope_and_capsules(environment_rollouts):
+    touching, _ = environment_rollouts
+    robot, x = touching.robot, np.asarray(touching.x[-1])
+    figure = plot.new_figure()
+    ax = figure.add_subplot()
+    plot.draw_snake(ax, robot, x)
+    # One disc per peg, centred on it, of its radius.
+    (pegs,) = by_gid(ax.collections, "pegs")
+    paths = pegs.get_paths()
+    assert len(paths) == len(PEGS)
+    for path, (px, py, r) in zip(paths, PEGS, strict=True):
+        vertices = path.vertices
+        np.testing.assert_allclose(vertices.min(axis=0), [px - r, py - r], atol=1e-3 * r)
+        np.testing.assert_allclose(vertices.max(axis=0), [px + r, py + r], atol=1e-3 * r)
+    # The wall: a line along y = -0.3 across the view, the blocked side (below) hatched.
+    (wall,) = by_gid(ax.lines, "wall")
+    ys = np.asarray(wall.get_ydata())
+    np.testing.assert_allclose(ys, -0.3, atol=1e-12)
+    xs = np.asarray(wall.get_xdata())
+    low, high = ax.get_xlim()
+    assert xs.min() < low and xs.max() > high
+    (side,) = by_gid(ax.patches, "wall side")
+    assert side.get_hatch() and np.all(side.get_xy()[:, 1] <= -0.3 + 1e-12)
+    assert np.min(side.get_xy()[:, 1]) < -0.3
+    # The slope: an arrow, and its angle in degrees.
+    assert by_gid(ax.texts, "slope")
+    assert any(f"slope {np.degrees(SLOPE):.3g}°" in t.get_text() for t in ax.texts)
+    # Each link drawn as its capsule: every outline point lies w from the link's axis.
+    (capsules,) = by_gid(ax.collections, "capsules")
+    outlines = [p.vertices for p in capsules.get_paths()]
+    assert len(outlines) == N
+    X, Y = (np.asarray(a) for a in jaxsnake.link_positions(robot, x))
+    for i, outline in enumerate(outlines):
+        direction = np.array([np.cos(x[i]), np.sin(x[i])])
+        relative = outline - np.array([X[i], Y[i]])
+        along = np.clip(relative @ direction, -HALF_LENGTH, HALF_LENGTH)
+        distance = np.linalg.norm(relative - along[:, None] * direction, axis=1)
+        np.testing.assert_allclose(distance, WIDTH, rtol=1e-9)
+    # The view takes in the pegs beside the robot, not the far one.
+    assert ax.get_ylim()[1] > 0.055 + 0.02 and ax.get_xlim()[1] < 3.0
+
+
+def test_contact_arrows_start_at_the_contact_point_and_push_the_link_off_the_peg(
+    environment_rollouts,
+):
+    touching, _ = environment_rollouts
+    robot = touching.robot
+    forces = np.asarray(touching.contact_forces())  # (T-1, N, K, 2)
+    k = int(np.argmax(np.abs(forces).sum(axis=(1, 2, 3))))  # the most loaded interval
+    assert np.abs(forces[k, :, 0]).max() > 0.1  # the first peg was touched
+    assert np.all(forces[:, :, 2] == 0) and np.all(forces[:, :, 3] == 0)  # far peg, wall
+    figure = plot.new_figure()
+    ax = figure.add_subplot()
+    plot.draw_snake(ax, robot, touching.x[k + 1], contact_forces=forces[k])
+    quiver = contact_quiver(ax)
+    uv = np.column_stack([quiver.U, quiver.V]).reshape(N, len(PEGS) + len(WALLS), 2)
+    offsets = np.asarray(quiver.get_offsets()).reshape(uv.shape)
+    assert np.count_nonzero(np.hypot(uv[..., 0], uv[..., 1])) == np.count_nonzero(
+        np.hypot(forces[k, ..., 0], forces[k, ..., 1])
+    )
+    gaps = np.asarray(jaxsnake.environment.contact_gaps(robot, touching.x[k + 1]))  # (K, N)
+    centre, radius = PEGS[0, :2], PEGS[0, 2]
+    for i in np.flatnonzero(np.hypot(*forces[k, :, 0].T) > 0):
+        # The arrow starts on the capsule's surface where it meets the peg (the peg's
+        # radius plus the gap, negative when penetrating) and points away from the peg.
+        offset = offsets[i, 0] - centre
+        assert np.linalg.norm(offset) == pytest.approx(radius + gaps[0, i], abs=1e-9)
+        assert offset @ uv[i, 0] > 0.9 * np.linalg.norm(offset) * np.linalg.norm(uv[i, 0])
+    # The scale arrow: a round force (1, 2 or 5 times a power of ten), drawn to the same
+    # scale as the arrows.
+    (key,) = [a for a in ax.artists if isinstance(a, matplotlib.quiver.QuiverKey)]
+    force = float(key.label.split()[2])
+    assert key.label == f"contact force {force:g} N"
+    assert f"{force / 10 ** np.floor(np.log10(force)):.6f}" in ("1.000000", "2.000000", "5.000000")
+    i = int(np.argmax(np.hypot(*forces[k, :, 0].T)))
+    scale = np.linalg.norm(uv[i, 0]) / np.linalg.norm(forces[k, i, 0])
+    assert key.U / force == pytest.approx(scale, rel=1e-9)
+
+
+def test_contact_arrows_appear_only_where_obstacles_push(environment_rollouts, rollout):
+    touching, apart = environment_rollouts
+    magnitudes = []
+    for trajectory in (touching, apart):
+        ax = plot.plot_path(trajectory, n_snapshots=11).axes[0]
+        quivers = by_gid(ax.collections, "contact forces")
+        assert len(quivers) == 11  # one set of arrows per snapshot
+        magnitudes.append(np.concatenate([np.hypot(q.U, q.V) for q in quivers]))
+    loaded, unloaded = magnitudes
+    assert np.count_nonzero(loaded) > 0
+    assert np.count_nonzero(unloaded) == 0
+    # Without contact_arrows, or without an environment, no contact arrows at all.
+    ax = plot.plot_path(touching, contact_arrows=False).axes[0]
+    assert not by_gid(ax.collections, "contact forces")
+    ax = plot.plot_path(rollout[0]).axes[0]
+    assert not by_gid(ax.collections, "contact forces") and not by_gid(ax.collections, "pegs")
+    assert not by_gid(ax.collections, "capsules")
+
+
+def test_draw_snake_refuses_contact_forces_it_cannot_place(environment_rollouts, rollout):
+    touching, _ = environment_rollouts
+    ax = plot.new_figure().add_subplot()
+    with pytest.raises(ValueError, match="contact_forces"):
+        plot.draw_snake(ax, touching.robot, touching.x[0], contact_forces=np.zeros((N, 2, 2)))
+    with pytest.raises(ValueError, match="contact_forces"):
+        plot.draw_snake(ax, rollout[0].robot, rollout[0].x[0], contact_forces=np.zeros((N, 1, 2)))
+
+
+def test_draw_environment_draws_one_layout_and_leaves_the_view(environment_rollouts):
+    robot = environment_rollouts[0].robot
+    ax = plot.new_figure().add_subplot()
+    ax.set(xlim=(-1.0, 1.0), ylim=(-0.5, 0.5))
+    pegs, side, wall, slope = plot.draw_environment(ax, robot.environment)
+    assert (pegs.get_gid(), side.get_gid(), wall.get_gid(), slope.get_gid()) == (
+        "pegs",
+        "wall side",
+        "wall",
+        "slope",
+    )
+    assert ax.get_xlim() == (-1.0, 1.0) and ax.get_ylim() == (-0.5, 0.5)
+    batch = jaxsnake.Environment(pegs=np.stack([PEGS, PEGS]))
+    with pytest.raises(ValueError, match="one layout"):
+        plot.draw_environment(ax, batch)
+
+
+def test_plot_contact_forces_draws_one_line_per_obstacle_or_link(environment_rollouts, rollout):
+    touching, _ = environment_rollouts
+    forces = np.asarray(touching.contact_forces())
+    figure = plot.plot_contact_forces(touching)
+    assert isinstance(figure, matplotlib.figure.Figure)
+    lines = figure.axes[0].get_lines()
+    assert len(lines) == len(PEGS) + len(WALLS)
+    # Each obstacle's line is the magnitude of its total force on the robot, as steps.
+    expected = np.hypot(*forces.sum(axis=1).transpose(2, 0, 1))  # (T-1, K)
+    for k, line in enumerate(lines):
+        np.testing.assert_allclose(line.get_ydata()[:-1], expected[:, k], rtol=1e-12)
+        np.testing.assert_allclose(line.get_xdata(), np.asarray(touching.ts))
+    assert np.max(lines[0].get_ydata()) > 0.1 and np.max(lines[2].get_ydata()) == 0
+    lines = plot.plot_contact_forces(touching, by="link").axes[0].get_lines()
+    assert len(lines) == N
+    with pytest.raises(ValueError, match="by"):
+        plot.plot_contact_forces(touching, by="peg")
+    with pytest.raises(ValueError, match="obstacles"):
+        plot.plot_contact_forces(rollout[0])
+
+
+def test_animate_moves_the_robot_among_the_obstacles(environment_rollouts, tmp_path):
+    touching, _ = environment_rollouts
+    for view in ("fixed", "follow"):
+        path = tmp_path / f"{view}.gif"
+        assert plot.animate(touching, path, max_frames=4, dpi=40, view=view) == 4
+        with Image.open(path) as image:
+            assert image.n_frames == 4
+            image.seek(0)
+            first = np.asarray(image.convert("RGB"))
+            image.seek(3)
+            last = np.asarray(image.convert("RGB"))
+        assert not np.array_equal(first, last)
+        # The pegs' grey is on the frames.
+        assert np.any(np.all(np.abs(first.astype(int) - 140) < 8, axis=-1))

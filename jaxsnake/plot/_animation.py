@@ -1,5 +1,6 @@
 """Animations of one rollout: frames drawn by blitting, written as a GIF (Pillow) or an
-MP4 (piped to `ffmpeg`), atomically.
+MP4 (piped to `ffmpeg`), atomically; a robot with an environment moves in it, with the
+obstacles' contact forces.
 """
 
 from __future__ import annotations
@@ -18,7 +19,16 @@ from .._files import atomic_path
 from .._trajectory import _require_one_rollout
 from ..kinematics import friction_forces
 from ._common import _rollout_arrays, _snapshot_indices, new_figure
-from ._snake import _force_scale, _link_ends, _SnakeArtists
+from ._environment import (
+    _ContactArrows,
+    _EnvironmentArtists,
+    _wall_frame,
+    contact_arrow_scale,
+    contact_points,
+    frame_contact_forces,
+    nearby_peg_extents,
+)
+from ._snake import _capsule_width, _force_scale, _link_ends, _SnakeArtists
 
 __all__ = ["animate"]
 
@@ -40,6 +50,8 @@ def animate(
     friction_arrows: bool = False,
     view: str = "auto",
     figsize=(6.4, 4.8),
+    contact_arrows: bool = True,
+    contact_scale: float | None = None,
 ) -> int:
     """Write an animation of a rollout: a GIF, or an MP4 when `ffmpeg` is installed.
 
@@ -55,6 +67,16 @@ def animate(
       keeps the robot in the middle of a window three robot lengths wide over a grid whose
       spacing is printed; `"auto"` follows when the whole motion would make the robot small.
     - `figsize`: the figure's size in inches.
+    - `contact_arrows`, `contact_scale`: among obstacles, draw the obstacles' forces on
+      the links at the contact points: in the frame of save time k, row k - 1 of
+      `Trajectory.contact_forces()` (the mean force since the previous save time; row 0
+      in the first frame), to the scale `contact_scale` (m/N; by default 0.8 link
+      lengths for the 90th percentile of the nonzero forces of the frames), with a scale
+      arrow in the corner; arrows are cut at two link lengths.
+
+    A robot with an environment moves in it: pegs, walls and a slope's downhill arrow
+    (`draw_environment`), its links drawn as their capsules among obstacles; the fixed
+    view takes in the pegs near the motion.
 
     **Returns:** the number of frames written.
 
@@ -88,11 +110,20 @@ def animate(
         fx, fy = eqx.filter_jit(jax.vmap(friction_forces, in_axes=(None, 0)))(robot, trajectory.x)
         forces = np.asarray(fx), np.asarray(fy)
         scale = _force_scale(float(np.max(np.hypot(*forces))), l, None)
+    environment = robot.environment
+    contacts = points = None
+    if contact_arrows and robot.has_obstacles:
+        contacts = frame_contact_forces(trajectory)[frames]
+        points = contact_points(robot, trajectory.x[frames])
 
-    figure = new_figure(figsize)
+    figure = new_figure(figsize, dpi=dpi)
     ax = figure.add_subplot()
     aspect = figsize[1] / figsize[0]
     ends = np.concatenate([a.reshape(-1, 2) for a in _link_ends(theta, X, Y, l)])
+    motion = ends
+    if environment is not None:
+        near = nearby_peg_extents(environment, ends.min(axis=0), ends.max(axis=0), 4 * l)
+        ends = np.concatenate([ends, near]) if len(near) else ends
     centre = 0.5 * (ends.min(axis=0) + ends.max(axis=0))
     half = 0.5 * (ends.max(axis=0) - ends.min(axis=0)) + 2 * l
     half = np.maximum(half, [half[1] / aspect, half[0] * aspect])  # fill the frame
@@ -122,8 +153,30 @@ def animate(
     ax.set_ylim(centre[1] - half[1], centre[1] + half[1])
     ax.set_aspect("equal", adjustable="box")
     ax.set_title(f"{robot.n_links}-link snake robot")
+    scene = None
+    if environment is not None:
+        low = np.minimum(motion.min(axis=0), centre - half) - half
+        high = np.maximum(motion.max(axis=0), centre + half) + half
+        scene = _EnvironmentArtists(ax, environment, *_wall_frame(low, high))
     (trail,) = ax.plot([], [], color="0.4", ls="--", lw=1.0, label="CM path")
-    snake = _SnakeArtists(ax, l, length, color="tab:blue", alpha=1.0, show_heading=True, label=None)
+    snake = _SnakeArtists(
+        ax,
+        l,
+        length,
+        color="tab:blue",
+        alpha=1.0,
+        show_heading=True,
+        label=None,
+        capsule_width=_capsule_width(robot),
+    )
+    arrows = None
+    if contacts is not None:
+        arrows = _ContactArrows(
+            ax,
+            *contact_arrow_scale(contacts, l, contact_scale),
+            l,
+            zorder=snake.links.get_zorder() + 0.6,
+        )
     clock = ax.text(
         0.98, 0.96, "", transform=ax.transAxes, ha="right", va="top", family="monospace"
     )
@@ -146,10 +199,23 @@ def animate(
         trail.set_data(p[: i + 1, 0], p[: i + 1, 1])
         frame_forces = None if forces is None else (forces[0][i], forces[1][i])
         snake.update(theta[i], X[i], Y[i], p[i], data["heading"][i], frame_forces, scale)
+        if arrows is not None:
+            k = frame_position[i]
+            arrows.update(points[k], contacts[k])
         clock.set_text(f"t = {ts[i]:6.2f} s")
 
+    frame_position = {int(i): k for k, i in enumerate(frames)}
     draw(frames[0])  # create every artist (the friction arrows too) before blitting
     moving = [trail, clock, *snake.artists] + ([grid] if follow else [])
+    if arrows is not None:
+        moving.append(arrows.quiver)
+    if follow and scene is not None:
+        # The obstacles move across a following view, and what is fixed to the axes (the
+        # notes, the legend, the scale arrow) must stay drawn above them.
+        fixed = [*ax.texts, ax.get_legend()]
+        if arrows is not None and arrows.quiver_key is not None:
+            fixed.append(arrows.quiver_key)
+        moving += scene.artists + [a for a in fixed if a is not None and a not in moving]
     for artist in moving:
         artist.set_animated(True)
     canvas = figure.canvas

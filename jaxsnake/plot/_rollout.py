@@ -21,7 +21,16 @@ from ._common import (
     _snapshot_indices,
     new_figure,
 )
-from ._snake import _force_scale, _link_ends, _SnakeArtists
+from ._environment import (
+    _ContactArrows,
+    _EnvironmentArtists,
+    _wall_frame,
+    contact_arrow_scale,
+    contact_points,
+    frame_contact_forces,
+    nearby_peg_extents,
+)
+from ._snake import _capsule_width, _force_scale, _link_ends, _SnakeArtists
 
 __all__ = ["plot_path", "plot_joint_tracking", "plot_torques_and_power", "summary_figure"]
 
@@ -33,10 +42,20 @@ def plot_path(
     *,
     friction_arrows: bool = False,
     cmap: str = "viridis",
+    contact_arrows: bool = True,
+    contact_scale: float | None = None,
 ):
     """The CM path of a rollout and the robot drawn at `n_snapshots` evenly spaced instants,
     its colour and opacity growing with time, on equal axes; the heading arrow is drawn on
     the last snapshot, and `friction_arrows` adds the friction force on each link.
+
+    A robot with an environment is drawn in it (`draw_environment`); among obstacles the
+    links are drawn as their capsules, the view takes in the pegs near the motion, and
+    `contact_arrows` draws the obstacles' forces on the links at the contact points: at
+    the snapshot of save time k, row k - 1 of `Trajectory.contact_forces()` (the mean
+    force since the previous save time; row 0 at the first), to the common scale
+    `contact_scale` (m/N; by default 0.8 link lengths for the 90th percentile of the
+    nonzero forces shown), with a scale arrow; arrows are cut at two link lengths.
 
     **Returns:** the `Figure`.
     """
@@ -44,11 +63,16 @@ def plot_path(
     data = _rollout_arrays(trajectory)
     ts, theta, X, Y, p = (data[k] for k in ("ts", "theta", "X", "Y", "p"))
     robot = trajectory.robot
+    environment = robot.environment
     l = float(robot.half_length)
     indices = _snapshot_indices(len(ts), n_snapshots)
     ends = np.concatenate(
         [a.reshape(-1, 2) for a in _link_ends(theta[indices], X[indices], Y[indices], l)] + [p]
     )
+    motion_low, motion_high = ends.min(axis=0), ends.max(axis=0)
+    if environment is not None:
+        near = nearby_peg_extents(environment, motion_low, motion_high, 4 * l)
+        ends = np.concatenate([ends, near]) if len(near) else ends
     low, high = ends.min(axis=0), ends.max(axis=0)
     if ax is None:  # a figure shaped like the motion (within limits), legend on the right
         width, height = np.maximum(high - low, 4 * l) * 1.1
@@ -68,6 +92,24 @@ def plot_path(
             tuple(np.asarray(f) for f in friction_forces(robot, trajectory.x[i])) for i in indices
         ]
         scale = _force_scale(max(float(np.max(np.hypot(*f))) for f in force_list), l, None)
+    if environment is not None:
+        _EnvironmentArtists(ax, environment, *_wall_frame(low - 4 * l, high + 4 * l))
+    arrows = None
+    if contact_arrows and robot.has_obstacles:
+        contacts = frame_contact_forces(trajectory)[indices]
+        points = contact_points(robot, trajectory.x[indices])
+        contact_scale, reference = contact_arrow_scale(contacts, l, contact_scale)
+        arrows = [
+            _ContactArrows(
+                ax,
+                contact_scale,
+                reference,
+                l,
+                zorder=3.6 + 0.01 * k,
+                key=k == len(indices) - 1,
+            )
+            for k in range(len(indices))
+        ]
     for k, (i, colour, alpha) in enumerate(zip(indices, colours, alphas, strict=True)):
         snake = _SnakeArtists(
             ax,
@@ -78,9 +120,12 @@ def plot_path(
             show_heading=k == len(indices) - 1,
             label=f"t = {ts[i]:.3g} s",
             zorder=3 + 0.01 * k,
+            capsule_width=_capsule_width(robot),
         )
         forces = None if force_list is None else force_list[k]
         snake.update(theta[i], X[i], Y[i], p[i], data["heading"][i], forces, scale)
+        if arrows is not None:
+            arrows[k].update(points[k], contacts[k])
     ax.update_datalim(ends)
     ax.set_aspect("equal", adjustable="datalim")
     ax.autoscale_view()
