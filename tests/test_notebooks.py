@@ -82,13 +82,14 @@ def quick_runs(tmp_path_factory) -> dict[str, subprocess.CompletedProcess]:
         return {name: future.result() for name, future in futures.items()}
 
 
-def test_the_five_notebooks_have_sources_and_saved_notebooks():
+def test_the_six_notebooks_have_sources_and_saved_notebooks():
     assert NAMES == [
         "01_model_tour",
         "02_gait_maps",
         "03_gait_optimisation",
         "04_friction_identification",
         "05_stick_slip",
+        "06_obstacle_aided_locomotion",
     ]
     saved = sorted(path.stem for path in NOTEBOOK_DIR.glob("[0-9][0-9]_*.ipynb"))
     assert saved == NAMES
