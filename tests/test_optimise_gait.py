@@ -314,3 +314,25 @@ def test_cli_optimise_prints_the_default_problem(capsys):
     assert config["optimise"]["problem"] == "G3"
     assert config["optimise"]["bounds"]["amplitude"] == [0.0, 1.2]
     assert config["gait"]["type"] == "lateral_undulation"
+
+
+def test_a_gait_of_python_floats_compiles_the_step_once(caplog):
+    # A gait built from Python floats has weakly typed leaves; every update returns them
+    # strongly typed, which must not cost a second compilation of the step.
+    robot = js.SnakeRobot(3, 0.07, 1.0, js.ViscousFriction(1.0, 10.0))
+    gait = js.LateralUndulation(0.5, 2.0, 0.6)
+    with jax.log_compiles(True), caplog.at_level("WARNING", logger="jax"):
+        js.optimise_gait(
+            robot,
+            gait,
+            js.LinearisingPD(20.0, 5.0),
+            js.AverageForwardVelocity(0.0, 0.3),
+            steps=3,
+            bounds={"amplitude": (0.1, 0.8)},
+        )
+    compiled = [
+        r
+        for r in caplog.records
+        if "_gait_value_and_grad" in r.getMessage() and "Finished XLA compilation" in r.getMessage()
+    ]
+    assert len(compiled) == 1

@@ -267,7 +267,8 @@ def optimise_gait(
 
     start_leaves = _draw_starts(spec, values, starts, key)
     frozen = _frozen_values(spec, start_leaves)
-    z = _to_unconstrained(spec, start_leaves)
+    # Strongly typed from the start, as every update returns it: one compilation of the step.
+    z = _strong(_to_unconstrained(spec, start_leaves))
     opt_state = _strong(jax.vmap(optimizer.init)(z))
     update = jax.jit(jax.vmap(optimizer.update))
 
