@@ -33,12 +33,12 @@ jax.config.update("jax_enable_x64", True)
 # %%
 import os
 
-# Quick mode (JAXSNAKE_NOTEBOOK_QUICK=1): fewer layouts and gradient steps.
+# Quick mode (JAXSNAKE_NOTEBOOK_QUICK=1): one gait period, fewer layouts and gradient steps.
 QUICK = os.environ.get("JAXSNAKE_NOTEBOOK_QUICK") == "1"
 OFFSETS = (
-    [0.09, 0.11, 0.15, 0.30] if QUICK else [0.09, 0.11, 0.13, 0.15, 0.17, 0.20, 0.24, 0.30]
+    [0.11, 0.30] if QUICK else [0.09, 0.11, 0.13, 0.15, 0.17, 0.20, 0.24, 0.30]
 )  # m, the rows' offsets swept
-STEPS = 3 if QUICK else 5  # gradient steps of the optimisation
+STEPS = 2 if QUICK else 5  # gradient steps of the optimisation
 
 # %%
 # %matplotlib inline
@@ -57,7 +57,7 @@ matplotlib.rcParams["figure.dpi"] = 80
 
 N, HALF_LENGTH, MASS, C = 10, 0.07, 1.0, 3.0
 RADIUS, SPACING = 0.03, 0.25
-T1 = 4.0  # s, two gait periods
+T1 = 2.0 if QUICK else 4.0  # s; the gait period 2 pi / omega is 3.1 s
 ts = jnp.linspace(0.0, T1, 81)
 controller = js.LinearisingPD(kp=20.0, kd=5.0)
 friction = js.ViscousFriction(C, C)  # c_t = c_n: isotropic
@@ -200,8 +200,8 @@ fig
 # %% [markdown]
 # ## A gait for the peg field, by gradients through the contacts
 #
-# `jaxsnake.optimise_gait` maximises the average forward velocity (2.5) over the two
-# gait periods, differentiating the whole rollout, contacts included, with respect to
+# `jaxsnake.optimise_gait` maximises the average forward velocity (2.5) over the first
+# 4 s (1.3 gait periods), differentiating the whole rollout, contacts included, with respect to
 # the amplitude $\alpha$ and the phase shift $\delta$ ($\omega$ and the offset frozen),
 # by a few Adam steps. The objective of a contact-rich rollout is rough in the gait's
 # parameters, so this is a local improvement from the first gait, not a search for the
@@ -245,7 +245,7 @@ fig
 # ## Forward speed against the rows' offset
 #
 # The same batch of layouts, with the first gait and with the optimised one: the mean
-# speed towards $-x$ over the two periods, and how far the CM strays sideways. Where the
+# speed towards $-x$ over the first 4 s, and how far the CM strays sideways. Where the
 # rows stand beyond the body's reach, the robot stays where it is, as on open ground.
 
 # %%
@@ -321,7 +321,7 @@ fig
 #   needs, the contacts alone resist the misfit, with large forces and a penetration of
 #   about force/κ.
 # - Gradients through the rollout, contacts included, improve the gait for one layout
-#   in a few steps; the rollouts are short (two periods from rest), so the speeds are
+#   in a few steps; the rollouts are short (4 s, 1.3 periods, from rest), so the speeds are
 #   not steady-state speeds.
 # - The directional law of the slope section, a belly that slides forward more easily
 #   than backward, is one that MuJoCo's contact friction, the same forward and backward
