@@ -323,17 +323,20 @@ def test_contact_friction_along_a_wall_decelerates_at_mu_c_g_sin_beta():
 
 
 def test_a_sweep_over_peg_layouts_matches_rollouts_one_by_one():
-    layouts = jnp.stack([peg_row(offset=0.11), peg_row(offset=0.13)])
+    near = lambda offset: peg_row(offset=offset)[np.abs(peg_row()[:, 0]) < 0.5]
+    layouts = jnp.stack([near(0.10), near(0.11)])
     gait = jaxsnake.LateralUndulation(0.5, 2.0, 0.6)
-    x0 = state(10, angle=np.pi)
+    x0 = state(6, angle=np.pi)
+    ts = jnp.linspace(0, 0.8, 3)
     friction = jaxsnake.ViscousFriction(3.0, 3.0)
-    batch = jaxsnake.SnakeRobot(10, 0.07, 1.0, friction, environment=Environment(pegs=layouts))
-    swept = jaxsnake.sweep(batch, gait, CONTROLLER, 1.0, x0=x0, ts=jnp.linspace(0, 1, 3))
+    batch = jaxsnake.SnakeRobot(6, 0.07, 1.0, friction, environment=Environment(pegs=layouts))
+    swept = jaxsnake.sweep(batch, gait, CONTROLLER, 0.8, x0=x0, ts=ts)
+    assert float(jnp.min(jnp.max(jnp.abs(swept.contact_impulse), axis=(1, 2, 3, 4)))) > 0.01
     for b in range(2):
         robot = jaxsnake.SnakeRobot(
-            10, 0.07, 1.0, friction, environment=Environment(pegs=layouts[b])
+            6, 0.07, 1.0, friction, environment=Environment(pegs=layouts[b])
         )
-        one = jaxsnake.simulate(robot, gait, CONTROLLER, 1.0, x0=x0, ts=jnp.linspace(0, 1, 3))
+        one = jaxsnake.simulate(robot, gait, CONTROLLER, 0.8, x0=x0, ts=ts)
         np.testing.assert_allclose(swept.x[b], one.x, rtol=1e-9, atol=1e-12)
         np.testing.assert_allclose(swept.contact_impulse[b], one.contact_impulse, atol=1e-10)
 
