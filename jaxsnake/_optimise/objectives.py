@@ -47,10 +47,14 @@ def _time(name: str, value) -> float:
 def _times(times) -> tuple[float, ...]:
     if isinstance(times, (str, bytes)):
         raise TypeError(f"times must be a sequence of numbers (s), got {times!r}")
+    # A boolean among numbers would be converted to 0.0 or 1.0 with the array.
+    entries = times if isinstance(times, (list, tuple)) else [times]
     try:
         values = np.atleast_1d(np.asarray(times))
     except (TypeError, ValueError) as error:
         raise TypeError(f"times must be a sequence of numbers (s), got {times!r}") from error
+    if values.dtype == bool or any(isinstance(t, (bool, np.bool_)) for t in entries):
+        raise TypeError(f"times must be a sequence of numbers (s), got {times!r}")
     if values.ndim != 1:
         raise ValueError(f"times must be a sequence of numbers (s), got shape {values.shape}")
     return tuple(_time("times", t) for t in values.tolist())
