@@ -27,6 +27,9 @@ __all__ = [
     "NUMBER",
     "INTEGER",
     "NUMBERS",
+    "PEGS",
+    "WALLS",
+    "POINTS",
     "REQUIRED",
     "Parameter",
     "config_models",
@@ -34,6 +37,10 @@ __all__ = [
 ]
 
 NUMBER, INTEGER, NUMBERS = "number", "integer", "list of numbers"
+# Arrays of rows: the obstacles of an environment and the waypoints of a path.
+PEGS = "list of [x, y, radius] rows"
+WALLS = "list of [x, y, angle] rows"
+POINTS = "list of [x, y] points"
 
 
 class _Required:
@@ -56,7 +63,8 @@ class Parameter:
     - `default`: the value a configuration takes when it names this model and leaves the
       key out; `REQUIRED` when it must be given; None when it is optional and stays unset
       (the constructor's own default applies).
-    - `kind`: `NUMBER`, `INTEGER` or `NUMBERS` (one per joint).
+    - `kind`: `NUMBER`, `INTEGER`, `NUMBERS` (one per joint), or rows of numbers: `PEGS`,
+      `WALLS`, `POINTS`.
     - `config_key`: the key in a configuration table, when it differs from `name`.
     """
 

@@ -214,7 +214,7 @@ def _simulate_batch(
 
         parts = jax.lax.map(one_chunk, arrays)
         position = jnp.argsort(order)  # where each rollout of the batch was integrated
-            # (chunks, chunk, ...) -> (rollouts, ...); explicit sizes, since an output may be
+        # (chunks, chunk, ...) -> (rollouts, ...); explicit sizes, since an output may be
         # empty (the contact impulses without obstacles).
         out = {
             name: a.reshape((a.shape[0] * a.shape[1],) + a.shape[2:])[position]

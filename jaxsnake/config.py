@@ -81,9 +81,19 @@ from typing import Any
 import tomlkit
 
 from ._files import write_text_atomic
-from ._schema import INTEGER, NUMBER, NUMBERS, REQUIRED, Parameter, config_models
+from ._schema import (
+    INTEGER,
+    NUMBER,
+    NUMBERS,
+    PEGS,
+    POINTS,
+    REQUIRED,
+    WALLS,
+    Parameter,
+    config_models,
+)
 from .control import AbstractController, AbstractLinearisingController
-from .environment import DEFAULT_CONTACT_STIFFNESS, DEFAULT_LINK_HALF_WIDTH, Environment
+from .environment import Environment
 from .friction import AbstractFriction
 from .gaits import AbstractGait, HeadingControl, PathFollowing
 from .robot import SnakeRobot
@@ -123,10 +133,6 @@ class ConfigError(ValueError):
 # ----------------------------------------------------------------------------------------
 
 FLOAT, INT, STR, FLOATS, TABLE = NUMBER, INTEGER, "string", NUMBERS, "table"
-# Arrays of rows: the obstacles of [environment] and the path of [gait].
-PEGS = "list of [x, y, radius] rows"
-WALLS = "list of [x, y, angle] rows"
-POINTS = "list of [x, y] points"
 _ROW_WIDTHS = {PEGS: 3, WALLS: 3, POINTS: 2}
 
 SECTIONS = ("robot", "friction", "gait", "controller", "environment", "simulation", "sweep")
@@ -160,35 +166,12 @@ _SIMULATION = (
 )  # fmt: skip
 # The keys of the [gait] table that wrap its gait in `PathFollowing` (as `HeadingControl`'s
 # wrap it in heading control; the two are exclusive, each setting the reference heading).
-_PATH_FOLLOWING = (
-    Parameter(
-        "waypoints", "", "the path to follow, rows [x, y] (m) (adds path following)",
-        kind=POINTS, config_key="path",
-    ),
-    Parameter("look_ahead", "m", "look-ahead distance of the line-of-sight guidance"),
-    Parameter("gain", "1", "heading gain of path following", config_key="path_gain"),
-)  # fmt: skip
+_PATH_FOLLOWING = PathFollowing.config_parameters
 _STEERING = HeadingControl.config_parameters + _PATH_FOLLOWING
 
 # The [environment] table: the arguments of `jaxsnake.Environment`, whose `g` is left at
 # its default (the Coulomb laws' normal load takes their own `friction.g`).
-_ENVIRONMENT = (
-    Parameter("slope", "rad", "tilt of the plane, 0 <= slope < pi/2", default=0.0),
-    Parameter("downhill", "rad", "direction of steepest descent, from the x axis", default=0.0),
-    Parameter("pegs", "", "discs, rows [x, y, radius] (m)", kind=PEGS),
-    Parameter(
-        "walls", "", "straight walls, rows [x, y, angle]: a point (m), the normal to the free "
-        "side (rad)", kind=WALLS,
-    ),
-    Parameter(
-        "link_half_width", "m", "half-width of a link's capsule", default=DEFAULT_LINK_HALF_WIDTH
-    ),
-    Parameter("contact_stiffness", "N/m", "of a contact", default=DEFAULT_CONTACT_STIFFNESS),
-    Parameter(
-        "contact_damping_ratio", "1", "of a contact; 1 is critical for one link", default=1.0
-    ),
-    Parameter("contact_friction", "1", "Coulomb coefficient at a contact", default=0.0),
-)  # fmt: skip
+_ENVIRONMENT = Environment.config_parameters
 _SWEEP_OPTIONS = (
     Parameter("window", "s", "averaging window at the end of the rollout (default: last half)"),
     Parameter("chunk_size", "", "rollouts integrated together", kind=INT),

@@ -50,12 +50,14 @@ no stability bound on the step.
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 import equinox as eqx
 import jax.numpy as jnp
-import numpy as np
 from jaxtyping import Array, Float
 
 from ._checks import as_float_array, check_finite, check_nonnegative, check_positive, is_traced
+from ._schema import PEGS, WALLS, Parameter
 
 __all__ = [
     "Environment",
@@ -63,7 +65,6 @@ __all__ = [
     "DEFAULT_LINK_HALF_WIDTH",
     "contact_geometry",
     "contact_gaps",
-    "contact_obstacle",
 ]
 
 DEFAULT_CONTACT_STIFFNESS = 1e5  # N/m
@@ -104,6 +105,31 @@ class Environment(eqx.Module):
     - `g`: the gravitational acceleration of the slope's in-plane pull (m/s²); default
       9.81. The normal load of a Coulomb law uses that law's own `g` times $\cos\beta$.
     """
+
+    # In a configuration, the keys of the [environment] table; `g` is left at its default
+    # there (the Coulomb laws' normal load takes their own `friction.g`).
+    config_parameters: ClassVar[tuple[Parameter, ...]] = (
+        Parameter("slope", "rad", "tilt of the plane, 0 <= slope < pi/2", default=0.0),
+        Parameter("downhill", "rad", "direction of steepest descent, from the x axis", default=0.0),
+        Parameter("pegs", "", "discs, rows [x, y, radius] (m)", kind=PEGS),
+        Parameter(
+            "walls",
+            "",
+            "straight walls, rows [x, y, angle]: a point (m), the normal to the free side (rad)",
+            kind=WALLS,
+        ),
+        Parameter(
+            "link_half_width",
+            "m",
+            "half-width of a link's capsule",
+            default=DEFAULT_LINK_HALF_WIDTH,
+        ),
+        Parameter("contact_stiffness", "N/m", "of a contact", default=DEFAULT_CONTACT_STIFFNESS),
+        Parameter(
+            "contact_damping_ratio", "1", "of a contact; 1 is critical for one link", default=1.0
+        ),
+        Parameter("contact_friction", "1", "Coulomb coefficient at a contact", default=0.0),
+    )
 
     slope: Float[Array, "*batch"]
     downhill: Float[Array, "*batch"]
@@ -241,17 +267,6 @@ def contact_geometry(environment: Environment, x_centres, y_centres, c, s, half_
         jnp.concatenate([jnp.broadcast_to(row[k], row[k].shape[:1] + shape) for row in rows])
         for k in range(5)
     )
-
-
-def contact_obstacle(environment: Environment):
-    """For each of the C contacts of a link, the index of its obstacle among the K (pegs
-    first, then walls): a NumPy integer array of shape `(C,)`."""
-    return np.concatenate(
-        [
-            np.arange(environment.n_pegs),
-            environment.n_pegs + np.repeat(np.arange(environment.n_walls), 2),
-        ]
-    ).astype(int)
 
 
 def contact_gaps(robot, x) -> Float[Array, "K n"]:

@@ -29,7 +29,7 @@ from ._checks import (
     check_positive,
     is_traced,
 )
-from ._schema import NUMBERS, REQUIRED, Parameter, supports_batch_minor
+from ._schema import NUMBERS, POINTS, REQUIRED, Parameter, supports_batch_minor
 from ._trig import sincos
 from .kinematics import check_state, heading
 from .robot import SnakeRobot
@@ -451,6 +451,18 @@ class PathFollowing(AbstractGait):
     # The guidance is elementwise in the rollouts with reductions over the link and
     # waypoint axes only; a wrapped gait without batch-minor code is mapped per rollout.
     supports_batch_minor: ClassVar[bool] = True
+    # In a configuration these keys of the [gait] table wrap its gait in PathFollowing.
+    config_parameters: ClassVar[tuple[Parameter, ...]] = (
+        Parameter(
+            "waypoints",
+            "",
+            "the path to follow, rows [x, y] (m) (adds path following)",
+            kind=POINTS,
+            config_key="path",
+        ),
+        Parameter("look_ahead", "m", "look-ahead distance of the line-of-sight guidance"),
+        Parameter("gain", "1", "heading gain of path following", config_key="path_gain"),
+    )
 
     gait: AbstractGait
     waypoints: Float[Array, "*batch P 2"] = eqx.field(metadata={"ndim": 2})

@@ -21,8 +21,9 @@ from .._files import atomic_path
 from .._grid_sweep import MEASURES
 from .._schema import config_models
 from ..control import AbstractController
+from ..environment import Environment
 from ..friction import AbstractFriction
-from ..gaits import AbstractGait, HeadingControl, as_gait
+from ..gaits import AbstractGait, HeadingControl, PathFollowing, as_gait
 from ..robot import SnakeRobot
 
 __all__ = ["new_figure", "save_figure"]
@@ -35,7 +36,7 @@ def _declared_units() -> dict[str, str]:
     """The unit of every parameter the models declare (`jaxsnake._schema`), by name; a name
     whose unit differs between models (the gains of the two controllers) is left out."""
     families = (AbstractFriction, AbstractGait, AbstractController)
-    classes = [SnakeRobot, HeadingControl]
+    classes = [SnakeRobot, HeadingControl, PathFollowing, Environment]
     classes += [cls for family in families for cls in config_models(family).values()]
     units: dict[str, str] = {}
     ambiguous = set()
