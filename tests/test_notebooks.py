@@ -77,9 +77,12 @@ def quick_runs(tmp_path_factory) -> dict[str, subprocess.CompletedProcess]:
         paths[name] = folder / f"{name}.ipynb"
         nbformat.write(build.notebook_from_source(source), paths[name])
     workers = max(1, min(2, os.cpu_count() or 1))
+    # The longest first (their sources' length a proxy for it), so that the two workers
+    # finish together rather than one starting the longest notebook last.
+    order = sorted(paths, key=lambda name: SOURCES[name].stat().st_size, reverse=True)
     with concurrent.futures.ThreadPoolExecutor(max_workers=workers) as pool:
-        futures = {name: pool.submit(_execute, path) for name, path in paths.items()}
-        return {name: future.result() for name, future in futures.items()}
+        futures = {name: pool.submit(_execute, paths[name]) for name in order}
+        return {name: futures[name].result() for name in paths}
 
 
 def test_the_six_notebooks_have_sources_and_saved_notebooks():
