@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import numbers
+from collections.abc import Sequence
 
 import jax
 import jax.numpy as jnp
@@ -19,12 +20,63 @@ def is_traced(value) -> bool:
     return isinstance(value, jax.core.Tracer)
 
 
+# How deeply nested lists of numbers may be: deeper than any array this package takes.
+_MAX_NESTING = 32
+
+
+def _holds_only_numbers(value, depth: int = 0) -> bool:
+    """Whether `value` is a number, an array of numbers, or (nested) lists or tuples of them.
+
+    Booleans and complex numbers count as numbers here: the dtype check after conversion
+    refuses them with its own message. Strings, bytes, None, dicts, sets and other objects
+    do not, so they never reach NumPy's parser (which reads a string such as `','` as a
+    dtype and raises a `SyntaxError`).
+    """
+    if isinstance(value, (str, bytes, np.str_, np.bytes_)) or value is None:
+        return False
+    if isinstance(value, (numbers.Number, np.bool_)):
+        return True
+    if isinstance(value, (np.ndarray, jax.Array)):
+        if value.dtype == object:
+            return depth < _MAX_NESTING and all(
+                _holds_only_numbers(v, depth + 1) for v in np.asarray(value).flat
+            )
+        return value.dtype.kind in "biufc"
+    if isinstance(value, Sequence):  # lists, tuples, ranges (strings were refused above)
+        return depth < _MAX_NESTING and all(_holds_only_numbers(v, depth + 1) for v in value)
+    if hasattr(value, "__array__") and not isinstance(value, type):
+        # Another library's array (a pandas Series, an xarray DataArray): read its dtype.
+        try:
+            array = np.asarray(value)
+        except Exception:  # its own conversion failed: whatever it raised, it is not numbers
+            return False
+        return _holds_only_numbers(array, depth + 1)
+    return False
+
+
+def refuse_non_numeric(name: str, value) -> None:
+    """Raise `TypeError` naming `name` unless `value` holds only numbers (see
+    `_holds_only_numbers`); traced values always pass."""
+    if not is_traced(value) and not _holds_only_numbers(value):
+        raise TypeError(
+            f"{name} must be a number or an array of numbers, got {_describe(value)}"
+        )
+
+
+def _describe(value) -> str:
+    text = repr(value)
+    return text if len(text) <= 80 else f"{text[:77]}..."
+
+
 def as_float_array(name: str, value) -> jax.Array:
-    """Convert `value` to a floating JAX array, naming `name` if that is impossible."""
+    """Convert `value` to a floating JAX array, naming `name` if that is impossible.
+
+    Anything but numbers (strings, bytes, None, dicts, sets, objects, or lists holding
+    them) is refused with a `TypeError` before any conversion is attempted.
+    """
     if is_traced(value):
         return value if jnp.issubdtype(value.dtype, jnp.floating) else value.astype(float)
-    if isinstance(value, (str, bytes)) or value is None:
-        raise TypeError(f"{name} must be a number or an array of numbers, got {value!r}")
+    refuse_non_numeric(name, value)
     try:
         array = jnp.asarray(value)
     except OverflowError:
@@ -148,8 +200,9 @@ def as_positive_float(name: str, value) -> float:
 
 
 def check_shape(name: str, value, shape: tuple[int, ...], meaning: str) -> jax.Array:
-    """Raise `ValueError` naming `name` unless `value` has exactly `shape`."""
-    array = value if is_traced(value) else jnp.asarray(value)
+    """Raise `ValueError` naming `name` unless `value` has exactly `shape` (and
+    `TypeError` unless it holds numbers)."""
+    array = value if is_traced(value) else as_float_array(name, value)
     if tuple(array.shape) != tuple(shape):
         raise ValueError(
             f"{name} must have shape {tuple(shape)} ({meaning}), got shape {tuple(array.shape)}"

@@ -22,6 +22,7 @@ import numpy as np
 import optax
 from jaxtyping import Array
 
+from ._checks import refuse_non_numeric
 from ._engine import broadcast_batch_axis
 from ._optimise.rollout import _make_rollout, _Rollout, _strong
 from ._trajectory import Trajectory
@@ -59,12 +60,14 @@ def _observation_arrays(observe: str, observed, n_links: int, n_times: int):
         raise ValueError(f"observe must be 'cm', 'links' or 'both', got {observe!r}")
 
     def cm_array(value):
+        refuse_non_numeric("observed", value)
         a = np.asarray(value, float)
         if a.shape != (n_times, 2):
             raise ValueError(f"observed CM positions must have shape ({n_times}, 2), got {a.shape}")
         return a
 
     def link_array(value):
+        refuse_non_numeric("observed", value)
         if isinstance(value, (tuple, list)) and len(value) == 2:
             a = np.stack([np.asarray(value[0], float), np.asarray(value[1], float)], -1)
         else:
@@ -314,6 +317,7 @@ def fit_friction(
                 f"initial {n} must be positive (the fit is in its logarithm), got {v!r}"
             )
 
+    refuse_non_numeric("ts", ts)
     ts_np = np.atleast_1d(np.asarray(ts, float))
     if ts_np.ndim != 1 or ts_np.size < 2:
         raise ValueError(

@@ -13,6 +13,7 @@ import jax
 import numpy as np
 
 from ._checkpoints import stable_repr
+from ._checks import refuse_non_numeric
 from ._engine import DEFAULT_ATOL, DEFAULT_MAX_STEPS, DEFAULT_RTOL, check_times, default_solver
 from ._files import atomic_path
 from ._parameters import ROOTS, declared_parameter, parameter_leaves, resolve_parameter_name
@@ -157,6 +158,7 @@ def grid_sweep(
         path = resolve_parameter_name(scalar_paths, name, valid)
         if path in paths:
             raise ValueError(f"grid: parameter {name!r} ({path}) is given twice")
+        refuse_non_numeric(f"grid[{name!r}]", values)
         values = np.asarray(values)
         if values.ndim != 1 or values.size == 0 or not np.issubdtype(values.dtype, np.number):
             raise ValueError(

@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from .._checks import as_float_array, check_finite
+from .._checks import as_float_array, check_finite, refuse_non_numeric
 from .._trajectory import Trajectory
 
 __all__ = [
@@ -45,8 +45,7 @@ def _time(name: str, value) -> float:
 
 
 def _times(times) -> tuple[float, ...]:
-    if isinstance(times, (str, bytes)):
-        raise TypeError(f"times must be a sequence of numbers (s), got {times!r}")
+    refuse_non_numeric("times", times)
     # A boolean among numbers would be converted to 0.0 or 1.0 with the array.
     entries = times if isinstance(times, (list, tuple)) else [times]
     try:
