@@ -21,6 +21,7 @@ from ._engine import (
     integrate_single,
     resolve_options,
 )
+from ._memory import check_rollouts_fit
 from ._parameters import ROOTS, batched_parameters, path_name
 from ._time_stepping import MoreauTimeStepping
 from ._timescales import rate_order, reference_rates
@@ -122,10 +123,6 @@ def simulate(
         x0 = as_initial_states(robot, x0)
     x0_shape = jax.ShapeDtypeStruct((state_size,) if x0 is None else x0.shape, ts.dtype)
     batch, batched = batched_parameters((robot, gait, controller), x0_shape, state_size)
-    if batch is None:
-        x0 = initial_state(robot, x0, ts.dtype)
-    else:
-        x0 = _initial_states(robot, x0, batch, ts.dtype)
     options = resolve_options(
         robot,
         controller,
@@ -142,6 +139,11 @@ def simulate(
         if chunk_size is None
         else as_count("chunk_size", chunk_size)
     )
+    check_rollouts_fit(robot, ts.shape[0], batch or 1, chunk, ts.dtype.itemsize)
+    if batch is None:
+        x0 = initial_state(robot, x0, ts.dtype)
+    else:
+        x0 = _initial_states(robot, x0, batch, ts.dtype)
     if batch is None:
         return _simulate_one(robot, gait, controller, x0, t0, t1, ts, options)
     group = any(path.startswith("gait.") for path in batched)

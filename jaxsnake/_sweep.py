@@ -116,6 +116,7 @@ from ._engine import (
     integrate_single,
     resolve_options,
 )
+from ._memory import check_rollouts_fit
 from ._parameters import batch_size, parameter_leaves, take_rollouts
 from ._simulate import DEFAULT_CHUNK_SIZE, default_chunk_size
 from ._timescales import rate_order, reference_rates
@@ -400,6 +401,7 @@ def sweep(
     trees = (robot, gait, controller)
     leaves, treedef = parameter_leaves(trees)
     batch, batched = batch_size(leaves, x0, state_size)
+    check_rollouts_fit(robot, ts.shape[0], batch, min(int(chunk_size), batch), ts.dtype.itemsize)
     if x0.ndim == 1:
         x0 = np.broadcast_to(x0, (batch, state_size))
 

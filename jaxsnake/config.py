@@ -936,6 +936,30 @@ def _check_size(robot, controller, simulation: Mapping) -> None:
         resolve_options(robot, controller, solver=solver)
     except ValueError as error:
         raise ConfigError(f"robot.{error}", "robot.n_links") from None
+    _check_memory(robot, simulation["n_save"])
+
+
+def _check_memory(robot, n_save: int) -> None:
+    """Refuse, naming `robot.n_links` and `simulation.n_save`, a rollout whose saved
+    states and working memory cannot fit (before the save times are built)."""
+    import jax.numpy as jnp
+
+    from ._memory import check_fits_in_memory, rollout_memory
+
+    environment = robot.environment
+    n_obstacles = 0 if environment is None else environment.n_obstacles
+    itemsize = jnp.dtype(jnp.result_type(float)).itemsize
+    required = rollout_memory(robot.n_links, n_save, 1, 1, n_obstacles, itemsize)
+    saved_dominates = n_save * 3 * robot.n_links >= robot.n_links**2
+    try:
+        check_fits_in_memory(
+            required,
+            f"robot.n_links = {robot.n_links} and simulation.n_save = {n_save}",
+            "use fewer links or save times",
+        )
+    except ValueError as error:
+        key = "simulation.n_save" if saved_dominates else "robot.n_links"
+        raise ConfigError(str(error), key) from None
 
 
 _OBSTACLES = (
