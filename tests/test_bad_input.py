@@ -22,6 +22,7 @@ import collections
 import contextlib
 import dataclasses
 import importlib
+import inspect
 import math
 
 import diffrax
@@ -34,6 +35,7 @@ import pytest
 from hypothesis import given, settings
 
 import jaxsnake as js
+from jaxsnake import cli
 from jaxsnake import config as C
 from jaxsnake._schema import config_models
 
@@ -425,6 +427,82 @@ def test_constructors_refuse_bad_arguments(name, data):
     refused(lambda: factory(**{**valid, argument: value}), argument)
 
 
+# Non-numeric values tried on every numeric parameter, whatever Hypothesis draws: the
+# generated corpus changes between Hypothesis versions, and these cases must stay in it.
+# A string such as "," reaches NumPy's dtype parser if it is not refused first.
+EXPLICIT_NON_NUMERIC = [
+    "",
+    ",",
+    "1.5",
+    "(",
+    "[1.0]",
+    b"1",
+    b"\x00",
+    None,
+    [","],
+    ["1.0"],
+    [None],
+    [1.0, None],
+    [1.0, "x"],
+    (0.5, ","),
+    [[1.0], [","]],
+    [b"1"],
+    {},
+    {"a": 1.0},
+    {1.0},
+    frozenset({1.0}),
+    object(),
+    print,
+    int,
+    Ellipsis,
+    np.array([","]),
+    np.array(["1.0", "2.0"]),
+    np.array([1.0, None], dtype=object),
+    np.array(","),
+]
+
+
+def _is_numeric(value) -> bool:
+    if isinstance(value, bool):
+        return False
+    if isinstance(value, (int, float)):
+        return True
+    return isinstance(value, list) and all(isinstance(v, (int, float, list)) for v in value)
+
+
+def refused_as_not_a_number(build, name: str, value) -> None:
+    """`build()` raises a `TypeError` that names `name` and shows what was given."""
+    with pytest.raises(TypeError) as info:
+        build()
+    message = str(info.value)
+    assert name in message, f"TypeError does not name {name!r}: {message}"
+    # It shows the value given, or the entry of it that is not a number.
+    entries = value if isinstance(value, (list, tuple)) else []
+    shown = [repr(v) for v in (value, *entries) if len(repr(v)) <= 60]
+    assert not shown or any(s in message for s in shown), f"shows none of {shown}: {message}"
+
+
+EXPLICIT_ARGUMENTS = [
+    (name, argument)
+    for name, (_, valid, _) in CONSTRUCTORS.items()
+    for argument, default in valid.items()
+    if _is_numeric(default)
+]
+
+
+@pytest.mark.parametrize("name, argument", EXPLICIT_ARGUMENTS)
+@pytest.mark.filterwarnings("ignore:A JAX array is being set as static")
+def test_constructors_refuse_explicit_non_numeric_values(name, argument):
+    factory, valid, _ = CONSTRUCTORS[name]
+    default = inspect.signature(factory).parameters[argument].default
+    for value in EXPLICIT_NON_NUMERIC:
+        if value is None and default is None:
+            continue  # None is this argument's default: "not set"
+        TRIED["explicit"] += 1
+        build = lambda value=value: factory(**{**valid, argument: value})
+        refused_as_not_a_number(build, argument, value)
+
+
 NUMBER_ARGUMENTS = [
     (name, argument)
     for name, (_, valid, _) in CONSTRUCTORS.items()
@@ -622,6 +700,27 @@ def test_sweep_refuses_bad_arguments_before_solving(data):
     TRIED["sweep"] += 1
     with no_solve():
         refused(lambda: js.sweep(**arguments), argument)
+
+
+_EXPLICIT_ROLLOUT_ARGUMENTS = ["t1", "t0", "ts", "x0", "rtol", "atol", "max_steps", "dt0"]
+
+
+@pytest.mark.parametrize(
+    "run, argument",
+    [
+        *[("simulate", a) for a in _EXPLICIT_ROLLOUT_ARGUMENTS],
+        *[("sweep", a) for a in [*_EXPLICIT_ROLLOUT_ARGUMENTS, "chunk_size"]],
+    ],
+)
+def test_rollouts_refuse_explicit_non_numeric_values_before_solving(run, argument):
+    default = inspect.signature(getattr(js, run)).parameters[argument].default
+    for value in EXPLICIT_NON_NUMERIC:
+        if value is None and default is None:
+            continue  # None is this argument's default
+        arguments = {**dict(robot=ROBOT, gait=GAIT, controller=CONTROLLER, t1=T1), argument: value}
+        TRIED["explicit"] += 1
+        with no_solve():
+            refused_as_not_a_number(lambda a=arguments: getattr(js, run)(**a), argument, value)
 
 
 def _problem(batched: dict):
@@ -846,6 +945,23 @@ def test_validate_refuses_bad_values_naming_the_key(data):
     )
 
 
+# TOML holds no None or objects, but strings, lists of strings, tables and booleans, in
+# every number's place, whatever Hypothesis draws.
+EXPLICIT_TOML_NON_NUMERIC = ["", ",", "1.5", "[1.0]", [","], ["a", 1.0], [[","]], {}, {"a": 1}, True]
+
+
+@pytest.mark.parametrize("spec", [s for s in CONFIG_KEYS if s[3] != "name"], ids=lambda s: s[2])
+def test_validate_refuses_explicit_non_numeric_values_naming_the_key(spec, tmp_path):
+    needs, section, key, _, _ = spec
+    for value in EXPLICIT_TOML_NON_NUMERIC:
+        TRIED["explicit"] += 1
+        config = _config(needs, section, key, value)
+        refused(lambda config=config: C.validate(config), f"{section}.{key}", error=C.ConfigError)
+    path = tmp_path / "bad.toml"  # and once through a file, for the loader's own path
+    C.save_config(_config(needs, section, key, [","]), path)
+    refused(lambda: C.load_config(path), f"{section}.{key}", str(path), error=C.ConfigError)
+
+
 @FEW
 @given(data=st.data())
 def test_load_config_refuses_bad_values_naming_the_key(data, tmp_path_factory):
@@ -891,3 +1007,60 @@ def test_validate_refuses_a_table_that_is_not_a_table(section, value):
     config[section] = value
     TRIED["configurations"] += 1
     refused(lambda: C.validate(config), section, error=C.ConfigError)
+
+
+# ----------------------------------------------------------------------------------------
+# Runs too large to fit: refused before anything is allocated
+# ----------------------------------------------------------------------------------------
+
+_HUGE_ROBOT = js.SnakeRobot(10**8, 0.07, 1.0, VISCOUS)
+
+
+def _refused_for_memory(build, *names: str) -> None:
+    with pytest.raises(ValueError) as info:
+        build()
+    message = str(info.value)
+    for name in (*names, "need at least", "is available"):
+        assert name in message, message
+
+
+def test_simulate_refuses_a_robot_too_large_for_memory():
+    ts = np.linspace(0.0, T1, 401)
+    with no_solve():
+        _refused_for_memory(
+            lambda: js.simulate(_HUGE_ROBOT, GAIT, CONTROLLER, T1, ts=ts), "n_links", "ts"
+        )
+
+
+def test_sweep_refuses_a_batch_too_large_for_memory():
+    # 10^8 rollouts of the 3-link robot at 401 save times: saved outputs of about 5 TB.
+    robot = js.SnakeRobot(N, 0.07, jnp.ones(10**8, jnp.float32), VISCOUS)
+    with no_solve():
+        _refused_for_memory(
+            lambda: js.sweep(robot, GAIT, CONTROLLER, T1, ts=np.linspace(0.0, T1, 401)),
+            "n_links",
+            "batch of 100000000 rollouts",
+        )
+
+
+@pytest.mark.parametrize(
+    "section, key, value",
+    [("robot", "n_links", 10**8), ("simulation", "n_save", 2**60)],
+)
+def test_a_configuration_too_large_for_memory_is_refused_naming_the_key(
+    section, key, value, tmp_path, capsys
+):
+    config = _config({}, section, key, value)
+    with pytest.raises(C.ConfigError) as info:
+        C.validate(config)
+    assert info.value.key == f"{section}.{key}"
+    for name in ("robot.n_links", "simulation.n_save", "need at least", "is available"):
+        assert name in str(info.value)
+    # The command line says so in one line, with exit code 2, and writes nothing.
+    path = tmp_path / "big.toml"
+    C.save_config(config, path)
+    out = tmp_path / "out"
+    assert cli.main(["simulate", "--config", str(path), "--out", str(out)]) == 2
+    error = capsys.readouterr().err.strip()
+    assert "\n" not in error and f"{section}.{key}" in error and "need at least" in error
+    assert not out.exists()
