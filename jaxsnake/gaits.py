@@ -12,6 +12,7 @@ more leading axis) from an unswept one.
 from __future__ import annotations
 
 import abc
+import inspect
 import math
 from collections.abc import Callable
 from typing import ClassVar
@@ -252,9 +253,40 @@ class CallableGait(AbstractGait):
 
     fn: Callable
 
+    def __check_init__(self):
+        try:
+            signature = inspect.signature(self.fn)
+        except (TypeError, ValueError):  # a builtin without a signature: checked when called
+            return
+        try:
+            signature.bind(0.0)
+        except TypeError:
+            raise TypeError(
+                f"gait: a callable gait is called as fn(t) with the time alone, but "
+                f"{_callable_name(self.fn)} has the signature {signature}"
+            ) from None
+
     def __call__(self, t, n_joints):
-        phi, phi_dot, phi_ddot = self.fn(t)
+        out = self.fn(t)
+        if not (isinstance(out, (tuple, list)) and len(out) == 3):
+            raise TypeError(
+                f"gait: {_callable_name(self.fn)}(t) must return (phi_ref, phi_ref_dot, "
+                f"phi_ref_ddot), got {type(out).__name__}"
+                + (f" of length {len(out)}" if isinstance(out, (tuple, list)) else "")
+            )
+        for label, value in zip(("phi_ref", "phi_ref_dot", "phi_ref_ddot"), out, strict=True):
+            shape = jnp.shape(value)
+            if shape not in ((), (n_joints,)):
+                raise ValueError(
+                    f"gait: {_callable_name(self.fn)}(t) returned {label} of shape {shape}, "
+                    f"but the robot has {n_joints} joints (shape ({n_joints},) or a scalar)"
+                )
+        phi, phi_dot, phi_ddot = out
         return phi, phi_dot, phi_ddot
+
+
+def _callable_name(fn) -> str:
+    return getattr(fn, "__qualname__", None) or type(fn).__name__
 
 
 class HeadingControl(AbstractGait):

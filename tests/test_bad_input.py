@@ -357,7 +357,7 @@ CONSTRUCTORS = {
         dict(fn=lambda trajectory: 0.0, times=[1.0, 2.0], limit=1.0),
         dict(
             fn=NOT_A_MODEL,
-            times=st.one_of(bad_times(), st.just([[1.0], [2.0]])),
+            times=st.one_of(bad_times(), st.just([]), st.just([[1.0], [2.0]])),
             limit=st.one_of(bad_value("finite"), st.just([1.0, 2.0])),
         ),
     ),
@@ -807,6 +807,36 @@ def test_simulate_refuses_a_joint_gait_for_another_robot(n_entries):
     TRIED["simulate"] += 1
     gait = js.JointGait(np.full(n_entries, 0.3), np.zeros(n_entries), 3.0)
     refused(lambda: js.simulate(ROBOT, gait, CONTROLLER, T1), "amplitudes")
+
+
+
+def _zero_gait(t):
+    return 0.0, 0.0, 0.0
+
+
+@pytest.mark.parametrize(
+    "gait, phrase",
+    [
+        (lambda t, n: _zero_gait(t), "signature"),  # fn(t, n): the time alone is passed
+        (lambda: _zero_gait(0.0), "signature"),
+        (lambda t: (0.0, 0.0), "must return"),
+        (lambda t: jnp.zeros(3), "must return"),
+        (lambda t: (jnp.zeros(5), 0.0, 0.0), "shape (5,)"),  # the robot has 2 joints
+    ],
+    ids=["two-arguments", "no-argument", "two-outputs", "an-array", "wrong-length"],
+)
+def test_simulate_refuses_a_callable_gait_of_the_wrong_form_naming_gait(gait, phrase):
+    # A wrong signature is refused up front; a wrong output while the rollout is traced.
+    TRIED["simulate"] += 1
+    refused(lambda: js.simulate(ROBOT, gait, CONTROLLER, T1), "gait", phrase)
+
+
+@pytest.mark.parametrize("times", [[], (), np.zeros(0)])
+@pytest.mark.parametrize("factory", [js.Objective, js.Constraint])
+def test_objectives_and_constraints_refuse_empty_save_times(factory, times):
+    TRIED["constructors"] += 1
+    refused(lambda: factory(lambda trajectory: 0.0, times), "times", "at least one")
+
 
 
 # ----------------------------------------------------------------------------------------

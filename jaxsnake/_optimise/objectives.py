@@ -56,6 +56,8 @@ def _times(times) -> tuple[float, ...]:
         raise TypeError(f"times must be a sequence of numbers (s), got {times!r}")
     if values.ndim != 1:
         raise ValueError(f"times must be a sequence of numbers (s), got shape {values.shape}")
+    if values.size == 0:
+        raise ValueError("times must name at least one save time")
     return tuple(_time("times", t) for t in values.tolist())
 
 
@@ -153,8 +155,6 @@ class Objective(AbstractObjective):
             raise TypeError(f"fn must be a function of a Trajectory, got {type(fn).__name__}")
         self.fn = fn
         self._times = _times(times)
-        if not self._times:
-            raise ValueError("times must name at least one save time")
 
     def __call__(self, trajectory):
         return self.fn(trajectory)
