@@ -116,6 +116,7 @@ from ._engine import (
     integrate_single,
     resolve_options,
 )
+from ._files import remove_stale_temporaries
 from ._memory import check_rollouts_fit
 from ._parameters import batch_size, parameter_leaves, take_rollouts
 from ._simulate import DEFAULT_CHUNK_SIZE, default_chunk_size
@@ -445,6 +446,8 @@ def sweep(
         )
         directory = os.path.join(os.fspath(checkpoint_dir), f"sweep-{key}")
         os.makedirs(directory, exist_ok=True)
+        # A write of this host's killed by the last run left its temporary file behind.
+        remove_stale_temporaries(directory)
 
     n_save = ts.shape[0]
     n_obstacles = 0 if robot.environment is None else robot.environment.n_obstacles

@@ -24,6 +24,7 @@ import numpy as np
 import pytest
 
 import jaxsnake as js
+from jaxsnake import _files
 
 sweep_module = importlib.import_module("jaxsnake._sweep")
 checkpoints = importlib.import_module("jaxsnake._checkpoints")
@@ -157,6 +158,14 @@ def test_sweep_killed_part_way_resumes_exactly(tmp_path, monkeypatch, uninterrup
         stop(process)
     written = chunk_files(checkpoint_dir)
     assert [f.name for f in written] == ["chunk-000000.npz", "chunk-000001.npz"]
+    # A write the kill cut short leaves its temporary file, named by its owner; one of a
+    # process that still runs (this test's parent) must be left alone.
+    folder = written[0].parent
+    host = _files._host()
+    killed_write = folder / f".chunk-000002.{host}-{process.pid}.abc123.tmp.npz"
+    live_write = folder / f".chunk-000003.{host}-{os.getppid()}.def456.tmp.npz"
+    for path in (killed_write, live_write):
+        path.write_bytes(b"half a chunk")
 
     computed = count_computed_chunks(monkeypatch)
     with warnings.catch_warnings():
@@ -165,6 +174,7 @@ def test_sweep_killed_part_way_resumes_exactly(tmp_path, monkeypatch, uninterrup
     assert len(computed) == N_CHUNKS - len(written)
     assert len(chunk_files(checkpoint_dir)) == N_CHUNKS
     assert_identical(resumed, uninterrupted)
+    assert not killed_write.exists() and live_write.exists()
 
 
 # ----------------------------------------------------------------------------------------
