@@ -1,4 +1,4 @@
-"""The README's Quickstart is what CI runs."""
+"""The README: its Quickstart is what CI runs, and its links lead somewhere."""
 
 import pathlib
 import re
@@ -22,3 +22,14 @@ def test_quickstart_has_exactly_two_command_lines():
 def test_ci_runs_the_readme_test_command():
     ci = (ROOT / ".ci" / "run").read_text().splitlines()
     assert quickstart_lines()[1] in ci
+
+
+def test_readme_links_resolve():
+    """Every relative link and image of the README (the site's pages under docs/, the demo
+    GIF) names a file of the repository, so that it works where the README is read."""
+    readme = (ROOT / "README.md").read_text()
+    targets = re.findall(r"\]\(([^)\s]+)\)", readme) + re.findall(r'src="([^"]+)"', readme)
+    relative = [t.split("#")[0] for t in targets if "://" not in t and not t.startswith("#")]
+    assert relative, "README.md links to nothing in the repository"
+    missing = [t for t in relative if not (ROOT / t).exists()]
+    assert not missing, missing
