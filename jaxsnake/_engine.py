@@ -199,14 +199,15 @@ def torque_damping_rate(robot: SnakeRobot, controller) -> float | None:
 class SolveOptions(eqx.Module):
     """How a rollout is integrated: the output of `resolve_options`.
 
-    The solver and the adjoint are pytrees; the tolerances and the step budget are static,
-    so that rollouts with the same options share one compilation.
+    The solver and the adjoint are pytrees. The tolerances are array leaves, so that
+    rollouts that differ only in them (a convergence study, a tolerance sweep) share one
+    compilation; the step budget is static, as it sizes the solver's loop.
     """
 
     solver: diffrax.AbstractSolver
     adjoint: diffrax.AbstractAdjoint
-    rtol: float = eqx.field(static=True)
-    atol: float = eqx.field(static=True)
+    rtol: Array
+    atol: Array
     max_steps: int = eqx.field(static=True)
     dt0: float | Array | None = None
 
@@ -270,8 +271,8 @@ def resolve_options(
     return SolveOptions(
         solver=solver,
         adjoint=adjoint,
-        rtol=as_positive_float("rtol", rtol),
-        atol=as_positive_float("atol", atol),
+        rtol=jnp.asarray(as_positive_float("rtol", rtol), jnp.result_type(float)),
+        atol=jnp.asarray(as_positive_float("atol", atol), jnp.result_type(float)),
         max_steps=max_steps,
         dt0=dt0,
     )
