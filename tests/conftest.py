@@ -1,19 +1,68 @@
-"""pytest's set-up for the jaxsnake tests: float64 on, and this folder importable.
+"""pytest's set-up for the jaxsnake tests: float64 on, XLA's quick compilation, this
+folder importable, the longest modules first, and the bad-input corpus's count.
 
 float64 is switched on before any test module imports JAX, so that comparisons against
 the NumPy reference can be made to ~1e-9 relative; float32 checks build their inputs
-explicitly as float32. The shared helpers are in `helpers.py`.
+explicitly as float32. The shared helpers are in `helpers.py`. The suite runs under
+pytest-xdist, a module to a worker (`addopts` in pyproject.toml).
 """
 
 from __future__ import annotations
 
+import collections
 import os
 import sys
 
-import jax
+# XLA compiles the suite's many small programs at its lowest backend optimisation level:
+# compiling, not running, is where the tests spend their time, and this cuts compile time
+# by about a third. The flag changes how LLVM optimises the machine code, not the
+# floating-point semantics, so results are the same up to rounding. Set in the
+# environment, before JAX is imported, so that the subprocesses the tests start (the
+# command line, the notebooks' kernels) inherit it. A run may set XLA_FLAGS itself.
+if "--xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    flags = os.environ.get("XLA_FLAGS", "")
+    os.environ["XLA_FLAGS"] = f"{flags} --xla_backend_optimization_level=0".strip()
+
+import jax  # noqa: E402
+import pytest  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
 # `helpers` and `reference` live beside this file; make them importable whatever
 # pytest's import mode.
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+
+# How many bad inputs tests/test_bad_input.py tried, printed at the end of the run.
+BAD_INPUTS_TRIED = pytest.StashKey[collections.Counter]()
+
+
+def pytest_configure(config):
+    config.stash[BAD_INPUTS_TRIED] = collections.Counter()
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_testnodedown(node, error):
+    """An xdist worker finished: add the bad inputs it tried."""
+    tried = getattr(node, "workeroutput", {}).get("bad_inputs_tried")
+    if tried:
+        node.config.stash[BAD_INPUTS_TRIED].update(tried)
+
+
+def pytest_terminal_summary(terminalreporter, config):
+    tried = config.stash.get(BAD_INPUTS_TRIED, None)
+    if tried:
+        terminalreporter.write_line(
+            f"test_bad_input: {sum(tried.values())} bad inputs tried "
+            f"({', '.join(f'{k}: {v}' for k, v in sorted(tried.items()))})"
+        )
+
+
+# Modules that take longest, started first so that no worker is left with one at the end:
+# the notebooks run in kernels of their own, two at a time.
+LONGEST_FIRST = ("test_notebooks.py",)
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: k for k, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: modules stay whole

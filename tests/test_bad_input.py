@@ -32,6 +32,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import BAD_INPUTS_TRIED
 from hypothesis import given, settings
 
 import jaxsnake as js
@@ -49,17 +50,15 @@ TRIED: collections.Counter = collections.Counter()
 
 @pytest.fixture(scope="module", autouse=True)
 def report_cases_tried(request):
-    """Print how many generated cases the corpus tried, once the module has run."""
+    """Hand how many generated cases the corpus tried to the run's summary
+    (`conftest.pytest_terminal_summary`), once the module has run; under pytest-xdist,
+    through the worker's output to the controller."""
     yield
-    plugins = request.config.pluginmanager
-    reporter, capture = plugins.get_plugin("terminalreporter"), plugins.get_plugin("capturemanager")
-    if reporter is None or capture is None or not TRIED:
-        return
-    with capture.global_and_fixture_disabled():
-        reporter.write_line(
-            f"\ntest_bad_input: {sum(TRIED.values())} bad inputs tried "
-            f"({', '.join(f'{k}: {v}' for k, v in sorted(TRIED.items()))})"
-        )
+    config = request.config
+    if hasattr(config, "workeroutput"):  # an xdist worker
+        config.workeroutput["bad_inputs_tried"] = dict(TRIED)
+    else:
+        config.stash[BAD_INPUTS_TRIED].update(TRIED)
 
 
 def refused(build, *names: str, error=(ValueError, TypeError)) -> None:
