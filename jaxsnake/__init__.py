@@ -19,8 +19,6 @@ Modelling, Mechatronics, and Control* (Springer 2013), chapter 2, as pure functi
 | `linearising_torque`, `control_affine` | (2.44), (2.45)–(2.48) |
 """
 
-import importlib.metadata
-
 from ._engine import default_solver as default_solver
 from ._fit import FitResult as FitResult
 from ._fit import fit_friction as fit_friction
@@ -46,6 +44,7 @@ from ._torque_scheme import ClosedLoopRosenbrock as ClosedLoopRosenbrock
 from ._trajectory import Trajectory as Trajectory
 from ._trajectory import steady_window as steady_window
 from ._trajectory import summary_metrics as summary_metrics
+from ._version import __version__ as __version__
 from .control import AbstractController as AbstractController
 from .control import AbstractLinearisingController as AbstractLinearisingController
 from .control import AbstractTorqueController as AbstractTorqueController
@@ -77,8 +76,3 @@ from .kinematics import heading as heading
 from .kinematics import link_positions as link_positions
 from .kinematics import link_velocities as link_velocities
 from .robot import SnakeRobot as SnakeRobot
-
-try:
-    __version__ = importlib.metadata.version("jaxsnake")
-except importlib.metadata.PackageNotFoundError:  # running from a source tree
-    __version__ = "0.0.0+unknown"

@@ -52,7 +52,7 @@ def stable_repr(value) -> str:
 def sweep_key(leaves, treedef, parts: dict) -> str:
     """A hex key of the sweep: the chunk format, the package version, the tree structure,
     every leaf's path and value, and the other `parts` that determine the result."""
-    from . import __version__
+    from ._version import __version__
 
     digest = hashlib.sha256()
 

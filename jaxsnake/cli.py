@@ -64,7 +64,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Differentiable simulation of planar snake robots (Liljebäck et al. 2013, ch. 2).",
         epilog=EPILOG,
     )
-    from . import __version__
+    from ._version import __version__
 
     parser.add_argument("--version", action="version", version=f"jaxsnake {__version__}")
     parser.add_argument(
