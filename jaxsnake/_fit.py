@@ -24,7 +24,7 @@ from jaxtyping import Array
 
 from ._checks import refuse_non_numeric
 from ._engine import broadcast_batch_axis
-from ._optimise.rollout import _make_rollout, _Rollout, _strong
+from ._optimise.rollout import Rollout, make_rollout, strongly_typed
 from ._trajectory import Trajectory
 from .control import AbstractController
 from .friction import (
@@ -108,7 +108,7 @@ def _predicted(trajectory: Trajectory, with_cm: bool, with_links: bool) -> Array
 class _FitProblem(eqx.Module):
     """The fixed parts of a friction fit: the rollout (batch of one), gait and target."""
 
-    rollout: _Rollout
+    rollout: Rollout
     gait: AbstractGait
     target: Array
     names: tuple[str, ...] = eqx.field(static=True)
@@ -330,7 +330,7 @@ def fit_friction(
     target = jnp.asarray(
         np.concatenate([a.reshape(-1) for a in (cm, links) if a is not None]), dtype
     )
-    rollout = _make_rollout(
+    rollout = make_rollout(
         robot,
         controller,
         x0,
@@ -351,7 +351,7 @@ def fit_friction(
     if not isinstance(optimizer, optax.GradientTransformation):
         raise TypeError(f"optimizer must be an optax GradientTransformation, got {optimizer!r}")
     log_c = jnp.log(jnp.asarray([start[n] for n in names], dtype))
-    opt_state = _strong(optimizer.init(log_c))
+    opt_state = strongly_typed(optimizer.init(log_c))
     uses_value = _takes_value(optimizer, opt_state)
 
     rms_rows, coefficient_rows = [], []

@@ -46,7 +46,7 @@ from .augmented_lagrangian import AugmentedLagrangian, _as_penalty, _np_scales, 
 from .bounds import _draw_starts, _from_unconstrained, _frozen_values, _make_spec, _to_unconstrained
 from .constraints import AbstractConstraint
 from .objectives import AbstractObjective
-from .rollout import _check_terms, _evaluate_terms, _make_rollout, _save_times, _strong
+from .rollout import check_terms, evaluate_terms, make_rollout, save_times, strongly_typed
 
 __all__ = ["OptimisationHistory", "OptimisationResult", "optimise_gait"]
 
@@ -70,7 +70,7 @@ def _gait_value_and_grad(
     def loss(z):
         leaves = _from_unconstrained(spec, z, frozen)
         trajectory = rollout(jax.tree_util.tree_unflatten(spec.treedef, leaves))
-        f, g = _evaluate_terms(objective, constraints, trajectory)
+        f, g = evaluate_terms(objective, constraints, trajectory)
         g_hat = g / scales + margin
         penalty = jnp.sum(_penalty(g_hat, multipliers, weight[:, None], width), -1)
         # -f / |f| (its value held fixed): the objective's relative change, so the penalty
@@ -232,7 +232,7 @@ def optimise_gait(
         raise TypeError(
             f"controller must be a jaxsnake controller, got {type(controller).__name__}"
         )
-    objective, constraints = _check_terms(objective, constraints)
+    objective, constraints = check_terms(objective, constraints)
     if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
         raise ValueError(f"steps must be a positive integer, got {steps!r}")
     if isinstance(starts, bool) or not isinstance(starts, (int, np.integer)) or starts < 1:
@@ -247,9 +247,9 @@ def optimise_gait(
     spec, values = _make_spec(gait, bounds)
     if all(mode == "frozen" for mode in spec.modes):
         raise ValueError("every gait leaf is frozen: nothing to optimise")
-    grid, t_end = _save_times((objective, *constraints), t1, ts)
+    grid, t_end = save_times((objective, *constraints), t1, ts)
     dtype = values[0].dtype
-    rollout = _make_rollout(
+    rollout = make_rollout(
         robot,
         controller,
         x0,
@@ -268,8 +268,8 @@ def optimise_gait(
     start_leaves = _draw_starts(spec, values, starts, key)
     frozen = _frozen_values(spec, start_leaves)
     # Strongly typed from the start, as every update returns it: one compilation of the step.
-    z = _strong(_to_unconstrained(spec, start_leaves))
-    opt_state = _strong(jax.vmap(optimizer.init)(z))
+    z = strongly_typed(_to_unconstrained(spec, start_leaves))
+    opt_state = strongly_typed(jax.vmap(optimizer.init)(z))
     update = jax.jit(jax.vmap(optimizer.update))
 
     n_con = len(constraints)

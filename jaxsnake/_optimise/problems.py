@@ -12,7 +12,7 @@ from ..gaits import JointGait, LateralUndulation
 from ..robot import SnakeRobot
 from .constraints import MeanPowerLimit
 from .objectives import AverageSpeed
-from .rollout import _check_terms, _save_times
+from .rollout import check_terms, save_times
 
 __all__ = ["BENCHMARK_PROBLEMS", "benchmark_problem", "rollout_metrics"]
 
@@ -66,8 +66,8 @@ def rollout_metrics(robot, gait, controller, objective, constraints, **simulate_
     """
     from .._simulate import simulate
 
-    objective, constraints = _check_terms(objective, constraints)
-    grid, t_end = _save_times((objective, *constraints), None, None)
+    objective, constraints = check_terms(objective, constraints)
+    grid, t_end = save_times((objective, *constraints), None, None)
     trajectory = simulate(robot, gait, controller, t_end, ts=grid, **simulate_kwargs)
     g = np.asarray([float(c(trajectory)) for c in constraints])
     return float(objective(trajectory)), g, trajectory

@@ -1,9 +1,9 @@
 """The rollout that the optimisers differentiate, and what gait optimisation and friction
 identification share around it.
 
-`_Rollout` holds everything but the parameters being optimised and calls the shared
+`Rollout` holds everything but the parameters being optimised and calls the shared
 engine (`jaxsnake._engine.integrate`), batched over the starts. The save times are the
-union of those the objective and constraints read (`_save_times`).
+union of those the objective and constraints read (`save_times`).
 """
 
 from __future__ import annotations
@@ -29,16 +29,27 @@ from ..robot import SnakeRobot
 from .constraints import AbstractConstraint
 from .objectives import AbstractObjective, _time
 
-__all__: list[str] = []
+# Shared by the gait optimiser, the benchmark problems and the friction fit; not exported
+# from the package.
+__all__ = [
+    "Rollout",
+    "check_terms",
+    "evaluate_terms",
+    "make_rollout",
+    "save_times",
+    "strongly_typed",
+]
 
 
-def _strong(tree):
-    # optimiser states start with weakly typed scalars that their updates return strongly
-    # typed; fixing the types up front saves the step function a second compilation
+def strongly_typed(tree):
+    """`tree` with every leaf a strongly typed array.
+
+    Optimiser states start with weakly typed scalars that their updates return strongly
+    typed; fixing the types up front saves the step function a second compilation."""
     return jax.tree_util.tree_map(lambda a: jnp.array(a, dtype=jnp.asarray(a).dtype), tree)
 
 
-def _check_terms(objective, constraints):
+def check_terms(objective, constraints):
     if not isinstance(objective, AbstractObjective):
         if callable(objective):
             raise TypeError(
@@ -57,7 +68,7 @@ def _check_terms(objective, constraints):
     return objective, constraints
 
 
-def _save_times(terms, t1, ts) -> tuple[np.ndarray, float]:
+def save_times(terms, t1, ts) -> tuple[np.ndarray, float]:
     times = [t for term in terms for t in getattr(term, "times", ())]
     if ts is not None:
         times.extend(float(t) for t in np.atleast_1d(np.asarray(ts, float)))
@@ -73,7 +84,7 @@ def _save_times(terms, t1, ts) -> tuple[np.ndarray, float]:
     return grid, float(grid[-1])
 
 
-class _Rollout(eqx.Module):
+class Rollout(eqx.Module):
     """A batched rollout of fixed robot, controller, initial states and save times.
 
     Everything but the gait (or the friction) that the engine's `integrate` needs; its
@@ -111,9 +122,9 @@ class _Rollout(eqx.Module):
         )
 
 
-def _make_rollout(
+def make_rollout(
     robot, controller, x0, batch, t0, t1, ts, solver, rtol, atol, max_steps, adjoint, *, dt0=None
-) -> _Rollout:
+) -> Rollout:
     t0, t1, ts = check_times(t0, t1, ts)
     x0 = initial_state(robot, x0, ts.dtype)
     x0 = jnp.broadcast_to(x0, (batch,) + x0.shape)
@@ -130,10 +141,10 @@ def _make_rollout(
     )
     t0 = jnp.asarray(t0, ts.dtype)
     t1 = jnp.asarray(t1, ts.dtype)
-    return _Rollout(robot, controller, x0, t0, t1, ts, options)
+    return Rollout(robot, controller, x0, t0, t1, ts, options)
 
 
-def _evaluate_terms(objective, constraints, trajectory):
+def evaluate_terms(objective, constraints, trajectory):
     """Objective (B,) and constraints (B, C) of a batched trajectory."""
     f = eqx.filter_vmap(lambda tr: objective(tr))(trajectory)
     batch = f.shape[0]
