@@ -271,8 +271,9 @@ def resolve_options(
     return SolveOptions(
         solver=solver,
         adjoint=adjoint,
-        rtol=jnp.asarray(as_positive_float("rtol", rtol), jnp.result_type(float)),
-        atol=jnp.asarray(as_positive_float("atol", atol), jnp.result_type(float)),
+        # Weakly typed, so that they do not promote a float32 rollout to float64.
+        rtol=jnp.asarray(as_positive_float("rtol", rtol)),
+        atol=jnp.asarray(as_positive_float("atol", atol)),
         max_steps=max_steps,
         dt0=dt0,
     )
