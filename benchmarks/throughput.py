@@ -67,7 +67,7 @@ def _host_devices(argv) -> int:
 # per core is how it uses every core (the MuJoCo baseline likewise runs one thread per
 # core). Each device then runs its slice on one thread: Eigen's intra-op threads would
 # only contend with the other device for the same cores. This must be set before JAX is
-# imported; the README recommends the same flags for sweeps on a CPU.
+# imported; the sweeps page of the documentation recommends the same flags on a CPU.
 HOST_DEVICES = _host_devices(sys.argv[1:])
 _flags = os.environ.get("XLA_FLAGS", "")
 if "xla_force_host_platform_device_count" not in _flags:

@@ -162,7 +162,7 @@ def run_main(cfg) -> dict:
             ("ClosedLoopRosenbrock (ROS34PW2, W = PD torque only), shared", small,
              dict(solver=ClosedLoopRosenbrock(method="ros34pw2", jacobian="pd_torque"))),
             ("Tsit5, shared", sat_batch, dict(solver=diffrax.Tsit5())),
-            ("Kvaerno5 (today's default; each rollout alone)", few, dict(solver=diffrax.Kvaerno5())),
+            ("Kvaerno5 (Diffrax's implicit solver; each rollout alone)", few, dict(solver=diffrax.Kvaerno5())),
         ]  # fmt: skip
         for name, batch, kwargs in cases:
             repeats = 1 if batch <= few or "Kvaerno5" in name else cfg["repeats"]

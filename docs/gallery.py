@@ -1,4 +1,5 @@
-"""Draw the README gallery's figures that no command writes, into `docs/images/`.
+"""Draw the gallery figures that no command writes (the examples page of the
+documentation shows them), into `docs/images/`.
 
 The other gallery pictures are what `jaxsnake demo` and `jaxsnake sweep` write. Run from
 the repository root:

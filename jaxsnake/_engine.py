@@ -108,13 +108,13 @@ def default_solver(robot: SnakeRobot, controller: AbstractController) -> diffrax
       with a `ValueError` that says what to do instead.
     - For `TorquePD`: `jaxsnake.ClosedLoopRosenbrock` (linearly implicit, L-stable, 5th
       order, the exact Jacobian of the closed loop, a batch sharing one step) when its
-      damping on the link inertia, $4\max k_d / J$, exceeds 500/s (5000/s with
-      `max_torque`, whose saturation kinks shrink a shared step; any rate under a smoothed
-      friction law, itself stiff), or when the gains are traced; `diffrax.Tsit5` otherwise
-      (the tables in `benchmarks/results/solver-table.md` and `torque-scheme.md`).
-    - `diffrax.Kvaerno5` (implicit, L-stable, 5th order) when another controller sets the
-      torques directly (`TorquePD`, `controller.is_stiff`): its gains act on the small
-      link inertia $J = ml^2/3$, which makes the closed loop stiff.
+      damping on the link inertia, $4\max k_d / J$, exceeds `TORQUE_STIFF_RATE`
+      (`TORQUE_STIFF_RATE_SATURATED` with `max_torque`, whose saturation kinks shrink a
+      shared step; any rate under a smoothed friction law, itself stiff), or when the gains
+      are traced; `diffrax.Tsit5` otherwise.
+    - `diffrax.Kvaerno5` (implicit, L-stable, 5th order) when another controller that sets
+      the torques directly declares itself stiff (`controller.is_stiff`): such gains act on
+      the small link inertia $J = ml^2/3$, which makes the closed loop stiff.
     - `diffrax.Tsit5` (explicit, 5th order) for a friction law that declares itself
       `nonsmooth` at zero slip, as the Coulomb laws do. Smoothed Coulomb friction
       is stiff near zero slip (slope $mg\mu/\varepsilon$), so an explicit solver's step is
@@ -126,7 +126,9 @@ def default_solver(robot: SnakeRobot, controller: AbstractController) -> diffrax
       friction is smooth, and at the default tolerances an 8th-order method takes fewer
       steps than a 5th-order one and is more accurate.
 
-    The measurements behind this rule are in `benchmarks/results/throughput.md`.
+    The measurements behind this rule are in `benchmarks/results/solver-table.md` (every
+    friction law and controller against every solver; `benchmarks/solver_table.py` checks
+    this function against it) and `benchmarks/results/torque-scheme.md`.
     """
     exact = robot.friction.sliding_force_bounds(robot.mass) is not None
     if robot.has_obstacles:
@@ -179,10 +181,9 @@ def _described(robot, controller) -> str:
 
 
 # Above these damping rates 4 max(k_d) / J (1/s) the closed loop of `TorquePD` is stiff
-# enough that the Rosenbrock solver beats Tsit5 (`benchmarks/results/solver-table.md` and
-# `torque-scheme.md`, W's robot with kd = kp / 10: Tsit5 was the cheaper at kp = 1, a rate of
-# 245/s, and the Rosenbrock solver from kp = 5, 1227/s, on; under max_torque Tsit5 still at
-# kp = 5 and the Rosenbrock solver from kp = 50, 12 250/s, on).
+# enough that the Rosenbrock solver is cheaper than Tsit5: each sits between the gains
+# at which `benchmarks/results/torque-scheme.md` and `solver-table.md` measure Tsit5 the
+# cheaper and those at which they measure the Rosenbrock solver the cheaper.
 TORQUE_STIFF_RATE = 500.0
 TORQUE_STIFF_RATE_SATURATED = 5000.0
 

@@ -66,9 +66,9 @@ from .robot import SnakeRobot
 __all__ = ["MoreauTimeStepping", "DEFAULT_STEP", "supports_time_stepping"]
 
 # The default constant step (s). The scheme's error in the average forward velocity of
-# the benchmark workloads falls linearly with the step; at this step it is within the
-# accuracy targets for both Coulomb workloads (`benchmarks/results/throughput.md`; at
-# 2 ms the directional one misses its target).
+# the benchmark workloads falls linearly with the step; the default is the largest step
+# of the measured ones at which both Coulomb workloads meet their accuracy targets
+# (`benchmarks/results/throughput.md`, the exact-friction section).
 DEFAULT_STEP = 1e-3
 DEFAULT_STICK_VELOCITY = 1e-8  # m/s
 DEFAULT_CONTACTS_PER_LINK = 6
@@ -94,7 +94,8 @@ class MoreauTimeStepping(diffrax.AbstractSolver):
     for the step). First order, with a constant step `dt0` (default 1 ms); the tolerances
     `rtol` and `atol` do not apply to it. The default solver of `jaxsnake.simulate` and
     `jaxsnake.sweep` for `CoulombFriction` and `DirectionalCoulombFriction` without
-    smoothing under `LinearisingPD`.
+    smoothing under `LinearisingPD`, and for any robot among obstacles (an `Environment`
+    with pegs or walls) under a linearising controller, viscous ground included.
 
     The work quadratures and the torques `u` of the `Trajectory` are the scheme's own: `u`
     at a save time is the torque of the step that ends there (linearly interpolated

@@ -426,7 +426,8 @@ class ClosedLoopRosenbrock(diffrax.AbstractAdaptiveSolver):
     with the exact Jacobian of the closed loop, one linear solve in the $N+2$ velocities per
     stage and rollout, and no Newton iterations, so that a batch shares one adaptive step.
 
-    Pass it explicitly:
+    `jaxsnake.default_solver` chooses it for `TorquePD` when its gains make the closed loop
+    stiff; it can also be passed explicitly:
     `jaxsnake.simulate(robot, gait, jaxsnake.TorquePD(kp, kd), t1, solver=ClosedLoopRosenbrock())`
     or `jaxsnake.sweep(..., solver=ClosedLoopRosenbrock())`. It works with any controller
     and friction law of the engine; it pays off where the closed loop is stiff. See the

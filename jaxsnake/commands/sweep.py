@@ -1,7 +1,7 @@
 """Sweep a grid of parameters from a TOML configuration and map the results.
 
 `jaxsnake sweep --config sweep.toml --out DIR` runs every combination of the values in the
-configuration's `[sweep]` table (`jaxsnake.sweep.grid_sweep`) and writes to DIR:
+configuration's `[sweep]` table (`jaxsnake.grid_sweep`) and writes to DIR:
 `sweep.nc` (an xarray/netCDF dataset with one dimension per swept parameter and the
 variables average_forward_velocity, average_speed, mean_power, cost_of_transport,
 final_x, final_y and success), `average_forward_velocity.png` and
