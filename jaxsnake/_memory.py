@@ -23,6 +23,7 @@ __all__ = [
     "check_fits_in_memory",
     "check_rollouts_fit",
     "format_bytes",
+    "robot_rollout_memory",
     "rollout_memory",
 ]
 
@@ -37,6 +38,13 @@ def rollout_memory(
     saved = b * t * per_save
     working = min(int(chunk), b) * n * n
     return (saved + working) * int(itemsize)
+
+
+def robot_rollout_memory(robot, n_save: int, batch: int = 1, chunk: int = 1, itemsize=8) -> int:
+    """`rollout_memory` of `robot`, counting the obstacles of its environment."""
+    environment = robot.environment
+    n_obstacles = 0 if environment is None else environment.n_obstacles
+    return rollout_memory(robot.n_links, n_save, batch, chunk, n_obstacles, itemsize)
 
 
 def available_memory() -> int | None:
@@ -84,9 +92,7 @@ def check_fits_in_memory(required: int, what: str, advice: str) -> None:
 def check_rollouts_fit(robot, n_save: int, batch: int, chunk: int, itemsize: int) -> None:
     """`check_fits_in_memory` for `batch` rollouts of `robot` saved at `n_save` times
     (`ValueError` naming `n_links` and `ts`, and the batch when there is one)."""
-    environment = robot.environment
-    n_obstacles = 0 if environment is None else environment.n_obstacles
-    required = rollout_memory(robot.n_links, n_save, batch, chunk, n_obstacles, itemsize)
+    required = robot_rollout_memory(robot, n_save, batch, chunk, itemsize)
     what = f"n_links = {robot.n_links} and {n_save} save times (ts)"
     if batch > 1:
         what += f", for a batch of {batch} rollouts,"

@@ -142,10 +142,8 @@ def simulate(
     check_rollouts_fit(robot, ts.shape[0], batch or 1, chunk, ts.dtype.itemsize)
     if batch is None:
         x0 = initial_state(robot, x0, ts.dtype)
-    else:
-        x0 = _initial_states(robot, x0, batch, ts.dtype)
-    if batch is None:
         return _simulate_one(robot, gait, controller, x0, t0, t1, ts, options)
+    x0 = _initial_states(robot, x0, batch, ts.dtype)
     group = any(path.startswith("gait.") for path in batched)
     robot, gait, controller = _broadcast_unbatched((robot, gait, controller), batched, batch)
     return _simulate_batch(robot, gait, controller, x0, t0, t1, ts, options, chunk, group)

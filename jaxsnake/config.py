@@ -944,12 +944,12 @@ def _check_memory(robot, n_save: int) -> None:
     states and working memory cannot fit (before the save times are built)."""
     import jax.numpy as jnp
 
-    from ._memory import check_fits_in_memory, rollout_memory
+    from ._memory import check_fits_in_memory, robot_rollout_memory
 
-    environment = robot.environment
-    n_obstacles = 0 if environment is None else environment.n_obstacles
     itemsize = jnp.dtype(jnp.result_type(float)).itemsize
-    required = rollout_memory(robot.n_links, n_save, 1, 1, n_obstacles, itemsize)
+    required = robot_rollout_memory(robot, n_save, itemsize=itemsize)
+    # The key to blame: the save times when the saved states (about 3N numbers a save
+    # time) outweigh the N x N working matrix, else the number of links.
     saved_dominates = n_save * 3 * robot.n_links >= robot.n_links**2
     try:
         check_fits_in_memory(
