@@ -113,6 +113,7 @@ nav:
       - Optimisation: api/optimisation.md
       - Fitting: api/fitting.md
       - Plots: api/plots.md
+      - Extending: api/extending.md
   - Verification: verification.md
   - Benchmarks:
       - benchmarks/index.md

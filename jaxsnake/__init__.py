@@ -19,6 +19,7 @@ Modelling, Mechatronics, and Control* (Springer 2013), chapter 2, as pure functi
 | `linearising_torque`, `control_affine` | (2.44), (2.45)–(2.48) |
 """
 
+from . import checks as checks
 from ._engine import default_solver as default_solver
 from ._fit import FitResult as FitResult
 from ._fit import fit_friction as fit_friction
@@ -37,6 +38,7 @@ from ._optimise import OptimisationResult as OptimisationResult
 from ._optimise import TorqueLimit as TorqueLimit
 from ._optimise import benchmark_problem as benchmark_problem
 from ._optimise import optimise_gait as optimise_gait
+from ._schema import Parameter as Parameter
 from ._simulate import simulate as simulate
 from ._sweep import sweep as sweep
 from ._time_stepping import MoreauTimeStepping as MoreauTimeStepping

@@ -17,9 +17,8 @@ from jaxtyping import Array, Float
 
 import jaxsnake as js
 from jaxsnake import config as C
-from jaxsnake._checks import as_float_array, check_nonnegative
 from jaxsnake._engine import _is_batch_minor
-from jaxsnake._schema import Parameter
+from jaxsnake.checks import as_float_array, check_nonnegative
 
 
 class QuadraticDrag(js.AbstractFriction):
@@ -27,8 +26,8 @@ class QuadraticDrag(js.AbstractFriction):
 
     supports_batch_minor: ClassVar[bool] = True
     config_name: ClassVar[str] = "quadratic_drag"
-    config_parameters: ClassVar[tuple[Parameter, ...]] = (
-        Parameter("c", "N s²/m²", "drag coefficient", default=2.0),
+    config_parameters: ClassVar[tuple[js.Parameter, ...]] = (
+        js.Parameter("c", "N s²/m²", "drag coefficient", default=2.0),
     )
     fitted_coefficients: ClassVar[tuple[str, ...]] = ("c",)
 
