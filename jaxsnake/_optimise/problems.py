@@ -1,4 +1,4 @@
-r"""The two benchmark gait-optimisation problems, and the metrics of one rollout for
+r"""The benchmark gait-optimisation problems, and the metrics of one rollout for
 reports and checks.
 """
 
@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..control import LinearisingPD
-from ..friction import ViscousFriction
+from ..friction import CoulombFriction, ViscousFriction
 from ..gaits import JointGait, LateralUndulation
 from ..robot import SnakeRobot
 from .constraints import MeanPowerLimit
@@ -16,23 +16,28 @@ from .rollout import check_terms, save_times
 
 __all__ = ["BENCHMARK_PROBLEMS", "benchmark_problem", "rollout_metrics"]
 
-BENCHMARK_PROBLEMS = ("G3", "G19")
+BENCHMARK_PROBLEMS = ("G3", "G19", "G3C", "G19C")
 
 
 def benchmark_problem(name: str = "G3"):
-    r"""One of the two benchmark gait-optimisation problems, shared by the command line, the
+    r"""One of the benchmark gait-optimisation problems, shared by the command line, the
     benchmark and the notebooks.
 
-    Both: a robot of N = 10 links, half-length 0.07 m, mass 1 kg, viscous friction
-    $c_t = 1$, $c_n = 10$ N s/m, tracked by `LinearisingPD(kp=20, kd=5)` from rest, straight.
-    Maximise the average speed $v = |\mathbf p(20) - \mathbf p(10)| / 10$ subject to a mean
-    absolute actuator power over [10, 20] s of at most 1 W.
+    All: a robot of N = 10 links, half-length 0.07 m, mass 1 kg, tracked by
+    `LinearisingPD(kp=20, kd=5)` from rest, straight. Maximise the average speed
+    $v = |\mathbf p(20) - \mathbf p(10)| / 10$ subject to a limit on the mean absolute
+    actuator power over [10, 20] s.
 
-    - `"G3"`: `LateralUndulation` with amplitude in [0, 1.2] rad, angular frequency in
+    - `"G3"`: viscous friction $c_t = 1$, $c_n = 10$ N s/m, power at most 1 W;
+      `LateralUndulation` with amplitude in [0, 1.2] rad, angular frequency in
       [0.5, 4] rad/s, phase shift in [0.1, 1.5] rad and offset fixed at 0 (3 parameters).
-    - `"G19"`: `JointGait` with a per-joint amplitude in [0, 1.2] rad and a free phase per
-      joint (9 + 9), one angular frequency in [0.5, 4] rad/s, offsets fixed at 0 (19
-      parameters).
+    - `"G19"`: as G3, with a `JointGait`: a per-joint amplitude in [0, 1.2] rad and a free
+      phase per joint (9 + 9), one angular frequency in [0.5, 4] rad/s, offsets fixed at 0
+      (19 parameters).
+    - `"G3C"`, `"G19C"`: G3 and G19 on the book's exact Coulomb ground,
+      `CoulombFriction(mu_t=0.1, mu_n=1.0)` of (2.17)–(2.19) (integrated by
+      `MoreauTimeStepping`), with the power limit at 5 W: sliding alone dissipates
+      several watts there.
 
     **Returns:** `(robot, gait0, controller, objective, constraints, bounds)`, ready for
     `optimise_gait(robot, gait0, controller, objective, constraints=constraints,
@@ -40,12 +45,14 @@ def benchmark_problem(name: str = "G3"):
     """
     if name not in BENCHMARK_PROBLEMS:
         raise ValueError(f"problem must be one of {BENCHMARK_PROBLEMS}, got {name!r}")
-    robot = SnakeRobot(10, 0.07, 1.0, ViscousFriction(1.0, 10.0))
+    coulomb = name.endswith("C")
+    friction = CoulombFriction(0.1, 1.0) if coulomb else ViscousFriction(1.0, 10.0)
+    robot = SnakeRobot(10, 0.07, 1.0, friction)
     controller = LinearisingPD(20.0, 5.0)
     objective = AverageSpeed(10.0, 20.0)
-    constraints = (MeanPowerLimit(1.0, 10.0, 20.0),)
+    constraints = (MeanPowerLimit(5.0 if coulomb else 1.0, 10.0, 20.0),)
     lateral = LateralUndulation(0.5, 1.5, 0.6, 0.0)
-    if name == "G3":
+    if name in ("G3", "G3C"):
         bounds = {
             "amplitude": (0.0, 1.2),
             "angular_frequency": (0.5, 4.0),

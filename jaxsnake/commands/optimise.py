@@ -10,12 +10,13 @@ used). It prints the best speed and its mean power.
 
 Without `--config` it solves the benchmark problem G3 (`jaxsnake.benchmark_problem`);
 `--print-config` prints that configuration to start from. A configuration is merged over
-the problem named by `optimise.problem` ("G3", the default, or "G19"): a file holding only
+the problem named by `optimise.problem` ("G3", the default, "G19", or "G3C" and "G19C" on
+exact Coulomb ground): a file holding only
 `[optimise]` with `steps = 50` solves G3 in 50 steps. The `[optimise]` keys:
 
 ```toml
 [optimise]
-problem = "G3"                 # the defaults: "G3" or "G19"
+problem = "G3"                 # the defaults: "G3", "G19", "G3C" or "G19C"
 objective = "average_speed"    # or "average_forward_velocity", "distance_per_energy"
 t_start = 10.0                 # s, the window the objective and the limits average over
 t_end = 20.0                   # s, at most simulation.t1
@@ -87,7 +88,7 @@ _KEYS = {
     "penalty": "number",
     "bounds": "table",
 }
-_STEPS = {"G3": 200, "G19": 300}
+_STEPS = {"G3": 200, "G19": 300, "G3C": 200, "G19C": 300}
 FIXED = "fixed"
 
 
@@ -98,7 +99,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", metavar="DIR", help="the folder to write the results to")
     parser.add_argument(
         "--problem",
-        choices=("G3", "G19"),
+        choices=tuple(_STEPS),
         help="the benchmark problem to solve, or to merge the configuration over",
     )
     parser.add_argument(
@@ -174,10 +175,14 @@ def problem_config(name: str = "G3") -> dict:
         "half_length": float(robot.half_length),
         "mass": float(robot.mass),
     }
+    friction = robot.friction
     config["friction"] = {
-        "model": "viscous",
-        "ct": float(robot.friction.ct),
-        "cn": float(robot.friction.cn),
+        "model": type(friction).config_name,
+        **{
+            p.key: float(getattr(friction, p.name))
+            for p in type(friction).config_parameters
+            if getattr(friction, p.name) is not None
+        },
     }
     config["gait"] = gait_table(gait)
     config["controller"] = {
@@ -219,7 +224,8 @@ def load_optimise_config(path: str | None, *, problem: str | None = None) -> dic
         name = problem or check_value("optimise.problem", table.get("problem", "G3"), "string")
         if name not in _STEPS:
             raise ConfigError(
-                f"optimise.problem must be 'G3' or 'G19', got {name!r}", "optimise.problem"
+                f"optimise.problem must be one of {', '.join(map(repr, _STEPS))}, got {name!r}",
+                "optimise.problem",
             )
         defaults = problem_config(name)
         config = validate(merge({k: v for k, v in defaults.items() if k != SECTION}, rest))
