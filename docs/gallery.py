@@ -86,7 +86,7 @@ def peg_field() -> pathlib.Path:
     ts = jnp.linspace(0.0, t1, 121)
     trajectory = js.simulate(robot, gait, controller, t1, x0=x0, ts=ts)
     position = np.asarray(trajectory.position)
-    gaps = jax.vmap(lambda x: js.environment.contact_gaps(robot, x))(trajectory.x)
+    gaps = jax.vmap(lambda x: js.kinematics.contact_gaps(robot, x))(trajectory.x)
     forces = np.linalg.norm(np.asarray(trajectory.contact_forces()), axis=-1)
     print(
         f"CM from {position[0].round(3)} to {position[-1].round(3)} m in {t1:g} s; "

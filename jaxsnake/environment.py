@@ -64,7 +64,6 @@ __all__ = [
     "DEFAULT_CONTACT_STIFFNESS",
     "DEFAULT_LINK_HALF_WIDTH",
     "contact_geometry",
-    "contact_gaps",
 ]
 
 DEFAULT_CONTACT_STIFFNESS = 1e5  # N/m
@@ -267,22 +266,3 @@ def contact_geometry(environment: Environment, x_centres, y_centres, c, s, half_
         jnp.concatenate([jnp.broadcast_to(row[k], row[k].shape[:1] + shape) for row in rows])
         for k in range(5)
     )
-
-
-def contact_gaps(robot, x) -> Float[Array, "K n"]:
-    r"""The gap (m) between every obstacle and every link of one state `x` (2.35): the
-    smallest over a wall's two contacts, negative where a link penetrates. Shape `(K, N)`,
-    pegs first, then walls."""
-    from .kinematics import link_positions, split_state
-
-    environment = robot.environment
-    theta = split_state(robot, x)[0]
-    xs, ys = link_positions(robot, x)
-    gap = contact_geometry(environment, xs, ys, jnp.cos(theta), jnp.sin(theta), robot.half_length)[
-        0
-    ]
-    peg_gaps = gap[: environment.n_pegs]
-    wall_gaps = (
-        gap[environment.n_pegs :].reshape((environment.n_walls, 2) + gap.shape[1:]).min(axis=1)
-    )
-    return jnp.concatenate([peg_gaps, wall_gaps])

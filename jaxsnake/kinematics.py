@@ -24,10 +24,12 @@ from jaxtyping import Array, Float
 
 from ._checks import check_shape
 from ._trig import sincos
+from .environment import contact_geometry
 from .robot import SnakeRobot
 
 __all__ = [
     "addition_matrix",
+    "contact_gaps",
     "difference_matrix",
     "T_matrix",
     "T_inverse",
@@ -373,3 +375,21 @@ def ground_forces(robot: SnakeRobot, theta: Array, x_dot: Array, y_dot: Array):
         a_x, a_y = robot.environment.slope_acceleration()
         f_x, f_y = f_x + robot.mass * a_x, f_y + robot.mass * a_y
     return f_x, f_y
+
+
+def contact_gaps(robot, x) -> Float[Array, "K n"]:
+    r"""The gap (m) between every obstacle of the robot's `Environment` and every link of
+    one state `x` (2.35): the smallest over a wall's two contacts, negative where a link
+    penetrates. Shape `(K, N)`, pegs first, then walls (`environment.contact_geometry`
+    has the geometry)."""
+    environment = robot.environment
+    theta = split_state(robot, x)[0]
+    xs, ys = link_positions(robot, x)
+    gap = contact_geometry(environment, xs, ys, jnp.cos(theta), jnp.sin(theta), robot.half_length)[
+        0
+    ]
+    peg_gaps = gap[: environment.n_pegs]
+    wall_gaps = (
+        gap[environment.n_pegs :].reshape((environment.n_walls, 2) + gap.shape[1:]).min(axis=1)
+    )
+    return jnp.concatenate([peg_gaps, wall_gaps])

@@ -51,7 +51,7 @@ import numpy as np
 
 import jaxsnake as js
 import jaxsnake.plot as jsplot
-from jaxsnake.environment import contact_gaps
+from jaxsnake.kinematics import contact_gaps
 
 matplotlib.rcParams["figure.dpi"] = 80
 
@@ -165,7 +165,7 @@ fig
 # A contact held with force $\lambda$ penetrates $\lambda/\kappa$: the contact is a
 # spring, and under a shape-holding controller a misfit is resisted by its stiffness
 # alone. Each point below is one link and one peg over one save interval in which they
-# touch at both ends: the depth $-g$ of `jaxsnake.environment.contact_gaps` at the
+# touch at both ends: the depth $-g$ of `jaxsnake.kinematics.contact_gaps` at the
 # interval's end against the mean force over it, divided by $\kappa$. Over 50 ms
 # intervals the two agree where the contact is steady and differ where it changes fast
 # (the damping and the averaging).

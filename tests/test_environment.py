@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 
 import jaxsnake
-from jaxsnake.environment import Environment, contact_gaps, contact_geometry
-from jaxsnake.kinematics import link_positions, link_velocities
+from jaxsnake.environment import Environment, contact_geometry
+from jaxsnake.kinematics import contact_gaps, link_positions, link_velocities
 
 G = 9.81
 N = 4

@@ -541,7 +541,7 @@ def test_contact_arrows_start_at_the_contact_point_and_push_the_link_off_the_peg
     assert np.count_nonzero(np.hypot(uv[..., 0], uv[..., 1])) == np.count_nonzero(
         np.hypot(forces[k, ..., 0], forces[k, ..., 1])
     )
-    gaps = np.asarray(jaxsnake.environment.contact_gaps(robot, touching.x[k + 1]))  # (K, N)
+    gaps = np.asarray(jaxsnake.kinematics.contact_gaps(robot, touching.x[k + 1]))  # (K, N)
     centre, radius = PEGS[0, :2], PEGS[0, 2]
     for i in np.flatnonzero(np.hypot(*forces[k, :, 0].T) > 0):
         # The arrow starts on the capsule's surface where it meets the peg (the peg's
