@@ -20,6 +20,7 @@ import re
 import numpy as np
 
 from ._files import write_npz_atomic
+from ._reprs import stable_repr
 from ._trajectory import PER_ROLLOUT_FIELDS
 
 __all__ = [
@@ -28,7 +29,6 @@ __all__ = [
     "chunk_path",
     "read_chunk",
     "seal",
-    "stable_repr",
     "sweep_key",
     "write_chunk",
 ]
@@ -40,13 +40,6 @@ OUTPUTS = PER_ROLLOUT_FIELDS
 _FORMAT = "jaxsnake-sweep-3"
 # The entries of a chunk file besides `OUTPUTS`.
 _FORMAT_ENTRY, _KEY_ENTRY, _CHECKSUM_ENTRY = "format", "sweep_key", "checksum"
-
-
-def stable_repr(value) -> str:
-    """A description of a non-array value that is the same in every process."""
-    if callable(value) and hasattr(value, "__qualname__"):
-        return f"{getattr(value, '__module__', '')}.{value.__qualname__}"
-    return re.sub(r" at 0x[0-9a-fA-F]+", "", repr(value))
 
 
 def sweep_key(leaves, treedef, parts: dict) -> str:

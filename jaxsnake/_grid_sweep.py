@@ -12,11 +12,11 @@ import equinox as eqx
 import jax
 import numpy as np
 
-from ._checkpoints import stable_repr
 from ._checks import refuse_non_numeric
 from ._engine import DEFAULT_ATOL, DEFAULT_MAX_STEPS, DEFAULT_RTOL, check_times, default_solver
 from ._files import atomic_path
 from ._parameters import ROOTS, declared_parameter, parameter_leaves, resolve_parameter_name
+from ._reprs import stable_repr
 from ._sweep import sweep
 from .control import AbstractController
 from .gaits import as_gait
