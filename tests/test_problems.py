@@ -9,14 +9,14 @@ import pytest
 import jaxsnake as js
 from jaxsnake import config as C
 from jaxsnake._optimise import benchmark_problem, gait_leaf_names
-from jaxsnake.commands.optimise import load_optimise_config, problem_config
+from jaxsnake.commands.optimise import load_optimise_config, make_problem, problem_config
 
-# name: (free parameters, friction law, power limit (W))
+# name: (free parameters, friction law, power limit (W), absolute power?)
 PROBLEMS = {
-    "G3": (3, js.ViscousFriction, 1.0),
-    "G19": (19, js.ViscousFriction, 1.0),
-    "G3C": (3, js.CoulombFriction, 5.0),
-    "G19C": (19, js.CoulombFriction, 5.0),
+    "G3": (3, js.ViscousFriction, 1.0, True),
+    "G19": (19, js.ViscousFriction, 1.0, True),
+    "G3C": (3, js.CoulombFriction, 5.0, False),
+    "G19C": (19, js.CoulombFriction, 5.0, False),
 }
 
 
@@ -26,7 +26,7 @@ def leaves(gait):
 
 @pytest.mark.parametrize("name", list(PROBLEMS))
 def test_benchmark_problems(name):
-    n_free, friction, max_power = PROBLEMS[name]
+    n_free, friction, max_power, absolute = PROBLEMS[name]
     robot, gait, controller, objective, constraints, bounds = benchmark_problem(name)
     assert robot.n_links == 10 and type(robot.friction) is friction
     if friction is js.CoulombFriction:  # the book's ground, exact: stick and slip resolved
@@ -37,6 +37,7 @@ def test_benchmark_problems(name):
         assert (float(robot.friction.ct), float(robot.friction.cn)) == (1.0, 10.0)
     assert objective.times == (10.0, 20.0)
     assert float(constraints[0].max_power) == max_power
+    assert constraints[0].absolute is absolute
     sizes = {n: np.size(leaf) for n, leaf in leaves(gait).items()}
     assert sum(s for n, s in sizes.items() if bounds.get(n, ()) is not None) == n_free
 
@@ -58,9 +59,85 @@ def test_a_problem_configuration_builds_the_problem(name):
     for a, b in zip(jax.tree_util.tree_leaves(built_gait), jax.tree_util.tree_leaves(gait), strict=True):
         np.testing.assert_array_equal(a, b)
     assert config["optimise"]["max_power"] == float(constraints[0].max_power)
+    assert config["optimise"]["power"] == ("absolute" if constraints[0].absolute else "net")
+    _, _, _, _, built_constraints, _, _ = make_problem(config)
+    assert built_constraints[0].absolute is constraints[0].absolute
     assert problem_config(name)["optimise"]["problem"] == name
 
 
 def test_the_command_line_refuses_an_unknown_problem_naming_the_choices():
     with pytest.raises(C.ConfigError, match="G19C"):
         load_optimise_config(None, problem="G5")
+
+
+def test_the_power_kind_is_checked_naming_the_key(tmp_path):
+    path = tmp_path / "opt.toml"
+    path.write_text('[optimise]\npower = "nett"\n')
+    with pytest.raises(C.ConfigError, match=r"optimise\.power.*'net'") as error:
+        load_optimise_config(str(path))
+    assert error.value.key == "optimise.power"
+
+
+# ----------------------------------------------------------------------------------------
+# G3C's power: the net actuator power, which the scheme resolves
+# ----------------------------------------------------------------------------------------
+
+G = 9.81
+
+
+def test_the_net_power_on_coulomb_ground_is_the_power_friction_dissipates():
+    """Energy balance, independent of the scheme's torques: the joints' net work over a
+    window equals the friction dissipation sum_i (mu_t m g |v_t,i| + mu_n m g |v_n,i|)
+    integrated from the link velocities (2.12), plus the change of kinetic energy. First
+    order in the step: 0.2 % at the default 1 ms, 0.07 % at 0.5 ms (measured)."""
+    robot, gait, controller, *_ = benchmark_problem("G3C")
+    n, m, t0, t1 = robot.n_links, float(robot.mass), 4.0, 6.0
+    ts = np.linspace(t0, t1, 2001)
+    trajectory = js.simulate(robot, gait, controller, t1, ts=ts)
+    x = np.asarray(trajectory.x)
+    vx, vy = (np.asarray(v) for v in jax.vmap(lambda s: js.link_velocities(robot, s))(x))
+    theta, theta_dot = x[:, :n], x[:, n + 2 : 2 * n + 2]
+    v_t = np.cos(theta) * vx + np.sin(theta) * vy
+    v_n = -np.sin(theta) * vx + np.cos(theta) * vy
+    mu_t, mu_n = float(robot.friction.mu_t), float(robot.friction.mu_n)
+    dissipation = m * G * (mu_t * np.abs(v_t) + mu_n * np.abs(v_n)).sum(axis=1)
+    kinetic = 0.5 * m * (vx**2 + vy**2).sum(axis=1) + 0.5 * float(robot.inertia) * (
+        theta_dot**2
+    ).sum(axis=1)
+    work = float(trajectory.work[-1] - trajectory.work[0])
+    assert work > 1.0  # the gait does work against the ground
+    expected = np.trapezoid(dissipation, ts) + kinetic[-1] - kinetic[0]
+    assert work == pytest.approx(expected, rel=5e-3)
+    # The constraint reads the same quantity: the net work over the window's length.
+    power = js.MeanPowerLimit(5.0, t0, t1, absolute=False).value(trajectory)
+    assert float(power) == pytest.approx(work / (t1 - t0), rel=1e-12)
+
+
+def test_the_gradient_of_the_net_power_matches_finite_differences_of_the_scheme():
+    """Reverse mode through `MoreauTimeStepping` against central differences of the same
+    scheme, in the angular frequency. The adjoint is that of the piece each step lands on,
+    one-sided at a stick-slip transition: over 20 s it is within 1.4 % of the differences
+    (which agree among steps of 1e-2 to 1e-4), so the test allows 3 %."""
+    from jaxsnake._optimise.rollout import make_rollout
+
+    robot, gait, controller, *_ = benchmark_problem("G3C")
+    t0, t1 = 2.0, 4.0
+    constraint = js.MeanPowerLimit(5.0, t0, t1, absolute=False)
+    rollout = make_rollout(
+        robot, controller, None, 1, 0.0, t1, np.array([t0, t1]), None, 1e-6, 1e-8, None, None
+    )
+
+    @jax.jit
+    def power(omega):
+        batched = js.LateralUndulation(
+            gait.amplitude[None], omega[None], gait.phase_shift[None], gait.offset[None]
+        )
+        trajectory = rollout(batched)
+        return constraint.value(jax.tree_util.tree_map(lambda a: a[0], trajectory))
+
+    omega = jax.numpy.asarray(1.5)
+    grad = float(jax.grad(power)(omega))
+    step = 1e-3
+    fd = float((power(omega + step) - power(omega - step)) / (2 * step))
+    assert abs(fd) > 0.1
+    assert grad == pytest.approx(fd, rel=3e-2)

@@ -100,27 +100,50 @@ class Constraint(AbstractConstraint):
 
 
 class MeanPowerLimit(AbstractConstraint):
-    r"""Mean absolute actuator power over a window at most `max_power` (W):
-    $\frac1T\int_{t_{start}}^{t_{end}}\sum_i|u_i\dot\phi_i|\,dt \le P_{max}$
-    (`Trajectory.mean_power`, integrated beside the state).
+    r"""Mean actuator power over a window at most `max_power` (W).
 
-    **Arguments:** `max_power` (W), positive; `t_start`, `t_end` (s).
+    By default the absolute power of every joint,
+    $\frac1T\int_{t_{start}}^{t_{end}}\sum_i|u_i\dot\phi_i|\,dt \le P_{max}$: the cost of
+    motors that cannot regenerate. With `absolute=False`, the net power
+    $\frac1T\int\sum_i u_i\dot\phi_i\,dt$: what joints sharing one power bus draw from it,
+    which over a steady gait equals the power the ground's friction dissipates (the
+    kinetic energy returns each period). Both are integrated beside the state
+    (`Trajectory.mean_power`).
+
+    On exact Coulomb ground the absolute power is a poor constraint. A gait that glides
+    along its own path slips sideways by fractions of a millimetre per second (at G3's
+    start gait: median 0.1 mm/s, at most 1 mm/s, while the links slide forward at
+    0.34 m/s), and which way each slip points decides the sign of that link's lateral
+    friction force: the joint torques, and the absolute power with them, change by O(1)
+    with slips that the net motion does not feel.
+    `MoreauTimeStepping` resolves them only at steps far below its default (the
+    absolute power of G3's start gait, exact Coulomb ground, falls 9.3, 7.2, 5.0, 4.3,
+    4.2 W as the step halves from 2 ms, while the net power stays at 3.31 W to 0.1 %), and
+    its gradient is not that of any smooth trend. The net power is resolved, and
+    differentiable, at the default step. The benchmark problems G3C and G19C limit it.
+
+    **Arguments:** `max_power` (W), positive; `t_start`, `t_end` (s); `absolute` (default
+    True): the sum of the joints' absolute powers, or (False) their net power.
     """
 
     max_power: Float[Array, ""]
     t_start: float = eqx.field(static=True)
     t_end: float = eqx.field(static=True)
+    absolute: bool = eqx.field(static=True, default=True)
 
-    def __init__(self, max_power, t_start, t_end):
+    def __init__(self, max_power, t_start, t_end, *, absolute=True):
         self.max_power = as_float_array("max_power", max_power)
         self.t_start, self.t_end = _window(t_start, t_end)
+        if not isinstance(absolute, (bool, np.bool_)):
+            raise TypeError(f"absolute must be True or False, got {absolute!r}")
+        self.absolute = bool(absolute)
 
     def __check_init__(self):
         check_scalar("max_power", self.max_power)
         check_positive("max_power", self.max_power)
 
     def value(self, trajectory):
-        return trajectory.mean_power(self.t_start, self.t_end)
+        return trajectory.mean_power(self.t_start, self.t_end, absolute=self.absolute)
 
     @property
     def limit(self):

@@ -25,8 +25,8 @@ def benchmark_problem(name: str = "G3"):
 
     All: a robot of N = 10 links, half-length 0.07 m, mass 1 kg, tracked by
     `LinearisingPD(kp=20, kd=5)` from rest, straight. Maximise the average speed
-    $v = |\mathbf p(20) - \mathbf p(10)| / 10$ subject to a limit on the mean absolute
-    actuator power over [10, 20] s.
+    $v = |\mathbf p(20) - \mathbf p(10)| / 10$ subject to a limit on the mean actuator
+    power over [10, 20] s.
 
     - `"G3"`: viscous friction $c_t = 1$, $c_n = 10$ N s/m, power at most 1 W;
       `LateralUndulation` with amplitude in [0, 1.2] rad, angular frequency in
@@ -36,8 +36,10 @@ def benchmark_problem(name: str = "G3"):
       (19 parameters).
     - `"G3C"`, `"G19C"`: G3 and G19 on the book's exact Coulomb ground,
       `CoulombFriction(mu_t=0.1, mu_n=1.0)` of (2.17)–(2.19) (integrated by
-      `MoreauTimeStepping`), with the power limit at 5 W: sliding alone dissipates
-      several watts there.
+      `MoreauTimeStepping`), with the power limit at 5 W on the mean *net* actuator
+      power (`MeanPowerLimit(..., absolute=False)`), the power the ground dissipates: on
+      exact Coulomb ground the absolute power is not resolved at a usable step (see
+      `MeanPowerLimit`). Sliding alone dissipates several watts there.
 
     **Returns:** `(robot, gait0, controller, objective, constraints, bounds)`, ready for
     `optimise_gait(robot, gait0, controller, objective, constraints=constraints,
@@ -50,7 +52,10 @@ def benchmark_problem(name: str = "G3"):
     robot = SnakeRobot(10, 0.07, 1.0, friction)
     controller = LinearisingPD(20.0, 5.0)
     objective = AverageSpeed(10.0, 20.0)
-    constraints = (MeanPowerLimit(5.0 if coulomb else 1.0, 10.0, 20.0),)
+    if coulomb:
+        constraints = (MeanPowerLimit(5.0, 10.0, 20.0, absolute=False),)
+    else:
+        constraints = (MeanPowerLimit(1.0, 10.0, 20.0),)
     lateral = LateralUndulation(0.5, 1.5, 0.6, 0.0)
     if name in ("G3", "G3C"):
         bounds = {

@@ -20,7 +20,8 @@ problem = "G3"                 # the defaults: "G3", "G19", "G3C" or "G19C"
 objective = "average_speed"    # or "average_forward_velocity", "distance_per_energy"
 t_start = 10.0                 # s, the window the objective and the limits average over
 t_end = 20.0                   # s, at most simulation.t1
-max_power = 1.0                # W, mean absolute actuator power over the window
+max_power = 1.0                # W, mean actuator power over the window
+power = "absolute"             # or "net" (G3C, G19C): sum of |u_i dphi_i/dt|, or of u_i dphi_i/dt
 # max_torque = 2.0             # N m, peak joint torque (optional)
 # max_joint_angle = 1.0        # rad, peak joint angle (optional)
 steps = 200                    # gradient evaluations per start
@@ -79,6 +80,7 @@ _KEYS = {
     "t_start": "number",
     "t_end": "number",
     "max_power": "number",
+    "power": "string",
     "max_torque": "number",
     "max_joint_angle": "number",
     "steps": "integer",
@@ -90,6 +92,7 @@ _KEYS = {
 }
 _STEPS = {"G3": 200, "G19": 300, "G3C": 200, "G19C": 300}
 FIXED = "fixed"
+POWERS = ("absolute", "net")  # `MeanPowerLimit(absolute=True)`, `(absolute=False)`
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -197,6 +200,7 @@ def problem_config(name: str = "G3") -> dict:
         "t_start": objective.t_start,
         "t_end": objective.t_end,
         "max_power": float(power.max_power),
+        "power": POWERS[0] if power.absolute else POWERS[1],
         "steps": _STEPS[name],
         "starts": 1,
         "seed": 0,
@@ -277,6 +281,12 @@ def check_options(config: Mapping) -> None:
     from ..config import ConfigError, build
 
     options, sim = config[SECTION], config["simulation"]
+    if options.get("power", POWERS[0]) not in POWERS:
+        raise ConfigError(
+            f"optimise.power must be one of {', '.join(map(repr, POWERS))}, got "
+            f"{options['power']!r}{suggest(options['power'], POWERS)}",
+            "optimise.power",
+        )
     if options["objective"] not in OBJECTIVES:
         raise ConfigError(
             f"optimise.objective must be one of {', '.join(OBJECTIVES)}, got "
@@ -375,7 +385,8 @@ def make_problem(config: Mapping):
     }[options["objective"]](*window)
     constraints = []
     if "max_power" in options:
-        constraints.append(MeanPowerLimit(options["max_power"], *window))
+        absolute = options.get("power", POWERS[0]) == POWERS[0]
+        constraints.append(MeanPowerLimit(options["max_power"], *window, absolute=absolute))
     if "max_torque" in options:
         constraints.append(TorqueLimit(options["max_torque"], *window, num=201))
     if "max_joint_angle" in options:
@@ -392,6 +403,13 @@ _CONSTRAINT_NAMES = {
     "TorqueLimit": ("peak_torque", "N m"),
     "JointAngleLimit": ("peak_joint_angle", "rad"),
 }
+
+
+def _constraint_name(constraint, index: int) -> tuple[str, str]:
+    """(label, unit) of a constraint in the history and the printed summary."""
+    if type(constraint).__name__ == "MeanPowerLimit" and not constraint.absolute:
+        return "mean_net_power", "W"
+    return _CONSTRAINT_NAMES.get(type(constraint).__name__, (f"constraint_{index}", ""))
 _OBJECTIVE_UNITS = {
     "average_speed": "m/s",
     "average_forward_velocity": "m/s",
@@ -473,8 +491,8 @@ def optimise_and_write(
             f"{status}: {options['objective']} {result.objective:.6g} {unit} "
             f"(start {result.best_start}, step {result.best_step})"
         )
-        for c, g in zip(constraints, result.constraints, strict=True):
-            label, c_unit = _CONSTRAINT_NAMES.get(type(c).__name__, (type(c).__name__, ""))
+        for j, (c, g) in enumerate(zip(constraints, result.constraints, strict=True)):
+            label, c_unit = _constraint_name(c, j)
             limit = float(c.limit)
             say(f"  {label} {g + limit:.6g} {c_unit} (limit {limit:.6g} {c_unit})")
 
@@ -519,10 +537,7 @@ def _gait_columns(gaits) -> list[tuple[str, object]]:
 
 
 def _constraint_labels(constraints) -> list[str]:
-    return [
-        _CONSTRAINT_NAMES.get(type(c).__name__, (f"constraint_{j}", ""))[0] + "_g"
-        for j, c in enumerate(constraints)
-    ]
+    return [_constraint_name(c, j)[0] + "_g" for j, c in enumerate(constraints)]
 
 
 def write_history_csv(result, constraints, path: str) -> None:
