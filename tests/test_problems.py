@@ -70,12 +70,39 @@ def test_the_command_line_refuses_an_unknown_problem_naming_the_choices():
         load_optimise_config(None, problem="G5")
 
 
-def test_the_power_kind_is_checked_naming_the_key(tmp_path):
+@pytest.mark.parametrize(
+    ("table", "key", "match"),
+    [
+        ('power = "nett"', "optimise.power", r"optimise\.power.*'net'"),
+        ('method = "newton"', "optimise.method", r"optimise\.method.*'slsqp'"),
+        ('method = "slsqp"\nstarts = 2', "optimise.starts", r"optimise\.starts must be 1"),
+    ],
+)
+def test_the_power_kind_and_the_method_are_checked_naming_the_key(tmp_path, table, key, match):
     path = tmp_path / "opt.toml"
-    path.write_text('[optimise]\npower = "nett"\n')
-    with pytest.raises(C.ConfigError, match=r"optimise\.power.*'net'") as error:
+    path.write_text(f"[optimise]\n{table}\n")
+    with pytest.raises(C.ConfigError, match=match) as error:
         load_optimise_config(str(path))
-    assert error.value.key == "optimise.power"
+    assert error.value.key == key
+
+
+def test_a_configured_method_reaches_the_optimiser(tmp_path, monkeypatch):
+    from jaxsnake.commands import optimise as command
+
+    seen = {}
+
+    def fake(*args, **kwargs):
+        seen.update(kwargs)
+        raise RuntimeError("stop here")
+
+    monkeypatch.setattr(js, "optimise_gait", fake)
+    path = tmp_path / "opt.toml"
+    path.write_text('[optimise]\nproblem = "G3C"\nmethod = "slsqp"\nsteps = 3\n')
+    config = load_optimise_config(str(path))
+    with pytest.raises(command.RunError, match="stop here"):
+        command.optimise_and_write(config, str(tmp_path / "out"), progress=False)
+    assert seen["method"] == "slsqp" and seen["steps"] == 3
+    assert seen["constraints"][0].absolute is False
 
 
 # ----------------------------------------------------------------------------------------

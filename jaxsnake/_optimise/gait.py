@@ -47,8 +47,11 @@ from .bounds import _draw_starts, _from_unconstrained, _frozen_values, _make_spe
 from .constraints import AbstractConstraint
 from .objectives import AbstractObjective
 from .rollout import check_terms, evaluate_terms, make_rollout, save_times, strongly_typed
+from .sqp import optimise_sqp
 
 __all__ = ["OptimisationHistory", "OptimisationResult", "optimise_gait"]
+
+METHODS = ("adam", "slsqp")
 
 _TINY = 1e-12
 
@@ -185,6 +188,7 @@ def optimise_gait(
     max_steps: int | None = None,
     adjoint: diffrax.AbstractAdjoint | None = None,
     dt0: float | None = None,
+    method: str = "adam",
 ) -> OptimisationResult:
     r"""Maximise `objective` over the gait's parameters, subject to `constraints` and bounds.
 
@@ -221,6 +225,12 @@ def optimise_gait(
     - `t1`, `ts`: extra save times; the rollout ends at the latest of these and the
       objective's and constraints' times.
     - `solver`, `rtol`, `atol`, `max_steps`, `adjoint`, `dt0`: as for `jaxsnake.simulate`.
+    - `method`: `"adam"` (default): the optax optimiser under the augmented Lagrangian,
+      K starts together. `"slsqp"`: SciPy's sequential quadratic programming on the
+      constraints and bounds as they are (`jaxsnake._optimise.sqp`), one start, `steps`
+      rollouts at most (each with its Jacobian); `optimizer`, `learning_rate` and
+      `penalty` do not apply, and the history's `penalty_weight` and `multipliers` are
+      NaN. For a few to a few tens of parameters it needs far fewer rollouts.
 
     **Returns:** an `OptimisationResult`.
     """
@@ -238,6 +248,15 @@ def optimise_gait(
     if isinstance(starts, bool) or not isinstance(starts, (int, np.integer)) or starts < 1:
         raise ValueError(f"starts must be a positive integer, got {starts!r}")
     steps, starts = int(steps), int(starts)
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    if method == "slsqp":
+        if starts != 1:
+            raise ValueError(
+                f"method='slsqp' optimises one start, got starts={starts}; call it once per start"
+            )
+        if optimizer is not None:
+            raise ValueError("method='slsqp' takes no optimizer (it is SciPy's SLSQP)")
     penalty = _as_penalty(penalty)
     if optimizer is None:
         if not (learning_rate > 0):
@@ -266,6 +285,11 @@ def optimise_gait(
     )
 
     start_leaves = _draw_starts(spec, values, starts, key)
+    if method == "slsqp":
+        rows = optimise_sqp(
+            spec, values, rollout, objective, constraints, steps, progress, callback
+        )
+        return _result_of_rows(spec, start_leaves, rows, len(constraints))
     frozen = _frozen_values(spec, start_leaves)
     # Strongly typed from the start, as every update returns it: one compilation of the step.
     z = strongly_typed(_to_unconstrained(spec, start_leaves))
@@ -409,5 +433,56 @@ def optimise_gait(
         best_objectives=best_value.copy(),
         best_constraints=best_g.copy(),
         best_feasible=best_is_feasible.copy(),
+        history=history,
+    )
+
+
+def _result_of_rows(spec, start_leaves, rows, n_con) -> OptimisationResult:
+    """The `OptimisationResult` of one start's evaluations (`method="slsqp"`)."""
+    f = np.stack(rows["f"])
+    g = np.stack(rows["g"]).reshape(f.shape[0], 1, n_con)
+    feasible, success = np.stack(rows["feasible"]), np.stack(rows["ok"])
+    steps = f.shape[0]
+    gaits = jax.tree_util.tree_unflatten(
+        spec.treedef, [np.stack([row[j] for row in rows["leaves"]]) for j in range(len(spec.modes))]
+    )
+    history = OptimisationHistory(
+        objective=f,
+        constraints=g,
+        grad_norm=np.stack(rows["norm"]),
+        feasible=feasible,
+        success=success,
+        penalty_weight=np.full((steps, 1), np.nan),
+        multipliers=np.full((steps, 1, n_con), np.nan),
+        gaits=gaits,
+        wall_time=np.asarray(rows["t"]),
+    )
+    if not np.any(success):
+        raise RuntimeError(
+            "optimise_gait: every rollout failed (non-finite state or step budget exhausted); "
+            "check the bounds, the gains and max_steps"
+        )
+    if np.any(feasible):
+        best = int(np.argmax(np.where(feasible[:, 0], f[:, 0], -np.inf)))
+    else:
+        violation = np.sum(np.maximum(g[:, 0], 0.0), axis=1)
+        best = int(np.argmin(np.where(success[:, 0], violation, np.inf)))
+    best_leaves = rows["leaves"][best]  # each leading with the one start
+    return OptimisationResult(
+        gait=jax.tree_util.tree_unflatten(spec.treedef, [jnp.asarray(a[0]) for a in best_leaves]),
+        objective=float(f[best, 0]),
+        constraints=g[best, 0].copy(),
+        feasible=bool(feasible[best, 0]),
+        best_start=0,
+        best_step=best,
+        start_gaits=jax.tree_util.tree_unflatten(
+            spec.treedef, [jnp.asarray(a) for a in start_leaves]
+        ),
+        best_gaits=jax.tree_util.tree_unflatten(
+            spec.treedef, [jnp.asarray(a) for a in best_leaves]
+        ),
+        best_objectives=f[best].copy(),
+        best_constraints=g[best].copy(),
+        best_feasible=feasible[best].copy(),
         history=history,
     )

@@ -24,6 +24,7 @@ max_power = 1.0                # W, mean actuator power over the window
 power = "absolute"             # or "net" (G3C, G19C): sum of |u_i dphi_i/dt|, or of u_i dphi_i/dt
 # max_torque = 2.0             # N m, peak joint torque (optional)
 # max_joint_angle = 1.0        # rad, peak joint angle (optional)
+method = "adam"                # or "slsqp": sequential quadratic programming, one start
 steps = 200                    # gradient evaluations per start
 starts = 1                     # > 1: starts drawn uniformly inside the bounds
 seed = 0                       # of those draws
@@ -83,6 +84,7 @@ _KEYS = {
     "power": "string",
     "max_torque": "number",
     "max_joint_angle": "number",
+    "method": "string",
     "steps": "integer",
     "starts": "integer",
     "seed": "integer",
@@ -91,7 +93,9 @@ _KEYS = {
     "bounds": "table",
 }
 _STEPS = {"G3": 200, "G19": 300, "G3C": 200, "G19C": 300}
+_METHOD = {"G3": "adam", "G19": "adam", "G3C": "adam", "G19C": "adam"}
 FIXED = "fixed"
+METHODS = ("adam", "slsqp")  # `optimise_gait(method=...)`
 POWERS = ("absolute", "net")  # `MeanPowerLimit(absolute=True)`, `(absolute=False)`
 
 
@@ -201,6 +205,7 @@ def problem_config(name: str = "G3") -> dict:
         "t_end": objective.t_end,
         "max_power": float(power.max_power),
         "power": POWERS[0] if power.absolute else POWERS[1],
+        "method": _METHOD[name],
         "steps": _STEPS[name],
         "starts": 1,
         "seed": 0,
@@ -286,6 +291,17 @@ def check_options(config: Mapping) -> None:
             f"optimise.power must be one of {', '.join(map(repr, POWERS))}, got "
             f"{options['power']!r}{suggest(options['power'], POWERS)}",
             "optimise.power",
+        )
+    if options.get("method", METHODS[0]) not in METHODS:
+        raise ConfigError(
+            f"optimise.method must be one of {', '.join(map(repr, METHODS))}, got "
+            f"{options['method']!r}{suggest(options['method'], METHODS)}",
+            "optimise.method",
+        )
+    if options.get("method") == "slsqp" and options["starts"] != 1:
+        raise ConfigError(
+            f"optimise.starts must be 1 with optimise.method = 'slsqp', got {options['starts']!r}",
+            "optimise.starts",
         )
     if options["objective"] not in OBJECTIVES:
         raise ConfigError(
@@ -459,7 +475,8 @@ def optimise_and_write(
     free = [k for k, v in options["bounds"].items() if v != FIXED]
     say(
         f"optimising {options['objective']} over [{options['t_start']:g}, {options['t_end']:g}] s "
-        f"of a {config['gait']['type']} gait on {robot.n_links} links: {options['steps']} steps, "
+        f"of a {config['gait']['type']} gait on {robot.n_links} links by "
+        f"{options.get('method', METHODS[0])}: {options['steps']} steps, "
         f"{options['starts']} start(s); bounded: {', '.join(free) or 'none'}"
     )
     # The output folder is claimed first: one that cannot be written fails before the run.
@@ -479,6 +496,7 @@ def optimise_and_write(
                 learning_rate=options["learning_rate"],
                 penalty=options["penalty"],
                 progress=progress,
+                method=options.get("method", METHODS[0]),
                 **kwargs,
             )
         except RuntimeError as error:  # every rollout failed

@@ -1,0 +1,215 @@
+r"""Sequential quadratic programming for `optimise_gait(..., method="slsqp")`.
+
+SciPy's SLSQP (Kraft's sequential least-squares quadratic programming: a BFGS model of
+the Lagrangian's Hessian, a line search on an exact-penalty merit function) takes the
+constraints $g_j \le 0$ and the bounds as they are, with no penalty weight to tune and
+no learning rate. Every function evaluation is one rollout with its reverse-mode
+Jacobian: the objective and every constraint in one forward pass, differentiated
+together (`jax.jacrev` of the vector $(f, g_1, \dots, g_C)$). For problems of a few to a
+few tens of parameters it reaches a Karush–Kuhn–Tucker point in tens of evaluations
+where Adam under the augmented Lagrangian needs hundreds, because the quasi-Newton model
+learns how the speed and the power trade along the constraint boundary.
+
+The variables are the non-frozen leaves, bounded ones scaled to $[0, 1]$ of their bounds
+and free ones as they are; the objective is $-f/|f_0|$ ($f_0$ at the start) and each
+constraint $-(g_j/s_j + m)\ge 0$, with $s_j$ the constraint's scale and $m$ the
+augmented Lagrangian's default margin (1e-3), so that a point on the boundary is
+feasible. The best feasible evaluation is returned, as for Adam.
+"""
+
+from __future__ import annotations
+
+import time
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .augmented_lagrangian import AugmentedLagrangian
+from .rollout import evaluate_terms
+
+__all__: list[str] = []
+
+MARGIN = AugmentedLagrangian().margin
+
+
+class _Stop(Exception):
+    """The evaluation budget is spent, a rollout failed, or the callback asked to stop."""
+
+
+def _layout(spec, values):
+    """(slices into the flat variable vector, lower, upper) of the non-frozen leaves."""
+    slices, lows, highs, start = [], [], [], 0
+    for mode, v in zip(spec.modes, values, strict=True):
+        if mode == "frozen":
+            slices.append(None)
+            continue
+        size = int(np.size(v))
+        slices.append(slice(start, start + size))
+        start += size
+        bounded = mode == "bounded"
+        lows.append(np.zeros(size) if bounded else np.full(size, -np.inf))
+        highs.append(np.ones(size) if bounded else np.full(size, np.inf))
+    return slices, np.concatenate(lows), np.concatenate(highs)
+
+
+def _leaves(spec, slices, values, x):
+    """The gait's leaves (batch of one) at the flat variables `x`."""
+    out = []
+    for mode, lo, hi, v, s in zip(spec.modes, spec.lows, spec.highs, values, slices, strict=True):
+        if s is None:
+            out.append(v[None])
+            continue
+        part = x[s].reshape(jnp.shape(v))
+        if mode == "bounded":
+            part = jnp.clip(lo + (hi - lo) * part, lo, hi)
+        out.append(part[None])
+    return out
+
+
+def _variables(spec, slices, values) -> np.ndarray:
+    parts = []
+    for mode, lo, hi, v, s in zip(spec.modes, spec.lows, spec.highs, values, slices, strict=True):
+        if s is None:
+            continue
+        v, lo, hi = (np.asarray(a, float).ravel() for a in (v, lo, hi))
+        if mode == "bounded":
+            width = hi - lo
+            v = np.where(width > 0, (v - lo) / np.where(width > 0, width, 1.0), 0.5)
+        parts.append(v)
+    return np.concatenate(parts)
+
+
+@eqx.filter_jit
+def _terms_and_jacobian(x, spec, slices_key, values, rollout, objective, constraints):
+    slices = [None if s is None else slice(*s) for s in slices_key]
+
+    def terms(x):
+        leaves = _leaves(spec, slices, values, x)
+        trajectory = rollout(jax.tree_util.tree_unflatten(spec.treedef, leaves))
+        f, g = evaluate_terms(objective, constraints, trajectory)
+        out = jnp.concatenate([f, g[0]])
+        return out, (out, trajectory.success[0], leaves)
+
+    # One forward pass, differentiated for the objective and every constraint together.
+    jacobian, (value, success, leaves) = jax.jacrev(terms, has_aux=True)(x)
+    return value, jacobian, success, leaves
+
+
+def optimise_sqp(spec, values, rollout, objective, constraints, steps, progress, callback):
+    """SLSQP from the gait `values`; returns the rows of `optimise_gait`'s history and its
+    best evaluation. Internal to `optimise_gait`."""
+    import scipy.optimize
+
+    slices, lower, upper = _layout(spec, values)
+    slices_key = tuple(None if s is None else (s.start, s.stop) for s in slices)
+    scales = np.asarray([float(c.scale) for c in constraints])
+    n_con = len(constraints)
+    x0 = _variables(spec, slices, values)
+    rows = {k: [] for k in ("f", "g", "norm", "ok", "feasible", "t", "leaves")}
+    cache: dict[bytes, tuple] = {}
+    size = [None]
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=steps, desc="optimise (slsqp)", unit="evaluation")
+    t_begin = time.perf_counter()
+
+    def evaluate(x):
+        key = np.asarray(x, float).tobytes()
+        if key in cache:
+            return cache[key]
+        if len(rows["f"]) >= steps:
+            raise _Stop
+        x = np.clip(np.asarray(x, float), lower, upper)
+        f_g, jacobian, success, leaves = _terms_and_jacobian(
+            jnp.asarray(x, rollout.ts.dtype),
+            spec,
+            slices_key,
+            values,
+            rollout,
+            objective,
+            constraints,
+        )
+        f_g, jacobian = np.asarray(f_g), np.asarray(jacobian)
+        success = (
+            bool(success) and bool(np.all(np.isfinite(f_g))) and bool(np.all(np.isfinite(jacobian)))
+        )
+        f, g = float(f_g[0]), f_g[1:]
+        feasible = success and bool(np.all(g <= 0))
+        if size[0] is None and success:
+            size[0] = max(abs(f), 1e-12)
+        norm = float(np.linalg.norm(jacobian[0])) / (size[0] or 1.0) if success else np.nan
+        rows["f"].append(np.array([f if success else np.nan]))
+        rows["g"].append(g[None].copy())
+        rows["norm"].append(np.array([norm]))
+        rows["ok"].append(np.array([success]))
+        rows["feasible"].append(np.array([feasible]))
+        rows["t"].append(time.perf_counter() - t_begin)
+        rows["leaves"].append([np.asarray(a) for a in leaves])
+        if bar is not None:
+            bar.set_postfix(
+                {"objective": f"{f:.5g}", **({"constraint": f"{g.max():.3g}"} if n_con else {})}
+            )
+            bar.update(1)
+        if callback is not None:
+            info = {
+                "objective": rows["f"][-1],
+                "constraints": rows["g"][-1],
+                "grad_norm": rows["norm"][-1],
+                "gait": jax.tree_util.tree_unflatten(spec.treedef, rows["leaves"][-1]),
+            }
+            if callback(len(rows["f"]) - 1, info):
+                raise _Stop
+        if not success:
+            raise _Stop
+        cache[key] = (f, g, jacobian[0], jacobian[1:])
+        return cache[key]
+
+    def scaled_objective(x):
+        f, _, _, _ = evaluate(x)
+        return -f / size[0]
+
+    def scaled_objective_gradient(x):
+        _, _, df, _ = evaluate(x)
+        return -df / size[0]
+
+    def scaled_constraints(x):
+        _, g, _, _ = evaluate(x)
+        return -(g / scales + MARGIN)
+
+    def scaled_constraint_jacobian(x):
+        _, _, _, dg = evaluate(x)
+        return -dg / scales[:, None]
+
+    bounds = list(
+        zip(
+            np.where(np.isfinite(lower), lower, None),
+            np.where(np.isfinite(upper), upper, None),
+            strict=True,
+        )
+    )
+    kwargs = {}
+    if n_con:
+        kwargs["constraints"] = [
+            {"type": "ineq", "fun": scaled_constraints, "jac": scaled_constraint_jacobian}
+        ]
+    try:
+        evaluate(x0)
+        scipy.optimize.minimize(
+            scaled_objective,
+            x0,
+            jac=scaled_objective_gradient,
+            method="SLSQP",
+            bounds=bounds,
+            options={"maxiter": steps, "ftol": 1e-9},
+            **kwargs,
+        )
+    except _Stop:
+        pass
+    finally:
+        if bar is not None:
+            bar.close()
+    return rows

@@ -1,0 +1,140 @@
+"""`optimise_gait(..., method="slsqp")`: sequential quadratic programming through the rollout.
+
+Checked against a reference computed here without it: on a problem whose speed and power
+both grow with the amplitude alone, the constrained optimum is the amplitude at which the
+power meets its limit, found by bisection on plain rollouts.
+"""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+import optax
+import pytest
+import scipy.optimize
+
+import jaxsnake as js
+from jaxsnake._optimise import AverageSpeed, MeanPowerLimit, optimise_gait, rollout_metrics
+from jaxsnake._optimise.sqp import MARGIN
+
+N = 4
+WINDOW = (2.0, 4.0)
+ROBOT = js.SnakeRobot(N, 0.07, 1.0, js.ViscousFriction(1.0, 10.0))
+CONTROLLER = js.LinearisingPD(20.0, 5.0)
+BOUNDS = {
+    "amplitude": (0.1, 0.8),
+    "angular_frequency": (1.0, 3.0),
+    "phase_shift": (0.2, 1.2),
+    "offset": None,
+}
+
+
+def gait(amplitude=0.3):
+    return js.LateralUndulation(amplitude, 2.0, 0.6)
+
+
+def speed_and_power(amplitude, limit=1.0):
+    constraint = MeanPowerLimit(limit, *WINDOW)
+    v, g, _ = rollout_metrics(
+        ROBOT, gait(amplitude), CONTROLLER, AverageSpeed(*WINDOW), [constraint]
+    )
+    return v, float(g[0]) + limit
+
+
+@pytest.fixture(scope="module")
+def amplitude_only():
+    """The amplitude alone is free; the power limit is the power at amplitude 0.5."""
+    _, limit = speed_and_power(0.5)
+    bounds = {
+        "amplitude": (0.1, 0.8),
+        "angular_frequency": None,
+        "phase_shift": None,
+        "offset": None,
+    }
+    result = optimise_gait(
+        ROBOT,
+        gait(0.3),
+        CONTROLLER,
+        AverageSpeed(*WINDOW),
+        constraints=[MeanPowerLimit(limit, *WINDOW)],
+        bounds=bounds,
+        steps=30,
+        method="slsqp",
+    )
+    return limit, result
+
+
+def test_slsqp_finds_the_amplitude_at_which_the_power_meets_its_limit(amplitude_only):
+    limit, result = amplitude_only
+    # The premise: speed and power both grow with the amplitude over the bounds.
+    speeds, powers = zip(*(speed_and_power(a) for a in (0.1, 0.3, 0.5, 0.8)), strict=True)
+    assert np.all(np.diff(speeds) > 0) and np.all(np.diff(powers) > 0)
+    # The reference: bisection for the amplitude whose power is the limit less the margin.
+    target = limit * (1 - MARGIN)
+    reference = scipy.optimize.brentq(lambda a: speed_and_power(a)[1] - target, 0.3, 0.6, xtol=1e-7)
+    assert result.feasible
+    assert float(result.gait.amplitude) == pytest.approx(reference, abs=2e-3)
+    assert result.objective == pytest.approx(speed_and_power(reference)[0], rel=1e-3)
+    # A handful of rollouts, where Adam takes tens.
+    assert result.history.steps <= 20
+
+
+def test_slsqp_history_keeps_the_bounds_and_returns_its_best_row():
+    robot, controller = ROBOT, CONTROLLER
+    _, limit = speed_and_power(0.5)
+    seen = []
+    result = optimise_gait(
+        robot,
+        gait(0.3),
+        controller,
+        AverageSpeed(*WINDOW),
+        constraints=[MeanPowerLimit(limit, *WINDOW)],
+        bounds=BOUNDS,
+        steps=8,
+        method="slsqp",
+        callback=lambda step, info: seen.append(step) and False,
+    )
+    h = result.history
+    assert h.objective.shape == (h.steps, 1) and h.constraints.shape == (h.steps, 1, 1)
+    assert 1 <= h.steps <= 8 and seen == list(range(h.steps))
+    assert np.all(np.isnan(h.penalty_weight)) and np.all(np.isnan(h.multipliers))
+    assert np.all(np.diff(h.wall_time) >= 0)
+    for name, (lo, hi) in ((k, v) for k, v in BOUNDS.items() if v is not None):
+        values = np.asarray(getattr(h.gaits, name))
+        assert np.all(values >= lo) and np.all(values <= hi), name
+    best = np.where(h.feasible[:, 0], h.objective[:, 0], -np.inf)
+    assert result.feasible and result.objective == pytest.approx(float(best.max()), rel=0)
+    assert result.best_step == int(np.argmax(best))
+    for leaf, row in zip(
+        jax.tree_util.tree_leaves(result.gait),
+        jax.tree_util.tree_leaves(h.gaits),
+        strict=True,
+    ):
+        np.testing.assert_array_equal(np.asarray(leaf), np.asarray(row)[result.best_step, 0])
+
+
+def test_the_callback_stops_slsqp():
+    result = optimise_gait(
+        ROBOT,
+        gait(0.3),
+        CONTROLLER,
+        AverageSpeed(*WINDOW),
+        bounds=BOUNDS,
+        steps=8,
+        method="slsqp",
+        callback=lambda step, info: step == 1,
+    )
+    assert result.history.steps == 2
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        (dict(method="newton"), "method must be one of"),
+        (dict(method="slsqp", starts=2), "starts=2"),
+        (dict(method="slsqp", optimizer=optax.sgd(0.1)), "optimizer"),
+    ],
+)
+def test_bad_methods_are_refused_naming_the_argument(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        optimise_gait(ROBOT, gait(), CONTROLLER, AverageSpeed(*WINDOW), steps=2, **kwargs)
