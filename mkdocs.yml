@@ -123,5 +123,6 @@ nav:
       - Large robots: benchmarks/large-robots.md
       - Slopes and obstacles: benchmarks/environments.md
       - Gait optimisation: benchmarks/optimisation.md
+      - Tuning on Coulomb ground: benchmarks/coulomb-tuning.md
   - Developers:
       - Architecture and extending: architecture.md
