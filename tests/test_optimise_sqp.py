@@ -114,11 +114,13 @@ def test_slsqp_history_keeps_the_bounds_and_returns_its_best_row():
 
 
 def test_the_callback_stops_slsqp():
+    # The problem of the test above (its compilation reused), stopped at the second row.
     result = optimise_gait(
         ROBOT,
         gait(0.3),
         CONTROLLER,
         AverageSpeed(*WINDOW),
+        constraints=[MeanPowerLimit(1.0, *WINDOW)],
         bounds=BOUNDS,
         steps=8,
         method="slsqp",

@@ -8,7 +8,7 @@ import pytest
 
 import jaxsnake as js
 from jaxsnake import config as C
-from jaxsnake._optimise import benchmark_problem, gait_leaf_names
+from jaxsnake._optimise import benchmark_problem, gait_leaf_names, rollout_metrics
 from jaxsnake.commands.optimise import load_optimise_config, make_problem, problem_config
 
 # name: (free parameters, friction law, power limit (W), absolute power?)
@@ -54,9 +54,13 @@ def test_a_problem_configuration_builds_the_problem(name):
     config = load_optimise_config(None, problem=name)
     built_robot, built_gait, built_controller, _ = C.build(config)
     assert type(built_robot.friction) is type(robot.friction)
-    for a, b in zip(jax.tree_util.tree_leaves(built_robot), jax.tree_util.tree_leaves(robot), strict=True):
+    for a, b in zip(
+        jax.tree_util.tree_leaves(built_robot), jax.tree_util.tree_leaves(robot), strict=True
+    ):
         np.testing.assert_array_equal(a, b)
-    for a, b in zip(jax.tree_util.tree_leaves(built_gait), jax.tree_util.tree_leaves(gait), strict=True):
+    for a, b in zip(
+        jax.tree_util.tree_leaves(built_gait), jax.tree_util.tree_leaves(gait), strict=True
+    ):
         np.testing.assert_array_equal(a, b)
     assert config["optimise"]["max_power"] == float(constraints[0].max_power)
     assert config["optimise"]["power"] == ("absolute" if constraints[0].absolute else "net")
@@ -168,3 +172,36 @@ def test_the_gradient_of_the_net_power_matches_finite_differences_of_the_scheme(
     fd = float((power(omega + step) - power(omega - step)) / (2 * step))
     assert abs(fd) > 0.1
     assert grad == pytest.approx(fd, rel=3e-2)
+
+
+def test_cli_optimises_on_coulomb_ground_by_slsqp(tmp_path, capsys):
+    """`jaxsnake optimise` on the book's exact Coulomb ground, `[friction] model =
+    "coulomb"`, by SLSQP on the net power: shortened to a 4 s rollout and three steps."""
+    import json
+
+    from jaxsnake import cli
+
+    path = tmp_path / "opt.toml"
+    path.write_text(
+        '[friction]\nmodel = "coulomb"\nmu_t = 0.1\nmu_n = 1.0\n'
+        "[simulation]\nt1 = 4.0\n"
+        '[optimise]\nproblem = "G3C"\nmethod = "slsqp"\nsteps = 3\nt_start = 2.0\nt_end = 4.0\n'
+    )
+    out = tmp_path / "out"
+    assert cli.main(["optimise", "--config", str(path), "--out", str(out), "--quiet"]) == 0
+    printed = capsys.readouterr().out
+    assert "by slsqp" in printed and "mean_net_power" in printed
+    data = json.loads((out / "history.json").read_text())
+    assert data["best"]["feasible"]
+    saved = C.read_toml(out / "config.toml")
+    assert saved["friction"]["model"] == "coulomb" and saved["optimise"]["power"] == "net"
+    robot, gait, controller, _ = C.build(C.load_config(out / "best_gait.toml"))
+    value, g, _ = rollout_metrics(
+        robot,
+        gait,
+        controller,
+        js.AverageSpeed(2.0, 4.0),
+        [js.MeanPowerLimit(5.0, 2.0, 4.0, absolute=False)],
+    )
+    assert value == pytest.approx(data["best"]["objective"], rel=1e-9)
+    assert g[0] <= 0
