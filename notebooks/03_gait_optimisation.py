@@ -35,6 +35,8 @@ QUICK = os.environ.get("JAXSNAKE_NOTEBOOK_QUICK") == "1"
 STEPS = {"G3": 12, "G19": 10} if QUICK else {"G3": 60, "G19": 100}  # gradient steps
 GENERATIONS = {"G3": 4, "G19": 4} if QUICK else {"G3": 40, "G19": 80}  # CMA-ES generations
 FRAMES = 12 if QUICK else 64  # frames of the animation
+MAP = 3 if QUICK else 24  # the Coulomb speed map: MAP x MAP gaits
+SQP_STEPS = 3 if QUICK else 40  # SLSQP's rollouts on G3C
 
 # %%
 # %matplotlib inline
@@ -349,3 +351,102 @@ print(
     f"mean power {float(rollout.mean_power(10.0, 20.0)):.3f} W"
 )
 Image(data=gif, format="gif")
+
+# %% [markdown]
+# ## On real ground: exact Coulomb friction (G3C)
+#
+# `benchmark_problem("G3C")` is G3 on the book's exact Coulomb ground,
+# `CoulombFriction(mu_t=0.1, mu_n=1.0)` of (2.17)–(2.19), which `MoreauTimeStepping`
+# integrates with stick and slip resolved in every 1 ms step. Sliding alone dissipates
+# several watts there, so the limit is 5 W, on the mean *net* actuator power
+# $\frac1{10}\int_{10}^{20}\sum_i u_i\dot\phi_i\,dt$: over a steady gait, the power the
+# ground dissipates. (The absolute power is no usable constraint on this ground: each
+# link's lateral slip, about 0.1 mm/s, decides the sign of its friction force, so the
+# joint torques change by O(1) with slips the motion does not feel; see
+# `MeanPowerLimit`.)
+#
+# Adam under the augmented Lagrangian overshoots the power boundary here and needs about
+# 150 rollouts; `method="slsqp"` (SciPy's sequential quadratic programming, which takes
+# the constraint and the bounds as they are and learns a quasi-Newton model of how the
+# speed and the power trade) gets there in a few tens. Below, its path is drawn on the
+# map of speed over amplitude and frequency, at the phase shift it ends at, with the
+# 5 W boundary.
+
+# %%
+robot_c, gait_c, controller_c, objective_c, constraints_c, bounds_c = js.benchmark_problem("G3C")
+(power_c,) = constraints_c
+start = time.perf_counter()
+result_c = js.optimise_gait(
+    robot_c,
+    gait_c,
+    controller_c,
+    objective_c,
+    constraints=constraints_c,
+    bounds=bounds_c,
+    steps=SQP_STEPS,
+    method="slsqp",
+)
+best_c = result_c.gait
+print(
+    f"G3C by SLSQP: {result_c.history.steps} rollouts in {time.perf_counter() - start:.1f} s "
+    f"(with compilation); best speed {result_c.objective:.4f} m/s at net power "
+    f"{result_c.constraints[0] + float(power_c.max_power):.3f} W, feasible "
+    f"{bool(result_c.feasible)}: amplitude {float(best_c.amplitude):.3f} rad, angular "
+    f"frequency {float(best_c.angular_frequency):.3f} rad/s, phase shift "
+    f"{float(best_c.phase_shift):.3f} rad"
+)
+
+# %%
+amplitudes = np.linspace(0.05, 0.6, MAP)
+frequencies = np.linspace(0.5, 4.0, MAP)
+A, W = (a.ravel() for a in np.meshgrid(amplitudes, frequencies, indexing="ij"))
+delta = float(best_c.phase_shift)
+grid_gaits = js.LateralUndulation(A, W, np.full_like(A, delta), np.zeros_like(A))
+start = time.perf_counter()
+swept = js.sweep(robot_c, grid_gaits, controller_c, 20.0, ts=jnp.asarray(objective_c.times))
+speed_map = np.asarray(jax.vmap(objective_c)(swept)).reshape(MAP, MAP)
+power_map = np.asarray(jax.vmap(power_c.value)(swept)).reshape(MAP, MAP)
+print(f"{MAP * MAP} rollouts on exact Coulomb ground in {time.perf_counter() - start:.1f} s")
+
+fig = jsplot.new_figure(figsize=(7.5, 5.2))
+ax = fig.subplots()
+mesh = ax.pcolormesh(frequencies, amplitudes, speed_map, shading="auto", cmap="viridis")
+fig.colorbar(mesh, ax=ax, label="average speed over [10, 20] s (m/s)")
+if MAP > 2:
+    lines = ax.contour(
+        frequencies, amplitudes, power_map, levels=[float(power_c.max_power)], colors="w"
+    )
+    ax.clabel(lines, fmt="%g W")
+path = result_c.history.gaits
+ax.plot(
+    np.asarray(path.angular_frequency)[:, 0],
+    np.asarray(path.amplitude)[:, 0],
+    "o-",
+    color="tab:red",
+    ms=3,
+    lw=1,
+    label="SLSQP's rollouts",
+)
+ax.plot(
+    float(best_c.angular_frequency),
+    float(best_c.amplitude),
+    "*",
+    color="w",
+    ms=14,
+    label="best feasible",
+)
+ax.set(
+    xlabel="angular frequency ω (rad/s)",
+    ylabel="amplitude α (rad)",
+    title=f"G3C: speed at phase shift δ = {delta:.2f} rad, and the 5 W net-power boundary",
+    ylim=(amplitudes[0], amplitudes[-1]),
+)
+ax.legend(fontsize=8, loc="upper right")
+fig
+
+# %% [markdown]
+# The path leaves the map's plane where it changes the phase shift too, so its early
+# points lie on other slices. On this ground the best gaits found have a third of the
+# viscous optimum's amplitude (about 0.17 rad against 0.47 rad) at a higher frequency
+# (about 2.5 rad/s against 1.66 rad/s). `benchmarks/coulomb_tuning.py` compares SLSQP
+# and Adam with a fine grid over all three parameters.
