@@ -251,7 +251,52 @@ def power_study(steps_ms):
             "central_differences": dict(zip(map(str, DIFFERENCES), differences, strict=True)),
         }
         log(f"  {'absolute' if absolute else 'net'}: AD {derivative:.4g}, FD {differences}")
-    return {"steps": rows, "gradients": gradients}
+    return {"steps": rows, "gradients": gradients, "joint_gait": joint_gait_study()}
+
+
+def joint_gait_study(directions=3, seed=0):
+    """At G19C's initial gait: the derivative of the speed and the net power along random
+    unit directions in its 19 parameters, by reverse mode and by central differences
+    (steps 1e-2 and 1e-3), on the exact ground and with a stick band of 1 mm/s
+    (`MoreauTimeStepping(stick_velocity=1e-3)`)."""
+    import jax.numpy as jnp
+
+    from jaxsnake._optimise.rollout import evaluate_terms, make_rollout
+
+    robot, gait, controller, objective, constraints, _ = jaxsnake.benchmark_problem("G19C")
+    t0, t1 = objective.t_start, objective.t_end
+    z0 = jnp.concatenate([gait.amplitudes, gait.phases, jnp.atleast_1d(gait.angular_frequency)])
+    n = gait.amplitudes.shape[0]
+    rng = np.random.default_rng(seed)
+    unit = [d / np.linalg.norm(d) for d in rng.normal(size=(directions, z0.size))]
+    out = {}
+    for label, band in (("exact", None), ("stick band 1 mm/s", 1e-3)):
+        solver = None if band is None else jaxsnake.MoreauTimeStepping(stick_velocity=band)
+        rollout = make_rollout(
+            robot, controller, None, 1, 0.0, t1, np.array([t0, t1]), solver, 1e-6, 1e-8, None, None
+        )
+
+        def terms(z, rollout=rollout):
+            batched = jaxsnake.JointGait(
+                z[:n][None], z[n : 2 * n][None], z[2 * n :], gait.offsets[None]
+            )
+            f, g = evaluate_terms(objective, constraints, rollout(batched))
+            return jnp.stack([f[0], g[0, 0]])
+
+        value = eqx.filter_jit(terms)
+        jacobian = np.asarray(eqx.filter_jit(jax.jacrev(terms))(z0))
+        rows = []
+        for d in unit:
+            d = jnp.asarray(d)
+            row = {"reverse_mode": (jacobian @ np.asarray(d)).tolist()}
+            for e in (1e-2, 1e-3):
+                row[f"central_{e:g}"] = np.asarray(
+                    (value(z0 + e * d) - value(z0 - e * d)) / (2 * e)
+                ).tolist()
+            rows.append(row)
+            log(f"  {label}: {row}")
+        out[label] = rows
+    return out
 
 
 def power_report(results) -> str:
@@ -285,6 +330,28 @@ def power_report(results) -> str:
         + [f"central difference, {e:g} rad/s" for e in DIFFERENCES],
         grads,
     )
+    joint_rows = []
+    for label, rows in study["joint_gait"].items():
+        for k, row in enumerate(rows):
+            joint_rows.append(
+                [label, k]
+                + [
+                    " / ".join(
+                        f"{row[key][i]:.4g}"
+                        for key in ("reverse_mode", "central_0.01", "central_0.001")
+                    )
+                    for i in (0, 1)
+                ]
+            )
+    joint_table = markdown_table(
+        [
+            "ground",
+            "direction",
+            "d speed: AD / FD 1e-2 / FD 1e-3 (m/s per unit step)",
+            "d net power: AD / FD 1e-2 / FD 1e-3 (W per unit step)",
+        ],
+        joint_rows,
+    )
     m = results["machine"]
     return (
         "## G3C's start gait: the absolute and the net actuator power on exact Coulomb ground\n\n"
@@ -295,7 +362,13 @@ def power_report(results) -> str:
         f"{table}\n\n"
         "The derivative of each power in the angular frequency at the default 1 ms step, "
         "by reverse mode through the scheme and by central differences of it:\n\n"
-        f"{grad_table}\n"
+        f"{grad_table}\n\n"
+        "## G19C's start gait: derivatives along random directions in its 19 parameters\n\n"
+        "The speed's and the net power's derivative along three random unit directions "
+        "(amplitudes, phases, frequency), by reverse mode and by central differences of "
+        "steps 1e-2 and 1e-3, on the exact ground and with a stick band of 1 mm/s "
+        "(`MoreauTimeStepping(stick_velocity=1e-3)`: a stuck link creeps at up to 1 mm/s):\n\n"
+        f"{joint_table}\n"
     )
 
 
