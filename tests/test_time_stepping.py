@@ -16,7 +16,7 @@ import pytest
 import scipy.optimize
 
 import jaxsnake
-from jaxsnake import _time_stepping
+from jaxsnake import _piecewise, _time_stepping
 from jaxsnake._engine import add_batch_axis
 from jaxsnake.kinematics import link_positions
 
@@ -252,7 +252,7 @@ def minimise_independently(jac, free, upper, lower, metric, h):
 def test_friction_step_solves_its_convex_problem(seed, stick):
     jac, free, upper, lower, metric, h = *random_step_problem(seed, stick=stick), 0.05
     warm = (jnp.zeros(3), jnp.zeros(free.size, bool))
-    impulse, force, stuck, converged = _time_stepping.friction_impulse(
+    impulse, force, stuck, converged = _piecewise.friction_impulse(
         tuple(map(jnp.asarray, jac)),
         jnp.asarray(free),
         jnp.asarray(upper),

@@ -1,0 +1,262 @@
+r"""The convex problem of one `MoreauTimeStepping` step, and its minimiser.
+
+Each component of the step's problem (a link's tangential or normal ground friction, a
+contact's normal force or its friction) is a scalar velocity $v_k = a_k + \mathbf j_k
+\cdot\Delta\nu$ with a convex, piecewise-quadratic dissipation (`Pieces`): a sliding law
+(`_coulomb_pieces`, stuck within a stiff band), a linear one (`_viscous_pieces`) or a
+contact's normal force (`_contact_pieces`). `piecewise_impulse` minimises their sum plus
+the kinetic term over the three unknowns $\Delta\nu = (\Delta\dot\theta_N,
+\Delta\dot{\mathbf p})$ by an active-set walk (see `jaxsnake._time_stepping`).
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array
+
+__all__ = ["Pieces", "friction_impulse", "piecewise_impulse"]
+
+
+# The ground and contact components of the step's convex problem. Each is a scalar
+# velocity v_k = a_k + j_k . dnu with a convex, piecewise-quadratic dissipation whose force
+# -dD/dv is constant below `lo` (mode -1, force `outer_mean - outer_half`), affine within
+# [lo, hi] (mode 0, `offset + slope v`, slope <= 0) and constant above `hi` (mode 1,
+# `outer_mean + outer_half`).
+class Pieces(eqx.Module):
+    lo: Array
+    hi: Array
+    offset: Array
+    slope: Array
+    outer_mean: Array
+    outer_half: Array
+
+
+def _coulomb_pieces(upper, lower, delta):
+    """A sliding law of force -F+ for v > 0 and +F- for v < 0, stuck (a stiff linear force)
+    within |v| < delta."""
+    weight, bias = 0.5 * (upper + lower), 0.5 * (upper - lower)
+    # The edges are numbers, not arrays, so that a walk over sliding laws alone compares
+    # with constants.
+    return Pieces(
+        lo=-delta,
+        hi=delta,
+        offset=-bias,
+        slope=-weight / delta,
+        outer_mean=-bias,
+        outer_half=-weight,
+    )
+
+
+def _viscous_pieces(coefficient, like):
+    """A linear force -c v: one piece over the whole line."""
+    c = coefficient * jnp.ones_like(like)
+    inf = jnp.full_like(c, jnp.inf)
+    zero = jnp.zeros_like(c)
+    return Pieces(lo=-inf, hi=inf, offset=zero, slope=-c, outer_mean=zero, outer_half=zero)
+
+
+def _contact_pieces(gap_average, stiffness, damping, h):
+    r"""The normal force $\max(0, -\kappa(\tilde g + \tfrac h4 v) - c v)$ of a contact whose
+    averaged gap is $\tilde g + \tfrac h4 v$: active (mode 0) below the velocity `hi` at
+    which it vanishes, zero above."""
+    rate = stiffness * h / 4 + damping
+    offset = -stiffness * gap_average
+    zero = jnp.zeros_like(offset)
+    return Pieces(
+        lo=jnp.full_like(offset, -jnp.inf),
+        hi=offset / rate,
+        offset=offset,
+        slope=-rate * jnp.ones_like(offset),
+        outer_mean=zero,
+        outer_half=zero,
+    )
+
+
+def _concatenate_pieces(*parts: Pieces) -> Pieces:
+    def concatenate(*fields):
+        shapes = [jnp.shape(part.offset) for part in parts]
+        return jnp.concatenate(
+            [jnp.broadcast_to(f, shape) for f, shape in zip(fields, shapes, strict=True)]
+        )
+
+    return jax.tree_util.tree_map(concatenate, *parts)
+
+
+# ----------------------------------------------------------------------------------------
+# The convex step
+# ----------------------------------------------------------------------------------------
+
+
+def _solve_symmetric_3x3(h00, h01, h02, h11, h12, h22, b0, b1, b2):
+    """Solve a symmetric positive-definite 3 x 3 system by Cholesky, elementwise over a batch."""
+    l00 = jnp.sqrt(h00)
+    l10 = h01 / l00
+    l20 = h02 / l00
+    l11 = jnp.sqrt(h11 - l10**2)
+    l21 = (h12 - l20 * l10) / l11
+    l22 = jnp.sqrt(h22 - l20**2 - l21**2)
+    z0 = b0 / l00
+    z1 = (b1 - l10 * z0) / l11
+    z2 = (b2 - l20 * z0 - l21 * z1) / l22
+    x2 = z2 / l22
+    x1 = (z1 - l21 * x2) / l11
+    x0 = (z0 - l10 * x1 - l20 * x2) / l00
+    return jnp.stack([x0, x1, x2])
+
+
+def friction_impulse(jac, free, upper, lower, metric, h, warm_start, stick_velocity, iterations):
+    r"""The minimiser $\Delta\nu$ of
+    $\tfrac12\Delta\nu^T\mathbf M\Delta\nu + h\sum_k D_k(a_k + \mathbf j_k\cdot\Delta\nu)$
+    for sliding laws alone: `piecewise_impulse` with the pieces of
+    $D_k(v) = w_k\,\mathrm{huber}_\delta(v) + b_k v$, $w = (F^+ + F^-)/2$, $b = (F^+ - F^-)/2$,
+    the dissipation of the sliding law, exact outside $|v| < \delta$.
+
+    **Arguments:** `jac`, three arrays `(K, *B)`: the rows of $\mathbf j_k$; `free`, the
+    friction-free component velocities $a_k$; `upper`, `lower`: $F_k^+$ and $F_k^-$;
+    `metric`: the diagonal of $\mathbf M$ (three arrays `*B`); `h`; `warm_start`, the
+    previous step's impulse `(3, *B)` and stuck components `(K, *B)`; `stick_velocity`
+    $\delta$; `iterations`, the most iterations.
+
+    **Returns:** `(impulse (3, *B), force (K, *B), stuck (K, *B), converged (*B))`.
+    """
+    impulse, stuck = warm_start
+    pieces = _coulomb_pieces(upper, lower, stick_velocity)
+    modes = jnp.where(stuck, 0, 2).astype(jnp.int32)
+    impulse, force, modes, converged = piecewise_impulse(
+        jac, free, pieces, metric, h, (impulse, modes), stick_velocity, iterations
+    )
+    return impulse, force, modes == 0, converged
+
+
+def piecewise_impulse(jac, free, pieces, metric, h, warm_start, stick_velocity, iterations):
+    r"""The minimiser $\Delta\nu$ of
+    $\tfrac12\Delta\nu^T\mathbf M\Delta\nu + h\sum_k D_k(a_k + \mathbf j_k\cdot\Delta\nu)$,
+    each $D_k$ convex and piecewise quadratic (`Pieces`: its force $-D_k'$ constant below and
+    above a middle piece, affine on it).
+
+    **Arguments:** `jac`, three arrays `(K, *B)`: the rows of $\mathbf j_k$; `free`, the
+    component velocities $a_k$ without the impulse; `pieces`; `metric`: the diagonal of
+    $\mathbf M$ (three arrays `*B`); `h`; `warm_start`, the previous step's impulse
+    `(3, *B)` and each component's piece `(K, *B)` (held there at the start when 0, the
+    middle piece; classified by its velocity otherwise), where the walk starts;
+    `stick_velocity`, the scale of the tolerance with which a velocity lies on a piece;
+    `iterations`, the most iterations.
+
+    **Returns:** `(impulse (3, *B), force (K, *B), modes (K, *B), converged (*B))`: the
+    components' forces $-D_k'$ and pieces at the minimiser.
+    """
+    component = jnp.arange(free.shape[0]).reshape((-1,) + (1,) * (free.ndim - 1))
+
+    def closures(jac, free, pieces, metric):
+        j0, j1, j2 = jac
+        m0, m1, m2 = metric
+        stiffness = -h * pieces.slope
+
+        def velocity(x):
+            return free + j0 * x[0] + j1 * x[1] + j2 * x[2]
+
+        def force(v, mode):
+            outer = pieces.outer_mean + mode.astype(v.dtype) * pieces.outer_half
+            return jnp.where(mode == 0, pieces.offset + pieces.slope * v, outer)
+
+        def newton_step(x, v, mode):
+            f = force(v, mode)
+            g0 = m0 * x[0] - h * jnp.sum(j0 * f, axis=0)
+            g1 = m1 * x[1] - h * jnp.sum(j1 * f, axis=0)
+            g2 = m2 * x[2] - h * jnp.sum(j2 * f, axis=0)
+            k = jnp.where(mode == 0, stiffness, 0.0)
+            kj0, kj1, kj2 = k * j0, k * j1, k * j2
+            return _solve_symmetric_3x3(
+                m0 + jnp.sum(kj0 * j0, axis=0),
+                jnp.sum(kj0 * j1, axis=0),
+                jnp.sum(kj0 * j2, axis=0),
+                m1 + jnp.sum(kj1 * j1, axis=0),
+                jnp.sum(kj1 * j2, axis=0),
+                m2 + jnp.sum(kj2 * j2, axis=0),
+                -g0,
+                -g1,
+                -g2,
+            )
+
+        return velocity, force, newton_step
+
+    frozen = jax.lax.stop_gradient((jac, free, pieces, metric))
+    velocity, _, newton_step = closures(*frozen)
+    j0, j1, j2 = frozen[0]
+    lo, hi = (
+        e if isinstance(e, float) else jax.lax.stop_gradient(e) for e in (pieces.lo, pieces.hi)
+    )
+
+    def tolerance(edge):
+        if isinstance(edge, float):
+            return 1e-6 * stick_velocity + 1e-12 * abs(edge)
+        return 1e-6 * stick_velocity + 1e-12 * jnp.where(jnp.isfinite(edge), jnp.abs(edge), 0.0)
+
+    tol_lo, tol_hi = tolerance(lo), tolerance(hi)
+
+    def classify(v):
+        return jnp.where(v >= hi, 1, jnp.where(v <= lo, -1, 0)).astype(jnp.int32)
+
+    def on_own_piece(v, mode):
+        return jnp.where(
+            mode == 0,
+            (v >= lo - tol_lo) & (v <= hi + tol_hi),
+            jnp.where(mode > 0, v >= hi - tol_hi, v <= lo + tol_lo),
+        )
+
+    def walk(carry):
+        i, x, v, mode, _ = carry
+        d = newton_step(x, v, mode)
+        q = j0 * d[0] + j1 * d[1] + j2 * d[2]
+        inverse_q = 1.0 / jnp.where(q == 0, 1.0, q)
+        to_upper = (hi - v) * inverse_q
+        to_lower = (lo - v) * inverse_q
+        # A component above or below the middle piece moving towards it enters it at the
+        # near edge; one on the middle piece leaves it at the edge it moves towards.
+        entering = ((mode == 1) & (q < 0)) | ((mode == -1) & (q > 0))
+        leaving = (mode == 0) & (q != 0)
+        t_edge = jnp.where(
+            entering,
+            jnp.where(mode == 1, to_upper, to_lower),
+            jnp.where(leaving, jnp.where(q > 0, to_upper, to_lower), jnp.inf),
+        )
+        t_edge = jnp.maximum(t_edge, 0.0)
+        first = jnp.min(t_edge, axis=0)
+        reached = first >= 1.0  # the Newton point of this piece, with no edge before it
+        t = jnp.minimum(first, 1.0)
+        x = x + t * d
+        v = v + t * q
+        switch = (component == jnp.argmin(t_edge, axis=0)) & ~reached
+        new_mode = jnp.where(mode == 0, jnp.sign(q).astype(mode.dtype), 0)
+        mode = jnp.where(switch, new_mode, mode)
+        # The Newton point is the minimiser when it lies on its own piece. It may not when
+        # the walk started off its piece (a component held stuck that now slides); then
+        # every component is classified by its velocity there and the walk goes on, from
+        # its own piece, decreasing the function.
+        ended = reached & jnp.all(on_own_piece(v, mode), axis=0)
+        mode = jnp.where(reached & ~ended, classify(v), mode)
+        return i + 1, x, v, mode, jnp.all(ended)
+
+    def running(carry):
+        i, _, _, _, ended = carry
+        return (i < iterations) & ~ended
+
+    # The walk starts from the previous step's impulse, with the components that were on
+    # their middle piece (stuck, or a contact pressing) held there and the others
+    # classified by their velocity.
+    x0, modes0 = jax.lax.stop_gradient(warm_start)
+    v0 = velocity(x0)
+    mode0 = jnp.where(modes0 == 0, 0, classify(v0))
+    carry = (0, x0, v0, mode0, jnp.asarray(False))
+    _, x, _, mode, _ = jax.lax.while_loop(running, walk, carry)
+    v_next = velocity(x + newton_step(x, velocity(x), mode))
+    converged = jnp.all(on_own_piece(v_next, mode), axis=0)
+
+    # One Newton step on the final piece with gradients: its value is the minimiser (the
+    # step is zero there) and its derivative that of the optimality conditions.
+    velocity, force, newton_step = closures(jac, free, pieces, metric)
+    x = jax.lax.stop_gradient(x)
+    impulse = x + newton_step(x, velocity(x), mode)
+    return impulse, force(velocity(impulse), mode), mode, converged
