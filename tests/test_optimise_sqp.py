@@ -7,6 +7,7 @@ power meets its limit, found by bisection on plain rollouts.
 
 from __future__ import annotations
 
+import diffrax
 import jax
 import numpy as np
 import optax
@@ -41,27 +42,33 @@ def speed_and_power(amplitude, limit=1.0):
     return v, float(g[0]) + limit
 
 
-@pytest.fixture(scope="module")
-def amplitude_only():
-    """The amplitude alone is free; the power limit is the power at amplitude 0.5."""
-    _, limit = speed_and_power(0.5)
-    bounds = {
-        "amplitude": (0.1, 0.8),
-        "angular_frequency": None,
-        "phase_shift": None,
-        "offset": None,
-    }
-    result = optimise_gait(
+AMPLITUDE_ONLY = {
+    "amplitude": (0.1, 0.8),
+    "angular_frequency": None,
+    "phase_shift": None,
+    "offset": None,
+}
+
+
+def optimise_amplitude(limit, **kwargs):
+    return optimise_gait(
         ROBOT,
         gait(0.3),
         CONTROLLER,
         AverageSpeed(*WINDOW),
         constraints=[MeanPowerLimit(limit, *WINDOW)],
-        bounds=bounds,
+        bounds=AMPLITUDE_ONLY,
         steps=30,
         method="slsqp",
+        **kwargs,
     )
-    return limit, result
+
+
+@pytest.fixture(scope="module")
+def amplitude_only():
+    """The amplitude alone is free; the power limit is the power at amplitude 0.5."""
+    _, limit = speed_and_power(0.5)
+    return limit, optimise_amplitude(limit)
 
 
 def test_slsqp_finds_the_amplitude_at_which_the_power_meets_its_limit(amplitude_only):
@@ -77,6 +84,23 @@ def test_slsqp_finds_the_amplitude_at_which_the_power_meets_its_limit(amplitude_
     assert result.objective == pytest.approx(speed_and_power(reference)[0], rel=1e-3)
     # A handful of rollouts, where Adam takes tens.
     assert result.history.steps <= 20
+
+
+def test_forward_mode_jacobians_take_the_same_path(amplitude_only):
+    """Under `diffrax.ForwardMode` the Jacobians are taken by `jax.jacfwd`: the same
+    values up to rounding (the adaptive solve's steps agree to about 1e-7), so the same
+    iterates while SLSQP converges, and the same optimum."""
+    limit, reverse = amplitude_only
+    forward = optimise_amplitude(limit, adjoint=diffrax.ForwardMode())
+    n = min(forward.history.steps, reverse.history.steps)
+    assert n >= 4
+    for field in ("objective", "grad_norm"):
+        np.testing.assert_allclose(
+            getattr(forward.history, field)[:n], getattr(reverse.history, field)[:n], rtol=1e-5
+        )
+    assert forward.feasible
+    assert float(forward.gait.amplitude) == pytest.approx(float(reverse.gait.amplitude), rel=1e-6)
+    assert forward.objective == pytest.approx(reverse.objective, rel=1e-6)
 
 
 def test_slsqp_history_keeps_the_bounds_and_returns_its_best_row():

@@ -230,7 +230,9 @@ def optimise_gait(
       constraints and bounds as they are (`jaxsnake._optimise.sqp`), one start, `steps`
       rollouts at most (each with its Jacobian); `optimizer`, `learning_rate` and
       `penalty` do not apply, and the history's `penalty_weight` and `multipliers` are
-      NaN. For a few to a few tens of parameters it needs far fewer rollouts.
+      NaN. For a few to a few tens of parameters it needs far fewer rollouts. With
+      `adjoint=diffrax.ForwardMode()` its Jacobians are taken in forward mode, about
+      three times cheaper for three parameters.
 
     **Returns:** an `OptimisationResult`.
     """

@@ -15,12 +15,19 @@ and free ones as they are; the objective is $-f/|f_0|$ ($f_0$ at the start) and 
 constraint $-(g_j/s_j + m)\ge 0$, with $s_j$ the constraint's scale and $m$ the
 augmented Lagrangian's default margin (1e-3), so that a point on the boundary is
 feasible. The best feasible evaluation is returned, as for Adam.
+
+**Forward mode for few parameters.** With `adjoint=diffrax.ForwardMode()` the Jacobian is
+taken by `jax.jacfwd`, one tangent a variable, with no stored trajectory. On G3C (three
+variables, 20 s at 1 ms, one core) it costs 0.40 s against reverse mode's 1.16 s (and
+compiles in 9 s against 18 s), with the same values; a forward rollout costs 0.14 s, so
+forward mode pays off below about eight variables.
 """
 
 from __future__ import annotations
 
 import time
 
+import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -92,8 +99,11 @@ def _terms_and_jacobian(x, spec, slices_key, values, rollout, objective, constra
         out = jnp.concatenate([f, g[0]])
         return out, (out, trajectory.success[0], leaves)
 
-    # One forward pass, differentiated for the objective and every constraint together.
-    jacobian, (value, success, leaves) = jax.jacrev(terms, has_aux=True)(x)
+    # One pass, differentiated for the objective and every constraint together: reverse
+    # mode, or forward mode (one tangent a variable) under `diffrax.ForwardMode`.
+    forward = isinstance(rollout.options.adjoint, diffrax.ForwardMode)
+    differentiate = jax.jacfwd if forward else jax.jacrev
+    jacobian, (value, success, leaves) = differentiate(terms, has_aux=True)(x)
     return value, jacobian, success, leaves
 
 
