@@ -124,5 +124,6 @@ nav:
       - Slopes and obstacles: benchmarks/environments.md
       - Gait optimisation: benchmarks/optimisation.md
       - Tuning on Coulomb ground: benchmarks/coulomb-tuning.md
+      - Gait optimisation on Coulomb ground: benchmarks/optimisation-coulomb.md
   - Developers:
       - Architecture and extending: architecture.md

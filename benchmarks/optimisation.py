@@ -46,8 +46,14 @@ generations are evaluated after the run, outside its timing); they *settle* when
 last `SETTLE_FRACTION` (10 %) of the iterations, their speeds span (max - min) less than
 `SETTLE_TOLERANCE` (0.1 %) of the final iterate's speed.
 
-Writes `benchmarks/results/optimisation.{json,md,png}` (``--quick``: ``optimisation-quick.*``),
-atomically.
+**Exact Coulomb ground (``--problems coulomb``).** G3C and G19C (`benchmark_problem`) pose
+the same problems on `CoulombFriction(0.1, 1.0)`, integrated by `MoreauTimeStepping` at
+its 1 ms step, with the mean *net* actuator power at most 5 W. Beside Adam, ``slsqp`` is
+`optimise_gait(..., method="slsqp")` from the initial gait, and it is the gradient method
+of the random starts (G19C). The grid reference of G3C is `benchmarks/coulomb_tuning.py`.
+
+Writes `benchmarks/results/optimisation.{json,md,png}` (``--quick``: ``optimisation-quick.*``;
+``--problems coulomb``: ``optimisation-coulomb*``), atomically.
 """
 
 from __future__ import annotations
@@ -89,14 +95,56 @@ SETTLE_TOLERANCE = 1e-3  # their speeds span less than this fraction of the fina
 
 # `random_starts`: the random-start comparison, with the same `adam_steps` and
 # `cma_generations` per start as the runs above it.
+# On exact Coulomb ground (G3C, G19C) the gradient method is SLSQP (`slsqp_steps`
+# rollouts), which needs far fewer rollouts there than Adam (`adam_steps` None: no Adam
+# run; `benchmarks/coulomb_tuning.py` compares the two on G3C); `starts` None skips the
+# multi-start Adam run.
 FULL = {
     "G3": dict(adam_steps=150, starts=4, cma_generations=100, cma_seeds=(1, 2), random_starts=0),
     "G19": dict(adam_steps=200, starts=3, cma_generations=220, cma_seeds=(1, 2), random_starts=8),
+    "G3C": dict(
+        adam_steps=None,
+        starts=None,
+        slsqp_steps=40,
+        cma_generations=100,
+        cma_seeds=(1,),
+        random_starts=4,
+    ),
+    "G19C": dict(
+        adam_steps=None,
+        starts=None,
+        slsqp_steps=80,
+        cma_generations=220,
+        cma_seeds=(1,),
+        random_starts=8,
+    ),
 }
 QUICK = {
     "G3": dict(adam_steps=8, starts=2, cma_generations=4, cma_seeds=(1,), random_starts=0),
     "G19": dict(adam_steps=8, starts=2, cma_generations=4, cma_seeds=(1,), random_starts=2),
+    "G3C": dict(
+        adam_steps=None,
+        starts=None,
+        slsqp_steps=3,
+        cma_generations=2,
+        cma_seeds=(1,),
+        random_starts=1,
+    ),
+    "G19C": dict(
+        adam_steps=None,
+        starts=None,
+        slsqp_steps=3,
+        cma_generations=2,
+        cma_seeds=(1,),
+        random_starts=2,
+    ),
 }
+PROBLEM_SETS = {"viscous": ("G3", "G19"), "coulomb": ("G3C", "G19C")}
+
+
+def solver_for(name):
+    """Tsit5 on viscous ground; the default (`MoreauTimeStepping`) on exact Coulomb ground."""
+    return None if name.endswith("C") else diffrax.Tsit5()
 
 
 def gait_leaf_names(gait) -> tuple[str, ...]:
@@ -160,18 +208,18 @@ class Coding:
 
 
 @eqx.filter_jit
-def _evaluate_together(gaits, robot, controller, objective, constraint, t1, ts):
+def _evaluate_together(gaits, robot, controller, objective, constraint, t1, ts, solver):
     """Speed and power constraint g of a batch of gaits, integrated as one system."""
     batch = jax.tree_util.tree_leaves(gaits)[0].shape[0]
     trajectory = jaxsnake.simulate(
-        robot, gaits, controller, t1, ts=ts, solver=diffrax.Tsit5(), chunk_size=batch, **TOL
+        robot, gaits, controller, t1, ts=ts, solver=solver, chunk_size=batch, **TOL
     )
     f = eqx.filter_vmap(lambda tr: objective(tr))(trajectory)
     g = eqx.filter_vmap(lambda tr: constraint(tr))(trajectory)
     return f, g
 
 
-def evaluate(gaits, robot, controller, objective, constraint, ts):
+def evaluate(gaits, robot, controller, objective, constraint, ts, solver):
     """Speed, power constraint g and success of each of a batch of gaits (NumPy arrays).
 
     The batch is one system of the batched `jaxsnake.simulate`, which raises if any rollout
@@ -181,13 +229,13 @@ def evaluate(gaits, robot, controller, objective, constraint, ts):
     """
     t1 = float(ts[-1])
     try:
-        f, g = _evaluate_together(gaits, robot, controller, objective, constraint, t1, ts)
+        f, g = _evaluate_together(gaits, robot, controller, objective, constraint, t1, ts, solver)
         f, g = np.asarray(f), np.asarray(g)
         return f, g, np.ones(f.shape, bool)
     except eqx.EquinoxRuntimeError:
         batch = jax.tree_util.tree_leaves(gaits)[0].shape[0]
         trajectory = jaxsnake.sweep(
-            robot, gaits, controller, t1, ts=ts, solver=diffrax.Tsit5(), chunk_size=batch, **TOL
+            robot, gaits, controller, t1, ts=ts, solver=solver, chunk_size=batch, **TOL
         )
         f = np.asarray(eqx.filter_vmap(lambda tr: objective(tr))(trajectory))
         g = np.asarray(eqx.filter_vmap(lambda tr: constraint(tr))(trajectory))
@@ -199,11 +247,19 @@ def evaluate(gaits, robot, controller, objective, constraint, ts):
 # ----------------------------------------------------------------------------------------
 
 
-def run_adam(name, starts, steps, seed=0, gait=None):
-    """`optimise_gait` with K = `starts` from the problem's initial gait, or from `gait`."""
+def run_adam(name, starts, steps, seed=0, gait=None, method="adam"):
+    """`optimise_gait` with K = `starts` from the problem's initial gait, or from `gait`
+    (`method="slsqp"`: SLSQP, one start)."""
     robot, gait0, controller, objective, constraints, bounds = benchmark_problem(name)
     gait = gait0 if gait is None else gait
-    kwargs = dict(constraints=constraints, bounds=bounds, starts=starts, **TOL)
+    kwargs = dict(
+        constraints=constraints,
+        bounds=bounds,
+        starts=starts,
+        method=method,
+        solver=solver_for(name),
+        **TOL,
+    )
     key = jax.random.PRNGKey(seed)
     t0 = time.perf_counter()
     optimise_gait(robot, gait, controller, objective, steps=2, key=key, **kwargs)
@@ -214,16 +270,17 @@ def run_adam(name, starts, steps, seed=0, gait=None):
     h = result.history
     feasible_best = np.where(h.feasible, h.objective, -np.inf).max(axis=1)
     run = {
-        "method": "adam" if starts == 1 else f"adam-{starts}",
+        "method": method if starts == 1 else f"{method}-{starts}",
         "kind": "gradient",
         "starts": starts,
-        "steps": steps,
-        "rollouts": (np.arange(1, steps + 1) * starts).tolist(),
+        # SLSQP may end before its budget: the rows it took
+        "steps": h.steps,
+        "rollouts": (np.arange(1, h.steps + 1) * starts).tolist(),
         "best_so_far": np.maximum.accumulate(feasible_best).tolist(),
         "wall_s": h.wall_time.tolist(),
         "total_wall_s": total,
         "warmup_s": compile_s,
-        "gradient_evaluations": steps * starts,
+        "gradient_evaluations": h.steps * starts,
         "best_gait": result.gait if result.feasible else None,
         "best": result.objective if result.feasible else None,
     }
@@ -245,7 +302,7 @@ def run_cma(name, generations, seed, start=None):
     ts = jnp.asarray(sorted(set(objective.times) | set(power.times)))
     options = {"bounds": coding.bounds(), "seed": seed, "verbose": -9}
     es = cma.CMAEvolutionStrategy(mean0, CMA_SIGMA, options)
-    args = (robot, controller, objective, power, ts)
+    args = (robot, controller, objective, power, ts, solver_for(name))
     t0 = time.perf_counter()
     evaluate(coding.decode(np.tile(mean0, (es.popsize, 1))), *args)
     compile_s = time.perf_counter() - t0
@@ -358,7 +415,10 @@ def run_random_starts(name, settings):
     seed k + 1 (seed 0 would make `cma` draw its own)."""
     runs = []
     for k, start in enumerate(draw_random_starts(name, settings["random_starts"])):
-        adam = run_adam(name, 1, settings["adam_steps"], gait=start)
+        if "slsqp_steps" in settings:
+            adam = run_adam(name, 1, settings["slsqp_steps"], gait=start, method="slsqp")
+        else:
+            adam = run_adam(name, 1, settings["adam_steps"], gait=start)
         cma_run = run_cma(name, settings["cma_generations"], k + 1, start=start)
         for run in (adam, cma_run):
             run["start"] = k
@@ -376,7 +436,9 @@ def verify(name, gait):
     robot, _, controller, objective, constraints, _ = benchmark_problem(name)
     (power,) = constraints
     ts = jnp.asarray(sorted(set(objective.times) | set(power.times)))
-    trajectory = jaxsnake.simulate(robot, gait, controller, float(ts[-1]), ts=ts, **TOL)
+    trajectory = jaxsnake.simulate(
+        robot, gait, controller, float(ts[-1]), ts=ts, solver=solver_for(name), **TOL
+    )
     return float(objective(trajectory)), float(power.value(trajectory))
 
 
@@ -425,6 +487,12 @@ def summarise_random_starts(runs) -> dict:
     return out
 
 
+def method_label(run) -> str:
+    if run["kind"] == "cma-es":
+        return "CMA-ES"
+    return {"adam": "Adam", "slsqp": "SLSQP"}.get(run["method"], run["method"])
+
+
 def random_starts_section(name, data) -> str:
     """The Markdown section of the random-start comparison."""
     info = data["random_starts"]
@@ -442,7 +510,7 @@ def random_starts_section(name, data) -> str:
         rows.append(
             [
                 run["start"],
-                "Adam" if run["kind"] == "gradient" else "CMA-ES",
+                method_label(run),
                 "not reached" if run["wall_s_to_1pct"] is None else run["wall_s_to_1pct"],
                 "not reached" if run["rollouts_to_1pct"] is None else run["rollouts_to_1pct"],
                 None if run["best"] is None else f"{run['best']:.5f}",
@@ -470,8 +538,9 @@ def random_starts_section(name, data) -> str:
         return "not reached" if not np.isfinite(v) else f"{v:.0f}"
 
     lines = []
+    labels = {r["kind"]: method_label(r) for r in runs}
     for kind, summary in info["summary"].items():
-        label = "Adam" if kind == "gradient" else "CMA-ES"
+        label = labels[kind]
         lines.append(
             f"- {label}: {summary['reached_1pct']} of {summary['starts']} starts reached 1 % "
             f"within {summary['rollouts_per_start']} rollouts; time to 1 % median "
@@ -487,13 +556,13 @@ def random_starts_section(name, data) -> str:
         f"## {name} from {info['count']} random starts\n\n"
         f"The starts are drawn uniformly in the problem's bounds (seed {info['seed']}: the "
         "amplitudes and the angular frequency; the free phases keep the initial gait's "
-        "values). From each, Adam runs "
-        f"{info['adam_steps']} gradient evaluations and CMA-ES {info['cma_generations']} "
+        f"values). From each, {labels['gradient']} runs "
+        f"{info['gradient_steps']} gradient evaluations and CMA-ES {info['cma_generations']} "
         f"generations of {popsize} ({info['cma_generations'] * popsize} rollouts; "
         f"{info['count'] * info['cma_generations'] * popsize} over all starts), its mean at "
         f"the start and its step {info['cma_sigma']}: the budgets per run of the table above. "
         "'to 1%' is measured against the same best known value. The final objective is the "
-        "speed of the last iterate (Adam's parameters at its last gradient evaluation, "
+        "speed of the last iterate (the gradient method's parameters at its last evaluation, "
         "CMA-ES's distribution mean after its last generation). The iterates settle when, "
         f"over the last {window:.0f} % of the iterations, their speeds span less than "
         f"{100 * info['settle_tolerance']:.1f} % of the final one (the spread, max - min over "
@@ -535,10 +604,16 @@ def plot(results, path):
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="a smoke-size run")
-    parser.add_argument("--only", action="append", choices=("G3", "G19"), help="some problems only")
+    parser.add_argument(
+        "--problems",
+        choices=tuple(PROBLEM_SETS),
+        default="viscous",
+        help="G3 and G19 (viscous, the default) or G3C and G19C (exact Coulomb ground)",
+    )
+    parser.add_argument("--only", action="append", choices=tuple(FULL), help="some problems only")
     args = parser.parse_args(argv)
     settings = QUICK if args.quick else FULL
-    problems = args.only or list(settings)
+    problems = args.only or list(PROBLEM_SETS[args.problems])
     info = machine_info()
     print(
         f"machine: {info['platform']}, {info['cpu_model']} ({info['cpu_count']} CPUs, load "
@@ -550,8 +625,13 @@ def main(argv=None) -> int:
         s = settings[name]
         print(f"\n{name}:")
         runs = []
-        for starts in (1, s["starts"]):
-            run = run_adam(name, starts, s["adam_steps"])
+        adam_runs = [(1, s["adam_steps"], "adam")] if s["adam_steps"] else []
+        if s["starts"]:
+            adam_runs.append((s["starts"], s["adam_steps"], "adam"))
+        if "slsqp_steps" in s:
+            adam_runs.append((1, s["slsqp_steps"], "slsqp"))
+        for starts, steps, method in adam_runs:
+            run = run_adam(name, starts, steps, method=method)
             runs.append(run)
             print(f"  {run['method']:8s} best {run['best']}  ({run['total_wall_s']:.1f} s)")
         for seed in s["cma_seeds"]:
@@ -588,6 +668,7 @@ def main(argv=None) -> int:
                 "count": s["random_starts"],
                 "seed": RANDOM_SEED,
                 "adam_steps": s["adam_steps"],
+                "gradient_steps": s.get("slsqp_steps", s["adam_steps"]),
                 "cma_generations": s["cma_generations"],
                 "cma_sigma": CMA_SIGMA,
                 "settle_fraction": SETTLE_FRACTION,
@@ -597,7 +678,8 @@ def main(argv=None) -> int:
             }
     elapsed = time.perf_counter() - started
 
-    stem = "optimisation-quick" if args.quick else "optimisation"
+    stem = "optimisation" + ("-coulomb" if args.problems == "coulomb" else "")
+    stem += "-quick" if args.quick else ""
     headers = [
         "problem",
         "method",
@@ -639,18 +721,26 @@ def main(argv=None) -> int:
         f"m/s at P = {data['initial_power']:.4f} W."
         for name, data in results.items()
     )
-    notes += (
-        "\n- Re-simulated alone, a gait's mean power differs from its value in a batch by up to "
-        "about 1e-4 relative (the integrand |u_i dphi_i/dt| has kinks, which the adaptive "
-        "steps resolve differently): CMA-ES's best gaits sit exactly on the limit and may "
-        "re-simulate a hair above 1 W; Adam's stay 1e-3 inside it (the augmented "
-        "Lagrangian's margin)."
-    )
+    if args.problems == "coulomb":
+        notes += (
+            "\n- The power limit is on the mean net actuator power (5 W), which "
+            "`MoreauTimeStepping` resolves at its 1 ms step; its constant step makes a gait's "
+            "values the same alone and in a batch."
+        )
+    else:
+        notes += (
+            "\n- Re-simulated alone, a gait's mean power differs from its value in a batch by "
+            "up to about 1e-4 relative (the integrand |u_i dphi_i/dt| has kinks, which the "
+            "adaptive steps resolve differently): CMA-ES's best gaits sit exactly on the "
+            "limit and may re-simulate a hair above 1 W; Adam's stay 1e-3 inside it (the "
+            "augmented Lagrangian's margin)."
+        )
     for name, data in results.items():
         if "random_starts" in data:
             notes += "\n\n" + random_starts_section(name, data)
     text = (
-        f"# Gait optimisation: Adam through the rollout against CMA-ES{' (quick)' if args.quick else ''}\n\n"
+        f"# Gait optimisation{' on exact Coulomb ground' if args.problems == 'coulomb' else ''}: "
+        f"gradients through the rollout against CMA-ES{' (quick)' if args.quick else ''}\n\n"
         f"Machine: {info['platform']}, {info['cpu_model']}, {info['cpu_count']} CPUs "
         f"(load {info['load_average']}), JAX {info['jax']}, float64. The machine is shared, so "
         "wall times are noisy.\n\n"
