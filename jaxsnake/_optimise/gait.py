@@ -52,6 +52,10 @@ from .sqp import optimise_sqp
 __all__ = ["OptimisationHistory", "OptimisationResult", "optimise_gait"]
 
 METHODS = ("adam", "slsqp")
+_ALL_FAILED = (
+    "optimise_gait: every rollout failed (non-finite state or step budget exhausted); "
+    "check the bounds, the gains and max_steps"
+)
 
 _TINY = 1e-12
 
@@ -412,10 +416,7 @@ def optimise_gait(
         wall_time=np.asarray(rows["t"]),
     )
     if not np.any(np.isfinite(best_value)) and not np.any(best_is_feasible):
-        raise RuntimeError(
-            "optimise_gait: every rollout failed (non-finite state or step budget exhausted); "
-            "check the bounds, the gains and max_steps"
-        )
+        raise RuntimeError(_ALL_FAILED)
     if np.any(best_is_feasible):
         k = int(np.argmax(np.where(best_is_feasible, best_value, -np.inf)))
     else:
@@ -460,10 +461,7 @@ def _result_of_rows(spec, start_leaves, rows, n_con) -> OptimisationResult:
         wall_time=np.asarray(rows["t"]),
     )
     if not np.any(success):
-        raise RuntimeError(
-            "optimise_gait: every rollout failed (non-finite state or step budget exhausted); "
-            "check the bounds, the gains and max_steps"
-        )
+        raise RuntimeError(_ALL_FAILED)
     if np.any(feasible):
         best = int(np.argmax(np.where(feasible[:, 0], f[:, 0], -np.inf)))
     else:

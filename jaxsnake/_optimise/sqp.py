@@ -46,39 +46,42 @@ class _Stop(Exception):
 
 
 def _layout(spec, values):
-    """(slices into the flat variable vector, lower, upper) of the non-frozen leaves."""
-    slices, lows, highs, start = [], [], [], 0
+    """((start, stop) of each leaf in the flat variable vector, None for a frozen one;
+    lower; upper) of the non-frozen leaves. The spans are tuples, static under `jit`."""
+    spans, lows, highs, start = [], [], [], 0
     for mode, v in zip(spec.modes, values, strict=True):
         if mode == "frozen":
-            slices.append(None)
+            spans.append(None)
             continue
         size = int(np.size(v))
-        slices.append(slice(start, start + size))
+        spans.append((start, start + size))
         start += size
         bounded = mode == "bounded"
         lows.append(np.zeros(size) if bounded else np.full(size, -np.inf))
         highs.append(np.ones(size) if bounded else np.full(size, np.inf))
-    return slices, np.concatenate(lows), np.concatenate(highs)
+    return tuple(spans), np.concatenate(lows), np.concatenate(highs)
 
 
-def _leaves(spec, slices, values, x):
+def _leaves(spec, spans, values, x):
     """The gait's leaves (batch of one) at the flat variables `x`."""
     out = []
-    for mode, lo, hi, v, s in zip(spec.modes, spec.lows, spec.highs, values, slices, strict=True):
-        if s is None:
+    for mode, lo, hi, v, span in zip(spec.modes, spec.lows, spec.highs, values, spans, strict=True):
+        if span is None:
             out.append(v[None])
             continue
-        part = x[s].reshape(jnp.shape(v))
+        part = x[span[0] : span[1]].reshape(jnp.shape(v))
         if mode == "bounded":
             part = jnp.clip(lo + (hi - lo) * part, lo, hi)
         out.append(part[None])
     return out
 
 
-def _variables(spec, slices, values) -> np.ndarray:
+def _variables(spec, spans, values) -> np.ndarray:
+    """The flat variables of the gait leaves `values` (bounded ones as fractions of their
+    bounds)."""
     parts = []
-    for mode, lo, hi, v, s in zip(spec.modes, spec.lows, spec.highs, values, slices, strict=True):
-        if s is None:
+    for mode, lo, hi, v, span in zip(spec.modes, spec.lows, spec.highs, values, spans, strict=True):
+        if span is None:
             continue
         v, lo, hi = (np.asarray(a, float).ravel() for a in (v, lo, hi))
         if mode == "bounded":
@@ -89,11 +92,12 @@ def _variables(spec, slices, values) -> np.ndarray:
 
 
 @eqx.filter_jit
-def _terms_and_jacobian(x, spec, slices_key, values, rollout, objective, constraints):
-    slices = [None if s is None else slice(*s) for s in slices_key]
+def _terms_and_jacobian(x, spec, spans, values, rollout, objective, constraints):
+    """The objective and constraints `(1 + C,)` at `x`, their Jacobian, the rollout's
+    success and the gait's leaves."""
 
     def terms(x):
-        leaves = _leaves(spec, slices, values, x)
+        leaves = _leaves(spec, spans, values, x)
         trajectory = rollout(jax.tree_util.tree_unflatten(spec.treedef, leaves))
         f, g = evaluate_terms(objective, constraints, trajectory)
         out = jnp.concatenate([f, g[0]])
@@ -108,15 +112,14 @@ def _terms_and_jacobian(x, spec, slices_key, values, rollout, objective, constra
 
 
 def optimise_sqp(spec, values, rollout, objective, constraints, steps, progress, callback):
-    """SLSQP from the gait `values`; returns the rows of `optimise_gait`'s history and its
-    best evaluation. Internal to `optimise_gait`."""
+    """SLSQP from the gait `values`; returns the rows of `optimise_gait`'s history, one an
+    evaluation. Internal to `optimise_gait`."""
     import scipy.optimize
 
-    slices, lower, upper = _layout(spec, values)
-    slices_key = tuple(None if s is None else (s.start, s.stop) for s in slices)
+    spans, lower, upper = _layout(spec, values)
     scales = np.asarray([float(c.scale) for c in constraints])
     n_con = len(constraints)
-    x0 = _variables(spec, slices, values)
+    x0 = _variables(spec, spans, values)
     rows = {k: [] for k in ("f", "g", "norm", "ok", "feasible", "t", "leaves")}
     cache: dict[bytes, tuple] = {}
     size = [None]
@@ -137,7 +140,7 @@ def optimise_sqp(spec, values, rollout, objective, constraints, steps, progress,
         f_g, jacobian, success, leaves = _terms_and_jacobian(
             jnp.asarray(x, rollout.ts.dtype),
             spec,
-            slices_key,
+            spans,
             values,
             rollout,
             objective,
