@@ -295,7 +295,7 @@ def optimise_gait(
         rows = optimise_sqp(
             spec, values, rollout, objective, constraints, steps, progress, callback
         )
-        return _result_of_rows(spec, start_leaves, rows, len(constraints))
+        return _result_of_rows(spec, start_leaves, rows, _np_scales(constraints))
     frozen = _frozen_values(spec, start_leaves)
     # Strongly typed from the start, as every update returns it: one compilation of the step.
     z = strongly_typed(_to_unconstrained(spec, start_leaves))
@@ -440,8 +440,11 @@ def optimise_gait(
     )
 
 
-def _result_of_rows(spec, start_leaves, rows, n_con) -> OptimisationResult:
-    """The `OptimisationResult` of one start's evaluations (`method="slsqp"`)."""
+def _result_of_rows(spec, start_leaves, rows, scales) -> OptimisationResult:
+    """The `OptimisationResult` of one start's evaluations (`method="slsqp"`); `scales`
+    (C,) are the constraints' scales, by which the least violating row is chosen where
+    none is feasible, as for Adam."""
+    n_con = len(scales)
     f = np.stack(rows["f"])
     g = np.stack(rows["g"]).reshape(f.shape[0], 1, n_con)
     feasible, success = np.stack(rows["feasible"]), np.stack(rows["ok"])
@@ -465,7 +468,7 @@ def _result_of_rows(spec, start_leaves, rows, n_con) -> OptimisationResult:
     if np.any(feasible):
         best = int(np.argmax(np.where(feasible[:, 0], f[:, 0], -np.inf)))
     else:
-        violation = np.sum(np.maximum(g[:, 0], 0.0), axis=1)
+        violation = np.sum(np.maximum(g[:, 0] / scales, 0.0), axis=1)
         best = int(np.argmin(np.where(success[:, 0], violation, np.inf)))
     best_leaves = rows["leaves"][best]  # each leading with the one start
     return OptimisationResult(
