@@ -102,6 +102,17 @@ def _make_spec(gait: AbstractGait, bounds: Mapping | None) -> tuple[_Spec, list[
 _EDGE = 1e-6
 
 
+def _fraction_of_bounds(lo, hi, v):
+    """Where `v` lies in [lo, hi], as a fraction (0.5 where lo == hi)."""
+    width = hi - lo
+    return jnp.where(width > 0, (v - lo) / jnp.where(width > 0, width, 1.0), 0.5)
+
+
+def _at_fraction(lo, hi, fraction):
+    """The value at `fraction` of [lo, hi], clipped so the bounds hold in floating point."""
+    return jnp.clip(lo + (hi - lo) * fraction, lo, hi)
+
+
 def _to_unconstrained(spec: _Spec, values: Sequence[Array]) -> list[Array]:
     """The unconstrained parameters of the non-frozen leaves (values may be batched)."""
     out = []
@@ -109,9 +120,7 @@ def _to_unconstrained(spec: _Spec, values: Sequence[Array]) -> list[Array]:
         if mode == "free":
             out.append(v)
         elif mode == "bounded":
-            width = hi - lo
-            fraction = jnp.where(width > 0, (v - lo) / jnp.where(width > 0, width, 1.0), 0.5)
-            fraction = jnp.clip(fraction, _EDGE, 1 - _EDGE)
+            fraction = jnp.clip(_fraction_of_bounds(lo, hi, v), _EDGE, 1 - _EDGE)
             out.append(jnp.log(fraction) - jnp.log1p(-fraction))
     return out
 
@@ -126,7 +135,7 @@ def _from_unconstrained(spec: _Spec, z: Sequence[Array], frozen: Sequence[Array]
         elif mode == "free":
             out.append(next(z))
         else:
-            out.append(jnp.clip(lo + (hi - lo) * jax.nn.sigmoid(next(z)), lo, hi))
+            out.append(_at_fraction(lo, hi, jax.nn.sigmoid(next(z))))
     return out
 
 

@@ -3,10 +3,10 @@ r"""Sequential quadratic programming for `optimise_gait(..., method="slsqp")`.
 SciPy's SLSQP (Kraft's sequential least-squares quadratic programming: a BFGS model of
 the Lagrangian's Hessian, a line search on an exact-penalty merit function) takes the
 constraints $g_j \le 0$ and the bounds as they are, with no penalty weight to tune and
-no learning rate. Every function evaluation is one rollout with its reverse-mode
-Jacobian: the objective and every constraint in one forward pass, differentiated
-together (`jax.jacrev` of the vector $(f, g_1, \dots, g_C)$). For problems of a few to a
-few tens of parameters it reaches a Karush–Kuhn–Tucker point in tens of evaluations
+no learning rate. Every function evaluation is one rollout with its Jacobian: the
+objective and every constraint in one forward pass, differentiated together
+(`jax.jacrev` of the vector $(f, g_1, \dots, g_C)$, or `jax.jacfwd`, below). For
+problems of a few to a few tens of parameters it reaches a Karush–Kuhn–Tucker point in tens of evaluations
 where Adam under the augmented Lagrangian needs hundreds, because the quasi-Newton model
 learns how the speed and the power trade along the constraint boundary.
 
@@ -34,6 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .augmented_lagrangian import AugmentedLagrangian
+from .bounds import _at_fraction, _fraction_of_bounds
 from .rollout import evaluate_terms
 
 __all__: list[str] = []
@@ -71,7 +72,7 @@ def _leaves(spec, spans, values, x):
             continue
         part = x[span[0] : span[1]].reshape(jnp.shape(v))
         if mode == "bounded":
-            part = jnp.clip(lo + (hi - lo) * part, lo, hi)
+            part = _at_fraction(lo, hi, part)
         out.append(part[None])
     return out
 
@@ -83,11 +84,9 @@ def _variables(spec, spans, values) -> np.ndarray:
     for mode, lo, hi, v, span in zip(spec.modes, spec.lows, spec.highs, values, spans, strict=True):
         if span is None:
             continue
-        v, lo, hi = (np.asarray(a, float).ravel() for a in (v, lo, hi))
         if mode == "bounded":
-            width = hi - lo
-            v = np.where(width > 0, (v - lo) / np.where(width > 0, width, 1.0), 0.5)
-        parts.append(v)
+            v = _fraction_of_bounds(lo, hi, v)
+        parts.append(np.asarray(v, float).ravel())
     return np.concatenate(parts)
 
 

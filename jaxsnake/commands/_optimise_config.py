@@ -31,7 +31,6 @@ _KEYS = {
     "bounds": "table",
 }
 _STEPS = {"G3": 200, "G19": 300, "G3C": 200, "G19C": 300}
-_METHOD = {"G3": "adam", "G19": "adam", "G3C": "adam", "G19C": "adam"}
 FIXED = "fixed"
 METHODS = ("adam", "slsqp")  # `optimise_gait(method=...)`
 POWERS = ("absolute", "net")  # `MeanPowerLimit(absolute=True)`, `(absolute=False)`
@@ -112,7 +111,7 @@ def problem_config(name: str = "G3") -> dict:
         "t_end": objective.t_end,
         "max_power": float(power.max_power),
         "power": POWERS[0] if power.absolute else POWERS[1],
-        "method": _METHOD[name],
+        "method": METHODS[0],  # Adam for every problem
         "steps": _STEPS[name],
         "starts": 1,
         "seed": 0,
