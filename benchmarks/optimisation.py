@@ -247,7 +247,7 @@ def evaluate(gaits, robot, controller, objective, constraint, ts, solver):
 # ----------------------------------------------------------------------------------------
 
 
-def run_adam(name, starts, steps, seed=0, gait=None, method="adam"):
+def run_gradient(name, starts, steps, seed=0, gait=None, method="adam"):
     """`optimise_gait` with K = `starts` from the problem's initial gait, or from `gait`
     (`method="slsqp"`: SLSQP, one start)."""
     robot, gait0, controller, objective, constraints, bounds = benchmark_problem(name)
@@ -416,11 +416,11 @@ def run_random_starts(name, settings):
     runs = []
     for k, start in enumerate(draw_random_starts(name, settings["random_starts"])):
         if "slsqp_steps" in settings:
-            adam = run_adam(name, 1, settings["slsqp_steps"], gait=start, method="slsqp")
+            gradient = run_gradient(name, 1, settings["slsqp_steps"], gait=start, method="slsqp")
         else:
-            adam = run_adam(name, 1, settings["adam_steps"], gait=start)
+            gradient = run_gradient(name, 1, settings["adam_steps"], gait=start)
         cma_run = run_cma(name, settings["cma_generations"], k + 1, start=start)
-        for run in (adam, cma_run):
+        for run in (gradient, cma_run):
             run["start"] = k
             run["start_parameters"] = gait_summary(start)
             runs.append(run)
@@ -631,7 +631,7 @@ def main(argv=None) -> int:
         if "slsqp_steps" in s:
             adam_runs.append((1, s["slsqp_steps"], "slsqp"))
         for starts, steps, method in adam_runs:
-            run = run_adam(name, starts, steps, method=method)
+            run = run_gradient(name, starts, steps, method=method)
             runs.append(run)
             print(f"  {run['method']:8s} best {run['best']}  ({run['total_wall_s']:.1f} s)")
         for seed in s["cma_seeds"]:
