@@ -39,8 +39,13 @@ SOURCES = build.source_paths()
 NAMES = list(SOURCES)
 
 # Runs in a fresh interpreter: execute one notebook, report the failing cell, if any.
+# The kernel talks over IPC sockets in a folder of its own, not TCP: two kernels that
+# start at once cannot pick the same port (a TCP kernel can lose that race and never
+# answer, "Address already in use").
 RUNNER = """
+import os
 import sys
+import tempfile
 import nbformat
 from nbclient import NotebookClient
 from nbclient.exceptions import CellExecutionError
@@ -50,6 +55,9 @@ notebook = nbformat.read(path, as_version=4)
 client = NotebookClient(
     notebook, timeout=timeout, kernel_name="python3", resources={"metadata": {"path": cwd}}
 )
+client.km = client.create_kernel_manager()
+client.km.transport = "ipc"
+client.km.ip = os.path.join(tempfile.mkdtemp(prefix="nb-kernel-"), "kernel")
 try:
     client.execute()
 except CellExecutionError as error:
