@@ -102,10 +102,12 @@ def default_solver(robot: SnakeRobot, controller: AbstractController) -> diffrax
 
     - `jaxsnake.MoreauTimeStepping` (implicit time-stepping, first order, constant step)
       for a friction law that is exact and rate-independent (`CoulombFriction` and
-      `DirectionalCoulombFriction` without smoothing) under a linearising controller such
-      as `LinearisingPD`: stick and slip are resolved in every step as a small convex
-      problem, with no stability bound. Under a torque controller such a law is refused
-      with a `ValueError` that says what to do instead.
+      `DirectionalCoulombFriction` without smoothing), and for any robot among obstacles
+      (pegs, walls) on such ground or on viscous ground: stick, slip and contact are
+      resolved in every step as one convex problem, with no stability bound. Under a
+      linearising controller such as `LinearisingPD` its unknowns are the three
+      velocities of (2.45b); under a torque controller (`TorquePD`, with or without
+      `max_torque`, or one of your own) all N + 2 velocities, with the torques implicit.
     - For `TorquePD`: `jaxsnake.ClosedLoopRosenbrock` (linearly implicit, L-stable, 5th
       order, the exact Jacobian of the closed loop, a batch sharing one step) when its
       damping on the link inertia, $4\max k_d / J$, exceeds `TORQUE_STIFF_RATE`
@@ -141,9 +143,9 @@ def default_solver(robot: SnakeRobot, controller: AbstractController) -> diffrax
         raise ValueError(
             f"{type(robot.friction).__name__} without smoothing under "
             f"{type(controller).__name__}: exact Coulomb friction is resolved by "
-            "MoreauTimeStepping, which needs a linearising controller such as LinearisingPD; "
-            "under a torque controller give the friction law a smoothing (m/s), or pass a "
-            "solver yourself"
+            "MoreauTimeStepping, which needs a linearising controller (such as LinearisingPD) "
+            "or a torque controller (such as TorquePD); give the friction law a smoothing "
+            "(m/s), or pass a solver yourself"
         )
     if isinstance(controller, TorquePD):
         rate = torque_damping_rate(robot, controller)
@@ -167,7 +169,7 @@ def default_solver(robot: SnakeRobot, controller: AbstractController) -> diffrax
 
 _OBSTACLES_NEED_TIME_STEPPING = (
     "obstacles (pegs, walls) are resolved by MoreauTimeStepping, which needs a linearising "
-    "controller such as LinearisingPD and exact Coulomb friction (CoulombFriction or "
+    "or a torque controller and exact Coulomb friction (CoulombFriction or "
     "DirectionalCoulombFriction without smoothing) or ViscousFriction; got {robot}"
 )
 
@@ -247,7 +249,8 @@ def resolve_options(
         raise ValueError(
             "solver MoreauTimeStepping needs an exact Coulomb-type friction law (CoulombFriction "
             "or DirectionalCoulombFriction without smoothing) or ViscousFriction, and a "
-            f"linearising controller such as LinearisingPD, got {_described(robot, controller)}"
+            "linearising controller (such as LinearisingPD) or a torque controller (such as "
+            f"TorquePD), got {_described(robot, controller)}"
         )
     if robot.has_obstacles and not isinstance(solver, MoreauTimeStepping):
         raise ValueError(

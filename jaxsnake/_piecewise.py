@@ -89,21 +89,23 @@ def _concatenate_pieces(*parts: Pieces) -> Pieces:
 # ----------------------------------------------------------------------------------------
 
 
-def _solve_symmetric_3x3(h00, h01, h02, h11, h12, h22, b0, b1, b2):
-    """Solve a symmetric positive-definite 3 x 3 system by Cholesky, elementwise over a batch."""
-    l00 = jnp.sqrt(h00)
-    l10 = h01 / l00
-    l20 = h02 / l00
-    l11 = jnp.sqrt(h11 - l10**2)
-    l21 = (h12 - l20 * l10) / l11
-    l22 = jnp.sqrt(h22 - l20**2 - l21**2)
-    z0 = b0 / l00
-    z1 = (b1 - l10 * z0) / l11
-    z2 = (b2 - l20 * z0 - l21 * z1) / l22
-    x2 = z2 / l22
-    x1 = (z1 - l21 * x2) / l11
-    x0 = (z0 - l10 * x1 - l20 * x2) / l00
-    return jnp.stack([x0, x1, x2])
+def _solve_symmetric(hessian, rhs):
+    """Solve a symmetric positive-definite n x n system by an unrolled Cholesky
+    factorisation, elementwise over a batch: `hessian[i][j]` (j <= i) and `rhs[i]` are
+    arrays of the batch's shape. Returns the solution, an array `(n, *B)`."""
+    n = len(rhs)
+    low = [[None] * n for _ in range(n)]
+    for j in range(n):
+        low[j][j] = jnp.sqrt(hessian[j][j] - sum(low[j][k] ** 2 for k in range(j)))
+        for i in range(j + 1, n):
+            low[i][j] = (hessian[i][j] - sum(low[i][k] * low[j][k] for k in range(j))) / low[j][j]
+    z = []
+    for i in range(n):
+        z.append((rhs[i] - sum(low[i][k] * z[k] for k in range(i))) / low[i][i])
+    x = [None] * n
+    for i in reversed(range(n)):
+        x[i] = (z[i] - sum(low[k][i] * x[k] for k in range(i + 1, n))) / low[i][i]
+    return jnp.stack(x)
 
 
 def friction_impulse(jac, free, upper, lower, metric, h, warm_start, stick_velocity, iterations):
@@ -130,61 +132,70 @@ def friction_impulse(jac, free, upper, lower, metric, h, warm_start, stick_veloc
     return impulse, force, modes == 0, converged
 
 
-def piecewise_impulse(jac, free, pieces, metric, h, warm_start, stick_velocity, iterations):
+def piecewise_impulse(
+    jac, free, pieces, metric, h, warm_start, stick_velocity, iterations, momentum=None
+):
     r"""The minimiser $\Delta\nu$ of
-    $\tfrac12\Delta\nu^T\mathbf M\Delta\nu + h\sum_k D_k(a_k + \mathbf j_k\cdot\Delta\nu)$,
+    $\tfrac12\Delta\nu^T\mathbf M\Delta\nu - \Delta\nu^T\mathbf r
+    + h\sum_k D_k(a_k + \mathbf j_k\cdot\Delta\nu)$,
     each $D_k$ convex and piecewise quadratic (`Pieces`: its force $-D_k'$ constant below and
     above a middle piece, affine on it).
 
-    **Arguments:** `jac`, three arrays `(K, *B)`: the rows of $\mathbf j_k$; `free`, the
-    component velocities $a_k$ without the impulse; `pieces`; `metric`: the diagonal of
-    $\mathbf M$ (three arrays `*B`); `h`; `warm_start`, the previous step's impulse
-    `(3, *B)` and each component's piece `(K, *B)` (held there at the start when 0, the
-    middle piece; classified by its velocity otherwise), where the walk starts;
+    **Arguments:** `jac`, n arrays `(K, *B)`: the columns of the components' Jacobian, one
+    per unknown; `free`, the component velocities $a_k$ without the impulse; `pieces`;
+    `metric`: $\mathbf M$, its diagonal (a tuple of n arrays `*B`) or the whole symmetric
+    positive-definite matrix (an array `(n, n, *B)`); `h`; `warm_start`, the previous
+    step's impulse `(n, *B)` and each component's piece `(K, *B)` (held there at the start
+    when 0, the middle piece; classified by its velocity otherwise), where the walk starts;
     `stick_velocity`, the scale of the tolerance with which a velocity lies on a piece;
-    `iterations`, the most iterations.
+    `iterations`, the most iterations; `momentum`, $\mathbf r$ `(n, *B)`, or None for
+    zero.
 
-    **Returns:** `(impulse (3, *B), force (K, *B), modes (K, *B), converged (*B))`: the
+    **Returns:** `(impulse (n, *B), force (K, *B), modes (K, *B), converged (*B))`: the
     components' forces $-D_k'$ and pieces at the minimiser.
     """
     component = jnp.arange(free.shape[0]).reshape((-1,) + (1,) * (free.ndim - 1))
+    n = len(jac)
+    diagonal = isinstance(metric, tuple)
 
-    def closures(jac, free, pieces, metric):
-        j0, j1, j2 = jac
-        m0, m1, m2 = metric
+    def closures(jac, free, pieces, metric, momentum):
         stiffness = -h * pieces.slope
 
         def velocity(x):
-            return free + j0 * x[0] + j1 * x[1] + j2 * x[2]
+            return free + sum(jac[a] * x[a] for a in range(n))
 
         def force(v, mode):
             outer = pieces.outer_mean + mode.astype(v.dtype) * pieces.outer_half
             return jnp.where(mode == 0, pieces.offset + pieces.slope * v, outer)
 
+        def mass(a, b):
+            if diagonal:
+                return metric[a] if a == b else 0.0
+            return metric[a, b]
+
         def newton_step(x, v, mode):
             f = force(v, mode)
-            g0 = m0 * x[0] - h * jnp.sum(j0 * f, axis=0)
-            g1 = m1 * x[1] - h * jnp.sum(j1 * f, axis=0)
-            g2 = m2 * x[2] - h * jnp.sum(j2 * f, axis=0)
             k = jnp.where(mode == 0, stiffness, 0.0)
-            kj0, kj1, kj2 = k * j0, k * j1, k * j2
-            return _solve_symmetric_3x3(
-                m0 + jnp.sum(kj0 * j0, axis=0),
-                jnp.sum(kj0 * j1, axis=0),
-                jnp.sum(kj0 * j2, axis=0),
-                m1 + jnp.sum(kj1 * j1, axis=0),
-                jnp.sum(kj1 * j2, axis=0),
-                m2 + jnp.sum(kj2 * j2, axis=0),
-                -g0,
-                -g1,
-                -g2,
-            )
+            kj = [k * jac[a] for a in range(n)]
+            gradient = []
+            for a in range(n):
+                inertial = (
+                    metric[a] * x[a] if diagonal else sum(metric[a, b] * x[b] for b in range(n))
+                )
+                if momentum is not None:
+                    inertial = inertial - momentum[a]
+                gradient.append(inertial - h * jnp.sum(jac[a] * f, axis=0))
+            hessian = [
+                [mass(a, b) + jnp.sum(kj[a] * jac[b], axis=0) for b in range(a + 1)]
+                for a in range(n)
+            ]
+            return _solve_symmetric(hessian, [-g for g in gradient])
 
         return velocity, force, newton_step
 
-    frozen = jax.lax.stop_gradient((jac, free, pieces, metric))
+    frozen = jax.lax.stop_gradient((jac, free, pieces, metric, momentum))
     velocity, _, newton_step = closures(*frozen)
-    j0, j1, j2 = frozen[0]
+    frozen_jac = frozen[0]
     lo, hi = (
         e if isinstance(e, float) else jax.lax.stop_gradient(e) for e in (pieces.lo, pieces.hi)
     )
@@ -209,7 +220,7 @@ def piecewise_impulse(jac, free, pieces, metric, h, warm_start, stick_velocity, 
     def walk(carry):
         i, x, v, mode, _ = carry
         d = newton_step(x, v, mode)
-        q = j0 * d[0] + j1 * d[1] + j2 * d[2]
+        q = sum(frozen_jac[a] * d[a] for a in range(n))
         inverse_q = 1.0 / jnp.where(q == 0, 1.0, q)
         to_upper = (hi - v) * inverse_q
         to_lower = (lo - v) * inverse_q
@@ -256,7 +267,7 @@ def piecewise_impulse(jac, free, pieces, metric, h, warm_start, stick_velocity, 
 
     # One Newton step on the final piece with gradients: its value is the minimiser (the
     # step is zero there) and its derivative that of the optimality conditions.
-    velocity, force, newton_step = closures(jac, free, pieces, metric)
+    velocity, force, newton_step = closures(jac, free, pieces, metric, momentum)
     x = jax.lax.stop_gradient(x)
     impulse = x + newton_step(x, velocity(x), mode)
     return impulse, force(velocity(impulse), mode), mode, converged

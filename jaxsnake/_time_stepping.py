@@ -66,7 +66,7 @@ from ._piecewise import (
 )
 from ._schema import supports_batch_minor
 from ._trig import sincos
-from .control import AbstractController, AbstractLinearisingController
+from .control import AbstractController, AbstractLinearisingController, AbstractTorqueController
 from .environment import contact_geometry
 from .kinematics import cumulative_sum, k_products, k_transpose_products, v_products
 from .robot import SnakeRobot
@@ -83,31 +83,43 @@ DEFAULT_CONTACTS_PER_LINK = 6
 
 
 def supports_time_stepping(robot: SnakeRobot, controller: AbstractController) -> bool:
-    """Whether `MoreauTimeStepping` applies: a linearising controller (2.44) and a friction
-    law whose dissipation is piecewise quadratic, an exact rate-independent law (one that
-    gives `sliding_force_bounds`) or a linear viscous one (`viscous_coefficients`)."""
+    """Whether `MoreauTimeStepping` applies: a linearising controller (2.44) or a torque
+    controller, and a friction law whose dissipation is piecewise quadratic, an exact
+    rate-independent law (one that gives `sliding_force_bounds`) or a linear viscous one
+    (`viscous_coefficients`)."""
     friction = robot.friction
-    return isinstance(controller, AbstractLinearisingController) and (
+    return isinstance(controller, (AbstractLinearisingController, AbstractTorqueController)) and (
         friction.sliding_force_bounds(robot.mass) is not None
         or friction.viscous_coefficients() is not None
     )
 
 
-class MoreauTimeStepping(diffrax.AbstractSolver):
-    r"""Implicit time-stepping for exact Coulomb friction under the linearising controller.
+def shape_is_prescribed(controller: AbstractController) -> bool:
+    """Whether the controller prescribes the joint motion (a linearising controller), so
+    that a step has the three unknowns of (2.45b), not all N + 2 velocities."""
+    return isinstance(controller, AbstractLinearisingController)
 
-    Moreau's midpoint scheme with the ground-friction impulse solved as a three-variable
-    convex problem in $(\dot\theta_N, \dot{\mathbf p})$ every step, so that links stick and
-    slip exactly as the set-valued sign of (2.17)–(2.19) says (see `jaxsnake._time_stepping`
-    for the step). First order, with a constant step `dt0` (default 1 ms); the tolerances
-    `rtol` and `atol` do not apply to it. The default solver of `jaxsnake.simulate` and
-    `jaxsnake.sweep` for `CoulombFriction` and `DirectionalCoulombFriction` without
-    smoothing under `LinearisingPD`, and for any robot among obstacles (an `Environment`
-    with pegs or walls) under a linearising controller, viscous ground included.
+
+class MoreauTimeStepping(diffrax.AbstractSolver):
+    r"""Implicit time-stepping for exact Coulomb friction and obstacles, under a
+    linearising or a torque controller.
+
+    Moreau's midpoint scheme with the ground-friction, contact and (under a torque
+    controller) joint-torque impulses solved as one convex problem every step, so that
+    links stick and slip exactly as the set-valued sign of (2.17)–(2.19) says. Under a
+    linearising controller (2.44) the shape is prescribed and the problem has the three
+    unknowns $(\dot\theta_N, \dot{\mathbf p})$ (see `jaxsnake._time_stepping`); under a
+    torque controller such as `TorquePD` it has all N + 2 velocities, with the torques
+    implicit and a `max_torque` exact (see `jaxsnake._torque_stepping`). First order, with
+    a constant step `dt0` (default 1 ms); the tolerances `rtol` and `atol` do not apply to
+    it. The default solver of `jaxsnake.simulate` and `jaxsnake.sweep` for
+    `CoulombFriction` and `DirectionalCoulombFriction` without smoothing, and for any
+    robot among obstacles (an `Environment` with pegs or walls), viscous ground included.
 
     The work quadratures and the torques `u` of the `Trajectory` are the scheme's own: `u`
     at a save time is the torque of the step that ends there (linearly interpolated
-    between steps), with the friction that holds stuck links and the contact forces.
+    between steps), with the friction that holds stuck links, the contact forces and the
+    torque limit.
 
     **Arguments:**
 
@@ -148,12 +160,19 @@ class MoreauTimeStepping(diffrax.AbstractSolver):
 
     def init(self, terms, t0, t1, y0, args):
         # The previous step's impulse, pieces and contact forces: the warm start of the walk.
-        return initial_solver_state(args[0], y0.shape[1:], y0.dtype, self.contacts_per_link)
+        robot, _, controller = args
+        return initial_solver_state(
+            robot, y0.shape[1:], y0.dtype, self.contacts_per_link, shape_is_prescribed(controller)
+        )
 
     def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
         del terms, made_jump
         robot, gait, controller = args
-        y1, warm_start, converged = moreau_step(
+        if shape_is_prescribed(controller):
+            step = moreau_step
+        else:
+            from ._torque_stepping import torque_step as step
+        y1, warm_start, converged = step(
             robot,
             gait,
             controller,
@@ -222,16 +241,20 @@ def contact_impulse_size(robot: SnakeRobot) -> int:
     return 2 * robot.environment.n_obstacles * robot.n_links
 
 
-def initial_solver_state(robot: SnakeRobot, batch: tuple[int, ...], dtype, contacts_per_link):
+def initial_solver_state(
+    robot: SnakeRobot, batch: tuple[int, ...], dtype, contacts_per_link, prescribed_shape=True
+):
     """The warm start before the first step: no impulse, every component classified by
-    its velocity (mode 2), no contact force. The step's problem has 2N ground components
-    and a normal and a tangential one for each of the M N contacts it resolves; the
-    contact forces are kept for all C N contacts."""
+    its velocity (mode 2), no contact force. The step's problem has 2N ground components,
+    N - 1 joint torques when the shape is not prescribed, and a normal and a tangential
+    one for each of the M N contacts it resolves; the contact forces are kept for all C N
+    contacts. Its unknowns are the three velocities of (2.45b) or all N + 2."""
     every, resolved = contacts_resolved(robot, contacts_per_link)
     n = robot.n_links
+    unknowns, joints = (3, 0) if prescribed_shape else (n + 2, n - 1)
     return (
-        jnp.zeros((3,) + batch, dtype),
-        jnp.full((2 * n + 2 * resolved * n,) + batch, 2, jnp.int32),
+        jnp.zeros((unknowns,) + batch, dtype),
+        jnp.full((2 * n + joints + 2 * resolved * n,) + batch, 2, jnp.int32),
         jnp.zeros((every * n,) + batch, dtype),
     )
 
@@ -367,30 +390,10 @@ def moreau_step(
     link_moment = 0.0
     impulses = []
     if obstacles:
-        pairs = contact.normal_x.shape[0]
-        lam, f_tangent = force[2 * n : 2 * n + pairs], force[2 * n + pairs :]
-        shape = contact.normal_x.shape
-        nx, ny = (
-            contact.normal_x.reshape((-1, n) + shape[1:]),
-            contact.normal_y.reshape((-1, n) + shape[1:]),
+        cf_x, cf_y, link_moment, impulses, warm_normal = contact_forces(
+            environment, contact, force[2 * n :], h, n
         )
-        lam = lam.reshape(nx.shape)
-        f_tangent = f_tangent.reshape(nx.shape)
-        cf_x, cf_y = lam * nx - f_tangent * ny, lam * ny + f_tangent * nx  # (C, N, *B)
-        lever_x = contact.lever_x.reshape(nx.shape)
-        lever_y = contact.lever_y.reshape(nx.shape)
-        f_x, f_y = f_x + jnp.sum(cf_x, axis=0), f_y + jnp.sum(cf_y, axis=0)
-        link_moment = jnp.sum(lever_x * cf_y - lever_y * cf_x, axis=0)
-        if contact.selected is None:
-            scatter = lambda a: a
-        else:
-            scatter = lambda a: _scatter(a, contact.selected, contact.count)
-        # Per obstacle: a wall's two contacts (tail, head) summed.
-        impulses = [
-            h * _per_obstacle(environment, scatter(cf_x)).reshape((-1,) + shape[1:]),
-            h * _per_obstacle(environment, scatter(cf_y)).reshape((-1,) + shape[1:]),
-        ]
-        warm_normal = scatter(lam).reshape((-1,) + shape[1:])
+        f_x, f_y = f_x + cf_x, f_y + cf_y
         converged = converged & ~contact.overflow
     k_f_x, k_f_y = k_products(f_x, f_y)
     theta_n_ddot = theta_n_ddot_free + impulse[0] / h
@@ -428,6 +431,38 @@ class _Contacts(eqx.Module):
     overflow: Array | bool  # (*B): a link penetrates an obstacle beyond the M nearest
 
 
+def contact_forces(environment, contact: _Contacts, force, h, n):
+    """The contact components' forces `force` (normal, then tangential) as link forces:
+    `(f_x, f_y, moment, impulses, normal)`, the force on each link and its moment about
+    the link's CM `(N, *B)`, the step's impulses per obstacle (for the state's
+    quadratures, a list of the x and y parts) and every contact's normal force (the next
+    step's warm start)."""
+    pairs = contact.normal_x.shape[0]
+    lam, f_tangent = force[:pairs], force[pairs:]
+    shape = contact.normal_x.shape
+    nx, ny = (
+        contact.normal_x.reshape((-1, n) + shape[1:]),
+        contact.normal_y.reshape((-1, n) + shape[1:]),
+    )
+    lam = lam.reshape(nx.shape)
+    f_tangent = f_tangent.reshape(nx.shape)
+    cf_x, cf_y = lam * nx - f_tangent * ny, lam * ny + f_tangent * nx  # (C, N, *B)
+    lever_x = contact.lever_x.reshape(nx.shape)
+    lever_y = contact.lever_y.reshape(nx.shape)
+    moment = jnp.sum(lever_x * cf_y - lever_y * cf_x, axis=0)
+    if contact.selected is None:
+        scatter = lambda a: a
+    else:
+        scatter = lambda a: _scatter(a, contact.selected, contact.count)
+    # Per obstacle: a wall's two contacts (tail, head) summed.
+    impulses = [
+        h * _per_obstacle(environment, scatter(cf_x)).reshape((-1,) + shape[1:]),
+        h * _per_obstacle(environment, scatter(cf_y)).reshape((-1,) + shape[1:]),
+    ]
+    normal = scatter(lam).reshape((-1,) + shape[1:])
+    return jnp.sum(cf_x, axis=0), jnp.sum(cf_y, axis=0), moment, impulses, normal
+
+
 def _scatter(values, selected, count):
     """`(M, N, *B)` values of the resolved contacts -> `(C, N, *B)`, zero elsewhere."""
     hits = selected[..., None] == jnp.arange(count)  # (N, *B, M, C)
@@ -441,6 +476,11 @@ def _per_obstacle(environment, values):
     walls = values[environment.n_pegs :]
     walls = walls.reshape((environment.n_walls, 2) + walls.shape[1:]).sum(axis=1)
     return jnp.concatenate([pegs, walls])
+
+
+def _unactuated_point_jacobian(lever_x, lever_y, arm_x, arm_y):
+    """d (contact point velocity) / d (theta_dot_N, p_dot): z x arm, and the identity."""
+    return [(-arm_y, arm_x), (1.0, 0.0), (0.0, 1.0)]
 
 
 def _contacts(
@@ -461,10 +501,18 @@ def _contacts(
     warm_normal,
     stick_velocity,
     contacts_per_link,
+    point_jacobian=None,
 ) -> _Contacts:
     r"""The normal and tangential components of every link's contact with every obstacle,
     at the midpoint configuration: their Jacobians, free velocities and pieces
-    (`jaxsnake.environment` for the model)."""
+    (`jaxsnake.environment` for the model).
+
+    `point_jacobian(lever_x, lever_y, arm_x, arm_y)` gives the columns `(d v_x, d v_y)` of
+    a contact point's velocity with respect to the step's unknowns (arrays `(C, N, *B)`,
+    or numbers); by default those of $(\dot\theta_N, \dot{\mathbf p})$: $\hat{\mathbf z}
+    \times$ the arm from the robot's CM, and the identity."""
+    if point_jacobian is None:
+        point_jacobian = _unactuated_point_jacobian
     gap, nx, ny, lever_x, lever_y = contact_geometry(
         environment, p_mid[0] + rel_x, p_mid[1] + rel_y, c, s, robot.half_length
     )  # (C, N, *B)
@@ -489,11 +537,12 @@ def _contacts(
     old_normal_velocity = nx * (v_x_old - theta_dot_old * lever_y) + ny * (
         v_y_old + theta_dot_old * lever_x
     )
-    # Rows of d v / d (theta_dot_N, p_dot): z x arm and the identity, projected.
-    zx, zy = -arm_y, arm_x
+    # The columns of the contact point's velocity Jacobian, projected on the normal and
+    # the tangent.
+    columns = point_jacobian(lever_x, lever_y, arm_x, arm_y)
     flat = lambda a: a.reshape((-1,) + a.shape[2:])
-    normal_jac = (flat(nx * zx + ny * zy), flat(nx), flat(ny))
-    tangent_jac = (flat(-ny * zx + nx * zy), flat(-ny), flat(nx))
+    normal_jac = tuple(flat(nx * dx + ny * dy) for dx, dy in columns)
+    tangent_jac = tuple(flat(-ny * dx + nx * dy) for dx, dy in columns)
     normal_free = flat(nx * point_vx + ny * point_vy)
     tangent_free = flat(-ny * point_vx + nx * point_vy)
     stiffness = environment.contact_stiffness

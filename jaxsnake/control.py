@@ -13,7 +13,9 @@ import abc
 from typing import ClassVar
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
 from ._checks import as_float_array, check_nonnegative, check_positive
@@ -21,7 +23,7 @@ from ._schema import Parameter
 from .dynamics import dynamics
 from .gaits import Reference
 from .joint_space import linearised_dynamics_batch_minor
-from .kinematics import split_state
+from .kinematics import _difference, split_state
 from .robot import SnakeRobot
 
 __all__ = [
@@ -77,6 +79,40 @@ class AbstractTorqueController(AbstractController):
     def closed_loop(self, robot, x, reference):
         u = self.torque(robot, x, reference)
         return dynamics(robot, x, u), u
+
+    def linearised_torque(
+        self, robot: SnakeRobot, x: Float[Array, " 2*n+4"], reference: Reference, step
+    ) -> tuple[Array, Array, Array | None]:
+        r"""The torques over one step of `jaxsnake.MoreauTimeStepping`, implicit in each
+        joint's own rate.
+
+        `x` is the state predicted at the step's end from the start velocities. The
+        scheme takes joint $j$'s torque at the step's end, where its rate is $z_j$ and its
+        angle has moved by $\tfrac h2$ (`step` / 2) times that rate, as
+        $\mathrm{clip}(u_j + s_j(z_j - \dot\phi_j(\mathbf x)), \pm\tau_j)$.
+
+        **Returns:** `(u, slope, limit)`: the torques at `x` `(N-1,)`, their slopes
+        $s_j \le 0$ (N m s/rad; a damping, so negative or zero) and the limits $\tau_j$
+        (or None for none).
+
+        By default $s_j$ is the derivative of `torque` along joint $j$'s rate, with the
+        angles moving $\tfrac h2$ times as fast (forward-mode, one direction per joint),
+        capped at zero, and there is no limit: the step is implicit in each joint's own
+        damping and stiffness and explicit in how one joint's torque depends on the
+        others. Override it when the torque is known in closed form (as `TorquePD`
+        does, with its saturation).
+        """
+        u = self.torque(robot, x, reference)
+        n = robot.n_links
+        directions = jnp.asarray(np.linalg.pinv(_difference(n)), x.dtype)  # D^+ (N, N-1)
+
+        def along_rates(z):
+            theta_dot = directions @ z
+            dx = jnp.concatenate([0.5 * step * theta_dot, jnp.zeros(2), theta_dot, jnp.zeros(2)])
+            return self.torque(robot, x + dx, reference)
+
+        derivative = jax.jacfwd(along_rates)(jnp.zeros(n - 1, x.dtype))
+        return u, jnp.minimum(jnp.diagonal(derivative), 0.0), None
 
 
 class AbstractLinearisingController(AbstractController):
@@ -182,6 +218,13 @@ class TorquePD(AbstractTorqueController):
         if self.max_torque is not None:
             u = jnp.clip(u, -self.max_torque, self.max_torque)
         return u
+
+    def linearised_torque(self, robot, x, reference, step):
+        # Exact: the PD law is affine in the joint's rate, -(kp h / 2 + kd) its slope.
+        phi, phi_dot = joint_state(robot, x)
+        phi_ref, phi_ref_dot, _ = reference
+        u = self.kp * (phi_ref - phi) + self.kd * (phi_ref_dot - phi_dot)
+        return u, -(0.5 * step * self.kp + self.kd), self.max_torque
 
     @property
     def is_stiff(self) -> bool:

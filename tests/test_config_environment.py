@@ -125,28 +125,12 @@ def test_a_table_that_is_not_a_table_is_refused():
     refused(config, "environment", "must be a table")
 
 
-TORQUE_PD = jaxsnake.TorquePD(2.0, 0.2)
 LINEARISING_PD = jaxsnake.LinearisingPD(20.0, 5.0)
 
 
 @pytest.mark.parametrize(
     "tables, key, match, friction, controller",
     [
-        # A torque controller sets the torques itself: no linearising step to resolve in.
-        (
-            {"controller": {"type": "torque_pd"}},
-            "controller.type",
-            "linearising_pd",
-            jaxsnake.ViscousFriction(1.0, 10.0),
-            TORQUE_PD,
-        ),
-        (
-            {"friction": {"model": "coulomb"}, "controller": {"type": "torque_pd"}},
-            "controller.type",
-            "linearising_pd",
-            jaxsnake.CoulombFriction(0.1, 0.5),
-            TORQUE_PD,
-        ),
         # Smoothed Coulomb friction is not piecewise quadratic.
         (
             {"friction": {"model": "coulomb", "smoothing": 0.01}},
@@ -182,6 +166,9 @@ def test_obstacles_under_what_the_scheme_takes_and_a_slope_alone_are_accepted():
         {"friction": {"model": "coulomb"}},
         {"friction": {"model": "directional_coulomb"}},
         {"simulation": {"solver": "MoreauTimeStepping"}},
+        # A torque controller, which the pegs can bend: all N + 2 velocities in the step.
+        {"controller": {"type": "torque_pd"}},
+        {"friction": {"model": "coulomb"}, "controller": {"type": "torque_pd", "max_torque": 3.0}},
     ):
         robot, _, controller, sim = C.build(tiny(environment={"walls": WALLS}, **tables))
         assert isinstance(jaxsnake.default_solver(robot, controller), jaxsnake.MoreauTimeStepping)

@@ -105,8 +105,8 @@ def test_obstacles_need_the_time_stepping_scheme():
     assert isinstance(jaxsnake.default_solver(robot, CONTROLLER), jaxsnake.MoreauTimeStepping)
     with pytest.raises(ValueError, match="obstacle"):
         jaxsnake.simulate(robot, still_gait(), CONTROLLER, 0.1, solver=diffrax.Dopri8())
-    with pytest.raises(ValueError, match="obstacles"):
-        jaxsnake.default_solver(robot, jaxsnake.TorquePD(1.0, 0.1))
+    torque = jaxsnake.TorquePD(1.0, 0.1)
+    assert isinstance(jaxsnake.default_solver(robot, torque), jaxsnake.MoreauTimeStepping)
     smoothed = robot_in(
         Environment(pegs=[[0.0, 0.5, 0.05]]), jaxsnake.CoulombFriction(0.1, 1, smoothing=0.01)
     )

@@ -58,10 +58,18 @@ def test_exact_coulomb_defaults_to_time_stepping():
     )
 
 
-def test_exact_coulomb_under_torque_control_is_refused_with_advice():
+class _Unactuated(jaxsnake.AbstractController):
+    """Neither linearising nor a torque controller: the scheme knows no step for it."""
+
+    def closed_loop(self, robot, x, reference):
+        u = jnp.zeros(robot.n_links - 1)
+        return jaxsnake.dynamics(robot, x, u), u
+
+
+def test_exact_coulomb_under_a_controller_the_scheme_cannot_take_is_refused_with_advice():
     robot = robot_with(jaxsnake.CoulombFriction(0.1, 1.0))
     with pytest.raises(ValueError, match="smoothing"):
-        jaxsnake.default_solver(robot, jaxsnake.TorquePD(1.0, 0.1))
+        jaxsnake.default_solver(robot, _Unactuated())
 
 
 def test_viscous_friction_under_time_stepping_converges_to_the_smooth_solution():

@@ -8,7 +8,6 @@ import copy
 from collections.abc import Mapping
 from typing import Any
 
-from ..control import AbstractLinearisingController
 from ._models import (
     _make_controller,
     _make_environment,
@@ -314,16 +313,16 @@ def _check_size(robot, controller, simulation: Mapping) -> None:
     if exact and not supports_time_stepping(robot, controller) and solver is None:
         raise ConfigError(
             f"friction.smoothing: exact {_model_label(robot.friction)} friction under "
-            f"{_model_label(controller)} is not resolved yet (its stick and slip are solved "
-            "under a linearising controller such as linearising_pd); give friction.smoothing "
-            "(m/s), or a simulation.solver",
+            f"{_model_label(controller)} is not resolved (its stick and slip are solved "
+            "under a linearising or a torque controller); give friction.smoothing (m/s), or "
+            "a simulation.solver",
             "friction.smoothing",
         )
     if isinstance(solver, MoreauTimeStepping) and not supports_time_stepping(robot, controller):
         raise ConfigError(
             "simulation.solver: MoreauTimeStepping needs exact coulomb or directional_coulomb "
-            "friction (no smoothing) or viscous friction, and a linearising controller such as "
-            "linearising_pd",
+            "friction (no smoothing) or viscous friction, and a linearising or a torque "
+            "controller",
             "simulation.solver",
         )
     try:
@@ -358,23 +357,16 @@ def _check_memory(robot, n_save: int) -> None:
 
 _OBSTACLES = (
     "obstacles (environment.pegs, environment.walls) are resolved only by MoreauTimeStepping, "
-    "under a linearising controller such as linearising_pd with exact coulomb or "
-    "directional_coulomb friction (no smoothing) or viscous friction"
+    "with exact coulomb or directional_coulomb friction (no smoothing) or viscous friction"
 )
 
 
 def _check_obstacles(robot, controller, solver) -> None:
-    """Refuse, naming the key to change, obstacles with a controller, a friction law or a
-    solver that `MoreauTimeStepping` cannot take (`jaxsnake.default_solver` and
-    `resolve_options` raise ValueError for them)."""
+    """Refuse, naming the key to change, obstacles with a friction law or a solver that
+    `MoreauTimeStepping` cannot take (`jaxsnake.default_solver` and `resolve_options`
+    raise ValueError for them)."""
     from .._time_stepping import MoreauTimeStepping, supports_time_stepping
 
-    if not isinstance(controller, AbstractLinearisingController):
-        raise ConfigError(
-            f"controller.type: {_OBSTACLES}; {_model_label(controller)} sets the torques "
-            'directly: use type = "linearising_pd", or remove the obstacles',
-            "controller.type",
-        )
     if not supports_time_stepping(robot, controller):
         if getattr(robot.friction, "smoothing", None) is not None:
             raise ConfigError(

@@ -1,0 +1,222 @@
+"""`MoreauTimeStepping` under torque controllers: one implicit step over all N + 2
+velocities (jaxsnake/_torque_stepping.py).
+
+Checked against references written here, independent of the scheme: a Rosenbrock
+reference at tight tolerance on viscous ground (first-order convergence), the smoothed
+Coulomb law at tight tolerance extrapolated to zero smoothing on exact ground, the
+statics of a beam on two pegs (the bending moments from the forces' equilibrium alone),
+central finite differences of the same discrete scheme, and `TorquePD` itself for a
+torque controller written through the documented hook.
+"""
+
+from __future__ import annotations
+
+import diffrax
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxsnake as js
+from jaxsnake.control import joint_state
+from jaxsnake.kinematics import link_positions
+
+HALF_LENGTH, MASS = 0.07, 1.0
+GAIT = js.LateralUndulation(0.4, 2.0, 0.6)
+
+
+def _robot(friction, n=6, environment=None):
+    return js.SnakeRobot(n, HALF_LENGTH, MASS, friction, environment=environment)
+
+
+def _time_stepping(robot, gait, controller, t1, h, **kwargs):
+    # A traced step: every step size shares one compilation.
+    return js.simulate(
+        robot, gait, controller, t1, solver=js.MoreauTimeStepping(), dt0=jnp.asarray(h), **kwargs
+    )
+
+
+# ----------------------------------------------------------------------------------------
+# Every controller on exact ground and among obstacles, by default
+# ----------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "friction",
+    [js.CoulombFriction(0.1, 1.0), js.DirectionalCoulombFriction(0.1, 0.5, 1.0)],
+    ids=["coulomb", "directional"],
+)
+@pytest.mark.parametrize(
+    "controller", [js.TorquePD(5.0, 0.5), js.TorquePD(50.0, 5.0, max_torque=3.0)]
+)
+def test_exact_friction_under_torque_control_defaults_to_time_stepping(friction, controller):
+    assert isinstance(js.default_solver(_robot(friction), controller), js.MoreauTimeStepping)
+
+
+def test_obstacles_under_torque_control_default_to_time_stepping():
+    environment = js.Environment(pegs=[[0.0, 0.2, 0.03]])
+    robot = _robot(js.ViscousFriction(1.0, 10.0), environment=environment)
+    assert isinstance(js.default_solver(robot, js.TorquePD(5.0, 0.5)), js.MoreauTimeStepping)
+
+
+# ----------------------------------------------------------------------------------------
+# Accuracy
+# ----------------------------------------------------------------------------------------
+
+
+def test_viscous_ground_converges_first_order_to_a_tight_reference():
+    robot = _robot(js.ViscousFriction(1.0, 10.0))
+    controller = js.TorquePD(5.0, 0.5)
+    reference = js.simulate(
+        robot, GAIT, controller, 3.0, solver=js.ClosedLoopRosenbrock(), rtol=1e-10, atol=1e-12,
+        max_steps=100_000,
+    )  # fmt: skip
+    travelled = float(jnp.linalg.norm(reference.position[-1]))  # from rest at the origin
+    assert travelled > 0.1
+    errors, torque_errors = [], []
+    for h in (2e-3, 1e-3):
+        trajectory = _time_stepping(robot, GAIT, controller, 3.0, h)
+        errors.append(float(jnp.max(jnp.abs(trajectory.position[-1] - reference.position[-1]))))
+        torque_errors.append(float(jnp.max(jnp.abs(trajectory.u[-1] - reference.u[-1]))))
+    assert errors[1] < 2e-3 * travelled
+    assert 1.7 < errors[0] / errors[1] < 2.3  # first order
+    assert 1.7 < torque_errors[0] / torque_errors[1] < 2.3
+
+
+def test_exact_coulomb_with_a_torque_limit_matches_the_smoothed_limit():
+    # WR's robot: TorquePD(50, 5, max_torque=3) on exact Coulomb ground. The reference is
+    # the smoothed law at tight tolerance, extrapolated linearly to zero smoothing from
+    # eps = 2e-3 and 1e-3 (its error in eps is first order; `benchmarks/` reports the
+    # sequence).
+    exact = _robot(js.CoulombFriction(0.1, 1.0), n=10)
+    controller = js.TorquePD(50.0, 5.0, max_torque=3.0)
+    ts = jnp.linspace(0.0, 6.0, 61)
+
+    def speed(trajectory):
+        return float(trajectory.average_forward_velocity(t_start=3.0))
+
+    smoothed = [
+        speed(
+            js.simulate(
+                _robot(js.CoulombFriction(0.1, 1.0, smoothing=eps), n=10), GAIT, controller, 6.0,
+                ts=ts, rtol=1e-8, atol=1e-10, max_steps=1_000_000,
+            )
+        )  # fmt: skip
+        for eps in (2e-3, 1e-3)
+    ]
+    reference = 2 * smoothed[1] - smoothed[0]
+    trajectory = _time_stepping(exact, GAIT, controller, 6.0, 1e-3, ts=ts)
+    assert bool(trajectory.success)
+    assert reference > 0.3
+    assert abs(speed(trajectory) - reference) < 3e-3 * reference
+    # The limit binds, and the scheme's torques never pass it.
+    largest = float(jnp.max(jnp.abs(trajectory.u)))
+    assert 3.0 - 1e-9 < largest <= 3.0 + 1e-12
+
+
+# ----------------------------------------------------------------------------------------
+# Statics: bent by the pegs against the controller
+# ----------------------------------------------------------------------------------------
+
+
+def test_a_beam_on_two_pegs_bends_by_its_moments_over_kp():
+    # The robot lies straight across a slope, downhill -y, carried by two pegs below its
+    # end links. At rest, joint j's torque balances the moment about the joint of the
+    # forces on links 1..j (u_j = -M_j: link j feels +u_j through D^T u), and TorquePD's
+    # deflection is u / kp. The reactions come from the whole body's balance (vertical
+    # force and moment), along the normals from the pegs' centres, in the final
+    # configuration: statics alone, nothing from the scheme but the rest state.
+    n, slope, radius, width = 6, 0.2, 0.02, 0.03
+    centres = (2 * np.arange(1, n + 1) - n - 1) * HALF_LENGTH
+    pegs = np.array([[centres[0], -(width + radius), radius], [centres[-1], -(width + radius), radius]])
+    environment = js.Environment(
+        slope=slope, downhill=-np.pi / 2, pegs=pegs, link_half_width=width
+    )
+    robot = _robot(js.ViscousFriction(1.0, 10.0), n=n, environment=environment)
+    kp = 50.0
+    controller = js.TorquePD(kp, 5.0, max_torque=3.0)
+    still = js.LateralUndulation(0.0, 1.0, 0.0)
+    trajectory = js.simulate(robot, still, controller, 3.0, ts=jnp.linspace(0.0, 3.0, 31))
+    x = np.asarray(trajectory.x[-1])
+    assert np.max(np.abs(x[n + 2 :])) < 1e-9  # at rest
+    theta = x[:n]
+    c, s = np.cos(theta), np.sin(theta)
+    link_x, link_y = (np.asarray(a) for a in link_positions(robot, trajectory.x[-1]))
+
+    def cross(r, f):
+        return r[0] * f[1] - r[1] * f[0]
+
+    def normal(i, peg):
+        axis, centre = np.array([c[i], s[i]]), peg[:2]
+        cm = np.array([link_x[i], link_y[i]])
+        point = cm + np.clip((centre - cm) @ axis, -HALF_LENGTH, HALF_LENGTH) * axis
+        return (point - centre) / np.linalg.norm(point - centre)
+
+    weight = MASS * 9.81 * np.sin(slope)
+    normals = [normal(0, pegs[0]), normal(n - 1, pegs[1])]
+    cm = np.array([link_x.mean(), link_y.mean()])
+    balance = np.array(
+        [[normals[0][1], normals[1][1]], [cross(pegs[k, :2] - cm, normals[k]) for k in (0, 1)]]
+    )
+    reactions = np.linalg.solve(balance, [n * weight, 0.0])
+    moments = []
+    for j in range(n - 1):
+        joint = np.array([link_x[j] + HALF_LENGTH * c[j], link_y[j] + HALF_LENGTH * s[j]])
+        moment = cross(pegs[0, :2] - joint, reactions[0] * normals[0])
+        moment += sum(cross(np.array([link_x[i], link_y[i]]) - joint, [0.0, -weight]) for i in range(j + 1))
+        moments.append(moment)
+    moments = np.array(moments)
+    phi, _ = joint_state(robot, trajectory.x[-1])
+    assert np.max(np.abs(moments)) > 0.5  # a real load: the beam sags
+    np.testing.assert_allclose(np.asarray(trajectory.u[-1]), -moments, rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(np.asarray(phi), moments / kp, rtol=1e-6, atol=1e-9)
+    assert float(jnp.max(jnp.abs(trajectory.u))) <= 3.0
+
+
+# ----------------------------------------------------------------------------------------
+# The documented hook, and gradients
+# ----------------------------------------------------------------------------------------
+
+
+class WrittenPD(js.AbstractTorqueController):
+    """PD on the joint angles, written as a user would: `torque` only."""
+
+    kp: float
+    kd: float
+
+    def torque(self, robot, x, reference):
+        phi, phi_dot = joint_state(robot, x)
+        phi_ref, phi_ref_dot, _ = reference
+        return self.kp * (phi_ref - phi) + self.kd * (phi_ref_dot - phi_dot)
+
+
+def test_a_torque_controller_of_ones_own_runs_implicitly_through_the_hook():
+    # The hook's default slope is the derivative of `torque` along each joint's rate,
+    # which for a PD law is TorquePD's own -(kp h / 2 + kd): the same scheme, to rounding,
+    # at gains for which an explicit torque would diverge at this step.
+    robot = _robot(js.CoulombFriction(0.1, 1.0))
+    assert isinstance(js.default_solver(robot, WrittenPD(500.0, 50.0)), js.MoreauTimeStepping)
+    ours = js.simulate(robot, GAIT, WrittenPD(500.0, 50.0), 1.0, dt0=2e-3)
+    theirs = js.simulate(robot, GAIT, js.TorquePD(500.0, 50.0), 1.0, dt0=2e-3)
+    assert bool(ours.success)
+    np.testing.assert_allclose(ours.x, theirs.x, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(ours.u, theirs.u, rtol=0, atol=1e-7)
+
+
+def test_gradient_through_the_scheme_matches_finite_differences():
+    robot = _robot(js.ViscousFriction(1.0, 10.0), n=4)
+    controller = js.TorquePD(5.0, 0.5)
+
+    def final_x(amplitude):
+        gait = js.LateralUndulation(amplitude, 2.0, 0.6)
+        trajectory = js.simulate(
+            robot, gait, controller, 0.5, ts=jnp.asarray([0.5]), solver=js.MoreauTimeStepping(),
+            dt0=1e-3, adjoint=diffrax.RecursiveCheckpointAdjoint(),
+        )  # fmt: skip
+        return trajectory.x[-1, 4] + trajectory.work[-1]
+
+    amplitude, step = 0.4, 1e-5
+    gradient = float(jax.grad(final_x)(amplitude))
+    central = float((final_x(amplitude + step) - final_x(amplitude - step)) / (2 * step))
+    assert abs(gradient) > 1e-3
+    assert abs(gradient - central) < 1e-5 * max(1.0, abs(central))
