@@ -158,7 +158,7 @@ def piecewise_impulse(
     n = len(jac)
     diagonal = isinstance(metric, tuple)
 
-    def closures(jac, free, pieces, metric, momentum):
+    def closures(jac, free, pieces, metric, momentum, h):
         stiffness = -h * pieces.slope
 
         def velocity(x):
@@ -193,7 +193,7 @@ def piecewise_impulse(
 
         return velocity, force, newton_step
 
-    frozen = jax.lax.stop_gradient((jac, free, pieces, metric, momentum))
+    frozen = jax.lax.stop_gradient((jac, free, pieces, metric, momentum, h))
     velocity, _, newton_step = closures(*frozen)
     frozen_jac = frozen[0]
     lo, hi = (
@@ -248,11 +248,11 @@ def piecewise_impulse(
         # its own piece, decreasing the function.
         ended = reached & jnp.all(on_own_piece(v, mode), axis=0)
         mode = jnp.where(reached & ~ended, classify(v), mode)
-        return i + 1, x, v, mode, jnp.all(ended)
+        return i + 1, x, v, mode, ended
 
     def running(carry):
         i, _, _, _, ended = carry
-        return (i < iterations) & ~ended
+        return (i < iterations) & ~jnp.all(ended)
 
     # The walk starts from the previous step's impulse, with the components that were on
     # their middle piece (stuck, or a contact pressing) held there and the others
@@ -260,14 +260,35 @@ def piecewise_impulse(
     x0, modes0 = jax.lax.stop_gradient(warm_start)
     v0 = velocity(x0)
     mode0 = jnp.where(modes0 == 0, 0, classify(v0))
-    carry = (0, x0, v0, mode0, jnp.asarray(False))
-    _, x, _, mode, _ = jax.lax.while_loop(running, walk, carry)
-    v_next = velocity(x + newton_step(x, velocity(x), mode))
-    converged = jnp.all(on_own_piece(v_next, mode), axis=0)
+    carry = (0, x0, v0, mode0, jnp.zeros(free.shape[1:], bool))
+    # A rollout whose walk ended sits at the Newton point of its own piece: the minimiser.
+    _, x, _, mode, converged = jax.lax.while_loop(running, walk, carry)
 
-    # One Newton step on the final piece with gradients: its value is the minimiser (the
-    # step is zero there) and its derivative that of the optimality conditions.
-    velocity, force, newton_step = closures(jac, free, pieces, metric, momentum)
-    x = jax.lax.stop_gradient(x)
-    impulse = x + newton_step(x, velocity(x), mode)
+    # The minimiser's derivative is that of the optimality conditions on its piece: the
+    # derivative of one Newton step there, whose value is the minimiser itself (the step
+    # is zero). Taken only when differentiated, so a forward pass solves no extra system.
+    @jax.custom_jvp
+    def minimiser(x, mode, parameters):
+        return x
+
+    @minimiser.defjvp
+    def _(primals, tangents):
+        x, mode, parameters = primals
+
+        def newton_point(parameters):
+            velocity, _, newton_step = closures(*parameters)
+            return x + newton_step(x, velocity(x), mode)
+
+        _, tangent = jax.jvp(newton_point, (parameters,), (tangents[2],))
+        return x, tangent
+
+    parameters = (jac, free, _differentiable(pieces), metric, momentum, h)
+    impulse = minimiser(jax.lax.stop_gradient(x), mode, parameters)
+    velocity, force, _ = closures(jac, free, pieces, metric, momentum, h)
     return impulse, force(velocity(impulse), mode), mode, converged
+
+
+def _differentiable(pieces: Pieces) -> Pieces:
+    """The pieces with number edges (a sliding law's band) as arrays, as a custom
+    derivative's arguments must be."""
+    return jax.tree_util.tree_map(jnp.asarray, pieces)
