@@ -1,0 +1,314 @@
+r"""Steady gaits as periodic orbits: the fixed point of the one-period map, found by
+Newton's method with the exact Jacobian, and its Floquet multipliers.
+
+**The reduced state.** On open, level ground the model of chapter 2 is invariant under
+translations and rotations of the plane: turning every link angle by $\alpha$ and the CM's
+position and velocity by the rotation $\mathbf R(\alpha)$ maps solutions to solutions, and
+a gait whose references depend on time alone (lateral undulation, a `JointGait`) does not
+see the turn. A steady gait is therefore periodic in the reduced state
+
+$$\mathbf r = (\phi, \dot\phi, \mathbf R(-\bar\theta)\dot{\mathbf p}, \dot{\bar\theta})
+\in \mathbb R^{2N+1},$$
+
+the joint angles and rates (2.1), the CM velocity in the heading frame and the heading
+rate, with $\bar\theta$ the heading (2.2). The state with heading 0 and CM at the origin
+that has a given $\mathbf r$ is $\theta = \mathbf T^{-1}(\phi, 0)$,
+$\dot\theta = \mathbf T^{-1}(\dot\phi, \dot{\bar\theta})$ with $\mathbf T$ of (2.6),
+$\mathbf p = 0$, $\dot{\mathbf p}$ the body-frame velocity.
+
+**The period map.** $\mathbf P(\mathbf r)$ integrates that state over one gait period
+$T = 2\pi/\omega$ from $t = 0$ and reduces the end state. A steady gait is a fixed point
+$\mathbf P(\mathbf r^*) = \mathbf r^*$; its net motion per period is the displacement
+$(\Delta x, \Delta y)$ of the CM in the heading frame at the start and the turn
+$\Delta\bar\theta$, an element of SE(2) (Hatton and Choset's reading of a gait), which
+gives the exact steady forward and lateral velocities and turning rate. The fixed point is
+found by `optimistix.Newton` on $\mathbf P(\mathbf r) - \mathbf r$, with the Jacobian by
+forward-mode differentiation through the rollout ($2N+1$ directions). The eigenvalues of
+$\partial\mathbf P/\partial\mathbf r$ at the fixed point are the orbit's Floquet
+multipliers: the orbit is exponentially stable when every one lies inside the unit circle
+(Liljebäck, Pettersen, Stavdahl and Gravdahl, IEEE TAC 56(6), 2011, estimated them by
+finite differences of simulations).
+
+**On exact friction** (`MoreauTimeStepping`) the period map is that of the discrete scheme
+and is piecewise smooth: where a link sticks or slips changes from one piece to the next.
+Its derivative is the scheme's own (through the optimality conditions of each step's
+convex problem, on the piece each step lands on), so Newton converges as on a smooth map
+when the orbit's stick–slip pattern does not change near the fixed point, and the
+multipliers are those of the piece the orbit lies on.
+"""
+
+from __future__ import annotations
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+from jaxtyping import Array, Float
+
+from ._engine import check_controller, check_robot
+from ._simulate import simulate
+from .control import AbstractController
+from .gaits import AbstractGait
+from .kinematics import _t_matrix
+from .robot import SnakeRobot
+
+__all__ = ["PeriodicOrbit", "periodic_orbit", "reduced_state", "state_of_reduced"]
+
+DEFAULT_SETTLE_PERIODS = 4
+
+
+class PeriodicOrbit(eqx.Module):
+    """A steady gait as a periodic orbit of the reduced state (see `periodic_orbit`).
+
+    **Fields:**
+
+    - `state`: the orbit's state (2.35) at $t = 0$ (mod the period), with heading 0 and the
+      CM at the origin, shape `(2N+4,)`.
+    - `reduced`: its reduced state $(\\phi, \\dot\\phi, \\mathbf R(-\\bar\\theta)\\dot{\\mathbf
+      p}, \\dot{\\bar\\theta})$, shape `(2N+1,)`.
+    - `period`: $T$ (s).
+    - `displacement`: the net motion over one period, $(\\Delta x, \\Delta y,
+      \\Delta\\bar\\theta)$: the CM's displacement in the heading frame at the start (m)
+      and the turn (rad), an element of SE(2).
+    - `work`, `absolute_work`: the actuators' net and absolute work over one period (J).
+    - `multipliers`: the Floquet multipliers, the eigenvalues of the period map's Jacobian,
+      largest modulus first (complex, shape `(2N+1,)`).
+    - `jacobian`: that Jacobian, `(2N+1, 2N+1)`.
+    - `residual`: $\\max|\\mathbf P(\\mathbf r) - \\mathbf r|$ at the returned state.
+    - `newton_steps`: Newton's steps.
+    - `robot`: the robot (for the per-weight measures).
+    """
+
+    state: Float[Array, " 2*n+4"]
+    reduced: Float[Array, " 2*n+1"]
+    period: Float[Array, ""]
+    displacement: Float[Array, " 3"]
+    work: Float[Array, ""]
+    absolute_work: Float[Array, ""]
+    multipliers: Array
+    jacobian: Float[Array, "2*n+1 2*n+1"]
+    residual: Float[Array, ""]
+    newton_steps: Array
+    robot: SnakeRobot
+
+    @property
+    def forward_velocity(self) -> Array:
+        """The steady average velocity along the heading at the period's start (m/s)."""
+        return self.displacement[0] / self.period
+
+    @property
+    def lateral_velocity(self) -> Array:
+        """The steady average drift across it (m/s)."""
+        return self.displacement[1] / self.period
+
+    @property
+    def turning_rate(self) -> Array:
+        """The steady turning rate of the heading (rad/s)."""
+        return self.displacement[2] / self.period
+
+    @property
+    def mean_power(self) -> Array:
+        """The steady mean absolute actuator power (W)."""
+        return self.absolute_work / self.period
+
+    @property
+    def mean_net_power(self) -> Array:
+        """The steady mean net actuator power (W): over a period, what friction dissipates."""
+        return self.work / self.period
+
+    def cost_of_transport(self, gravity: float = 9.80665) -> Array:
+        r"""$E / (Nmg\,d)$ over one period: absolute work per weight and distance."""
+        distance = jnp.linalg.norm(self.displacement[:2])
+        return self.absolute_work / (self.robot.total_mass * gravity * distance)
+
+    @property
+    def spectral_radius(self) -> Array:
+        """The largest multiplier's modulus: below 1, the orbit is exponentially stable."""
+        return jnp.max(jnp.abs(self.multipliers))
+
+    @property
+    def is_stable(self) -> Array:
+        return self.spectral_radius < 1.0
+
+
+def _rotation(angle, v):
+    c, s = jnp.cos(angle), jnp.sin(angle)
+    return jnp.stack([c * v[0] - s * v[1], s * v[0] + c * v[1]])
+
+
+def reduced_state(robot: SnakeRobot, x: Float[Array, " 2*n+4"]) -> Float[Array, " 2*n+1"]:
+    r"""The reduced state $(\phi, \dot\phi, \mathbf R(-\bar\theta)\dot{\mathbf p},
+    \dot{\bar\theta})$ of a state (2.35): what the dynamics on open, level ground see."""
+    n = robot.n_links
+    theta, theta_dot, p_dot = x[:n], x[n + 2 : 2 * n + 2], x[2 * n + 2 :]
+    heading = jnp.mean(theta)
+    return jnp.concatenate(
+        [
+            theta[:-1] - theta[1:],
+            theta_dot[:-1] - theta_dot[1:],
+            _rotation(-heading, p_dot),
+            jnp.mean(theta_dot, keepdims=True),
+        ]
+    )
+
+
+def state_of_reduced(robot: SnakeRobot, r: Float[Array, " 2*n+1"]) -> Float[Array, " 2*n+4"]:
+    """The state (2.35) with heading 0 and the CM at the origin whose reduced state is `r`."""
+    n = robot.n_links
+    t_inverse = jnp.asarray(np.linalg.inv(_t_matrix(n)), r.dtype)
+    phi, phi_dot = r[: n - 1], r[n - 1 : 2 * n - 2]
+    p_dot, heading_rate = r[2 * n - 2 : 2 * n], r[2 * n :]
+    theta = t_inverse @ jnp.concatenate([phi, jnp.zeros(1, r.dtype)])
+    theta_dot = t_inverse @ jnp.concatenate([phi_dot, heading_rate])
+    return jnp.concatenate([theta, jnp.zeros(2, r.dtype), theta_dot, p_dot])
+
+
+def _check_symmetric(robot: SnakeRobot, gait) -> None:
+    environment = robot.environment
+    if environment is not None:
+        if environment.has_obstacles:
+            raise ValueError(
+                "periodic_orbit needs open ground: obstacles (pegs, walls) break the plane's "
+                "symmetry, so there is no reduced state; simulate a long rollout instead"
+            )
+        slope = np.asarray(environment.slope)
+        if np.any(slope != 0):
+            raise ValueError(
+                "periodic_orbit needs level ground: a slope (environment.slope = "
+                f"{slope}) pulls in one direction, which breaks the plane's rotation "
+                "symmetry; simulate a long rollout instead"
+            )
+    if not isinstance(gait, AbstractGait) or gait.period is None:
+        raise ValueError(
+            "gait must be a periodic gait (one with a period, such as LateralUndulation or "
+            f"JointGait), got {type(gait).__name__}"
+        )
+    if hasattr(gait, "gait"):  # HeadingControl, PathFollowing: references see the heading
+        raise ValueError(
+            f"gait {type(gait).__name__} steers by the heading or the position, which breaks "
+            "the plane's symmetry: periodic_orbit takes gaits whose references depend on "
+            "time alone (LateralUndulation, EelLike, JointGait)"
+        )
+
+
+def periodic_orbit(
+    robot: SnakeRobot,
+    gait: AbstractGait,
+    controller: AbstractController,
+    *,
+    x0=None,
+    settle_periods: int = DEFAULT_SETTLE_PERIODS,
+    rtol: float = 1e-9,
+    atol: float = 1e-9,
+    max_newton_steps: int = 20,
+    solver: diffrax.AbstractSolver | None = None,
+    solve_rtol: float = 1e-10,
+    solve_atol: float = 1e-12,
+    dt0=None,
+    max_steps: int | None = None,
+) -> PeriodicOrbit:
+    r"""The periodic orbit of a steady gait on open, level ground, found directly.
+
+    The start is the reduced state after `settle_periods` periods from `x0` (default: at
+    rest, straight); Newton's method (`optimistix.Newton`, the exact Jacobian by
+    forward-mode differentiation through one period's rollout) then solves
+    $\mathbf P(\mathbf r) = \mathbf r$ for the reduced state (see `jaxsnake._periodic`).
+
+    **Arguments:** the robot, a gait whose references depend on time alone and have a
+    period, and a controller; `x0`, the state to settle from; `settle_periods`, the periods
+    simulated before Newton starts (0 starts from `x0` itself); `rtol`, `atol`, Newton's
+    tolerances on the reduced state; `max_newton_steps`; `solver`, `solve_rtol`,
+    `solve_atol`, `dt0`, `max_steps`: how each period is integrated (as `jaxsnake.simulate`;
+    tight tolerances by default, since Newton converges only as far as the map is
+    accurate; `MoreauTimeStepping` takes `dt0` instead).
+
+    **Returns:** a `PeriodicOrbit`.
+
+    **Raises:** `ValueError` for ground or a gait without the symmetry (slopes, obstacles,
+    steering gaits) or a gait without a period; `RuntimeError`, saying which, when the
+    rollout fails or Newton does not converge within `max_newton_steps` (the gait may not
+    settle, or the start is too far from the orbit: simulate longer with
+    `settle_periods`).
+    """
+    robot = check_robot(robot)
+    controller = check_controller(controller)
+    _check_symmetric(robot, gait)
+    if not (isinstance(settle_periods, int) and settle_periods >= 0):
+        raise ValueError(f"settle_periods must be a non-negative integer, got {settle_periods!r}")
+    if not (isinstance(max_newton_steps, int) and max_newton_steps > 0):
+        raise ValueError(f"max_newton_steps must be a positive integer, got {max_newton_steps!r}")
+    period = jnp.asarray(gait.period, float)
+    if period.ndim != 0:
+        raise ValueError("periodic_orbit takes one gait, not a batch: its period must be a scalar")
+    options = dict(solver=solver, rtol=solve_rtol, atol=solve_atol, dt0=dt0, max_steps=max_steps)
+
+    def one_period(x, adjoint=None):
+        trajectory = simulate(
+            robot, gait, controller, period, x0=x, ts=jnp.stack([0.0 * period, period]),
+            adjoint=adjoint, **options,
+        )  # fmt: skip
+        return trajectory
+
+    # The start: settle from x0 (a multiple of the period, so the phase is the orbit's).
+    n = robot.n_links
+    x = jnp.zeros(2 * n + 4) if x0 is None else jnp.asarray(x0, float)
+    if x.shape != (2 * n + 4,):
+        raise ValueError(f"x0 must have shape ({2 * n + 4},), got {x.shape}")
+    if settle_periods:
+        settled = simulate(
+            robot, gait, controller, settle_periods * period, x0=x,
+            ts=jnp.asarray([settle_periods * period]), **options,
+        )  # fmt: skip
+        x = settled.x[-1]
+    r0 = reduced_state(robot, x)
+
+    forward = diffrax.ForwardMode()
+
+    def period_map(r, args=None):
+        end = one_period(state_of_reduced(robot, r), adjoint=forward).x[-1]
+        return reduced_state(robot, end)
+
+    def residual(r, args):
+        return period_map(r) - r
+
+    solution = optx.root_find(
+        residual,
+        optx.Newton(rtol=rtol, atol=atol),
+        r0,
+        max_steps=max_newton_steps,
+        throw=False,
+    )
+    if solution.result != optx.RESULTS.successful:
+        raise RuntimeError(
+            f"periodic_orbit: Newton's method did not converge within max_newton_steps = "
+            f"{max_newton_steps} ({optx.RESULTS[solution.result]}); the gait may not settle "
+            f"to a periodic orbit, or the start after settle_periods = {settle_periods} "
+            "periods is too far from it: raise settle_periods"
+        )
+    r = solution.value
+    state = state_of_reduced(robot, r)
+    trajectory = one_period(state)
+    if not bool(trajectory.success):
+        raise RuntimeError("periodic_orbit: the rollout over one period failed at the orbit")
+    end = trajectory.x[-1]
+    jacobian = jax.jacfwd(period_map)(r)
+    multipliers = np.linalg.eigvals(np.asarray(jacobian))
+    multipliers = multipliers[np.argsort(-np.abs(multipliers))]
+    end_residual = jnp.max(jnp.abs(reduced_state(robot, end) - r))
+    if not bool(jnp.isfinite(end_residual)):
+        raise RuntimeError("periodic_orbit: the period map is not finite at the orbit")
+    return PeriodicOrbit(
+        state=state,
+        reduced=r,
+        period=period,
+        displacement=jnp.concatenate([end[n : n + 2], jnp.mean(end[:n], keepdims=True)]),
+        work=trajectory.work[-1],
+        absolute_work=trajectory.absolute_work[-1],
+        multipliers=jnp.asarray(multipliers),
+        jacobian=jacobian,
+        residual=end_residual,
+        newton_steps=solution.stats["num_steps"],
+        robot=robot,
+    )

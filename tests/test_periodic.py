@@ -1,0 +1,172 @@
+"""Steady gaits as periodic orbits (`jaxsnake.periodic_orbit`, jaxsnake/_periodic.py).
+
+Checked against references written here: a long rollout from rest, which settles onto
+the orbit (its per-period net motion and its reduced state); the analytic multipliers of
+the shape under the linearising controller, whose tracking error obeys
+e'' + kd e' + kp e = 0 whatever the friction (2.45a), so that 2(N-1) of the period map's
+multipliers are exp(lambda T) with lambda the roots of s^2 + kd s + kp; the contraction
+of a long rollout towards the orbit, against the largest multiplier; and central finite
+differences of the period map.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxsnake as js
+from jaxsnake._periodic import reduced_state, state_of_reduced
+
+N = 5
+GAIT = js.LateralUndulation(0.4, 2.0, 0.6)
+PERIOD = 2 * np.pi / 2.0
+CONTROLLER = js.LinearisingPD(20.0, 5.0)
+
+
+def _robot(friction=None, environment=None):
+    friction = js.ViscousFriction(1.0, 10.0) if friction is None else friction
+    return js.SnakeRobot(N, 0.07, 1.0, friction, environment=environment)
+
+
+def _rotation(angle):
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s], [s, c]])
+
+
+def _per_period(robot, gait, controller, periods, **kwargs):
+    """A long rollout from rest saved at every period: the reduced states and, per
+    period, the net motion in the heading frame at its start."""
+    ts = PERIOD * np.arange(periods + 1)
+    trajectory = js.simulate(robot, gait, controller, ts[-1], ts=jnp.asarray(ts), **kwargs)
+    x = np.asarray(trajectory.x)
+    heading = x[:, :N].mean(axis=1)
+    moves = []
+    for k in range(periods):
+        d = _rotation(-heading[k]) @ (x[k + 1, N : N + 2] - x[k, N : N + 2])
+        moves.append([d[0], d[1], heading[k + 1] - heading[k]])
+    reduced = np.stack([np.asarray(reduced_state(robot, jnp.asarray(s))) for s in x])
+    return reduced, np.asarray(moves)
+
+
+@pytest.fixture(scope="module")
+def viscous_orbit():
+    return js.periodic_orbit(_robot(), GAIT, CONTROLLER)
+
+
+def test_the_reduced_state_round_trips_and_drops_the_plane_symmetry():
+    rng = np.random.default_rng(0)
+    robot = _robot()
+    r = jnp.asarray(rng.normal(size=2 * N + 1))
+    x = state_of_reduced(robot, r)
+    np.testing.assert_allclose(reduced_state(robot, x), r, atol=1e-12)
+    assert abs(float(jnp.mean(x[:N]))) < 1e-12
+    # A turned and shifted copy has the same reduced state.
+    angle = 0.7
+    turned = np.asarray(x).copy()
+    turned[:N] += angle
+    turned[N : N + 2] = _rotation(angle) @ turned[N : N + 2] + [1.0, -2.0]
+    turned[2 * N + 2 :] = _rotation(angle) @ turned[2 * N + 2 :]
+    np.testing.assert_allclose(reduced_state(robot, jnp.asarray(turned)), r, atol=1e-12)
+
+
+def test_the_orbit_is_where_a_long_rollout_settles(viscous_orbit):
+    orbit = viscous_orbit
+    assert float(orbit.residual) < 1e-8
+    reduced, moves = _per_period(_robot(), GAIT, CONTROLLER, 16, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(reduced[-1], orbit.reduced, atol=1e-7)
+    np.testing.assert_allclose(moves[-1], orbit.displacement, atol=1e-8)
+    assert float(orbit.forward_velocity) > 0.01
+    assert abs(float(orbit.turning_rate)) < 0.1 * abs(float(orbit.forward_velocity)) / 0.07
+    # The steady mean power is the last period's mean power of the long rollout.
+    assert float(orbit.mean_power) > 0 and float(orbit.mean_power) >= float(orbit.mean_net_power)
+
+
+def test_the_shape_multipliers_are_those_of_the_tracking_error(viscous_orbit):
+    kp, kd = 20.0, 5.0
+    roots = np.roots([1.0, kd, kp])
+    expected = np.exp(roots * PERIOD)
+    multipliers = np.asarray(viscous_orbit.multipliers)
+    for value in expected:  # each with multiplicity N - 1
+        close = np.abs(multipliers - value) < 1e-6 * max(1.0, abs(value)) + 1e-9
+        assert close.sum() >= N - 1, (value, multipliers)
+    assert bool(viscous_orbit.is_stable)
+
+
+def test_the_largest_multiplier_is_the_rate_a_rollout_approaches_the_orbit(viscous_orbit):
+    orbit = viscous_orbit
+    reduced, _ = _per_period(_robot(), GAIT, CONTROLLER, 4, rtol=1e-10, atol=1e-12)
+    distance = np.linalg.norm(reduced - np.asarray(orbit.reduced), axis=1)
+    # The next multipliers are far smaller, so from the second period on the distance
+    # falls by the largest one per period (until it meets the solve's tolerance).
+    ratios = distance[2:4] / distance[1:3]
+    radius = float(orbit.spectral_radius)
+    assert 0.0 < radius < 1.0
+    assert distance[3] > 1e-6
+    np.testing.assert_allclose(ratios, radius, rtol=0.1)
+
+
+def test_the_period_map_jacobian_matches_finite_differences(viscous_orbit):
+    orbit = viscous_orbit
+    robot = _robot()
+
+    def period_map(r):
+        x = js.simulate(
+            robot, GAIT, CONTROLLER, PERIOD, x0=state_of_reduced(robot, r),
+            ts=jnp.asarray([PERIOD]), rtol=1e-11, atol=1e-13,
+        ).x[-1]  # fmt: skip
+        return np.asarray(reduced_state(robot, x))
+
+    step = 1e-5
+    for column in (0, N, 2 * N - 1, 2 * N):  # a joint angle and rate, a velocity, the turn
+        e = np.zeros(2 * N + 1)
+        e[column] = step
+        central = (period_map(orbit.reduced + e) - period_map(orbit.reduced - e)) / (2 * step)
+        np.testing.assert_allclose(np.asarray(orbit.jacobian)[:, column], central, atol=1e-5)
+
+
+def test_orbits_on_exact_coulomb_ground_under_both_controllers():
+    # Exact Coulomb friction through MoreauTimeStepping: the discrete scheme's own period
+    # map, with a period of whole steps so that a long rollout repeats it exactly.
+    robot = _robot(js.CoulombFriction(0.1, 1.0))
+    step = PERIOD / 1600
+
+    # Under LinearisingPD one mode relaxes slowly on rate-independent ground: its
+    # multiplier lies just inside the unit circle, and a long rollout from rest creeps
+    # towards the orbit at exactly that rate.
+    orbit = js.periodic_orbit(robot, GAIT, CONTROLLER, dt0=step)
+    assert float(orbit.residual) < 1e-9
+    radius = float(orbit.spectral_radius)
+    assert 0.99 < radius < 1.0 and bool(orbit.is_stable)
+    reduced, moves = _per_period(robot, GAIT, CONTROLLER, 30, dt0=step)
+    distance = np.linalg.norm(reduced - np.asarray(orbit.reduced), axis=1)
+    rate = (distance[30] / distance[3]) ** (1 / 27)
+    assert abs(rate - radius) < 2e-4
+    assert float(orbit.forward_velocity) > 0.1
+
+    # Under soft TorquePD the links come to rest within each period: the map forgets its
+    # start, its multipliers vanish, and a rollout from rest is on the orbit at once.
+    controller = js.TorquePD(5.0, 0.5)
+    orbit = js.periodic_orbit(robot, GAIT, controller, dt0=step)
+    assert float(orbit.spectral_radius) < 1e-2
+    _, moves = _per_period(robot, GAIT, controller, 4, dt0=step)
+    np.testing.assert_allclose(moves[-1], orbit.displacement, atol=1e-9)
+    assert float(orbit.forward_velocity) > 1e-3
+
+
+@pytest.mark.parametrize(
+    "robot, gait, match",
+    [
+        (_robot(environment=js.Environment(slope=0.1)), GAIT, "level ground"),
+        (_robot(environment=js.Environment(pegs=[[0.0, 0.3, 0.03]])), GAIT, "open ground"),
+        (_robot(), js.HeadingControl(GAIT, 0.0, 0.5), "steers"),
+    ],
+)
+def test_ground_and_gaits_without_the_symmetry_are_refused(robot, gait, match):
+    with pytest.raises(ValueError, match=match):
+        js.periodic_orbit(robot, gait, CONTROLLER)
+
+
+def test_newton_that_does_not_converge_says_so():
+    with pytest.raises(RuntimeError, match="did not converge"):
+        js.periodic_orbit(_robot(), GAIT, CONTROLLER, settle_periods=0, max_newton_steps=1)
