@@ -120,6 +120,7 @@ nav:
       - Throughput: benchmarks/throughput.md
       - Solver table: benchmarks/solver-table.md
       - Torque-controlled joints: benchmarks/torque-scheme.md
+      - Torque control in the implicit step: benchmarks/torque-stepping.md
       - Large robots: benchmarks/large-robots.md
       - Slopes and obstacles: benchmarks/environments.md
       - Gait optimisation: benchmarks/optimisation.md

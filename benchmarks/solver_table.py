@@ -70,10 +70,15 @@ def candidates(robot, controller):
     exact = robot.friction.sliding_force_bounds(robot.mass) is not None
     linearising = isinstance(controller, jaxsnake.AbstractLinearisingController)
     out = {}
+    takes_torques = isinstance(controller, jaxsnake.AbstractTorqueController)
     if exact:
-        if linearising:
+        if linearising or takes_torques:
             out["MoreauTimeStepping"] = jaxsnake.MoreauTimeStepping()
         return out
+    if robot.friction.viscous_coefficients() is not None:
+        # Viscous ground is one quadratic term of the implicit step: first order, so it
+        # meets a 1e-5 m target only at small steps; listed for its cost.
+        out["MoreauTimeStepping"] = jaxsnake.MoreauTimeStepping()
     out["Dopri8"] = diffrax.Dopri8()
     out["Tsit5"] = diffrax.Tsit5()
     out["Kvaerno5"] = diffrax.Kvaerno5()
@@ -93,8 +98,6 @@ def run_case(robot, gaits, controller, solver, t1, ts, **kwargs):
 
 def reference(robot, gaits, controller, t1, ts):
     if robot.friction.sliding_force_bounds(robot.mass) is not None:
-        if not isinstance(controller, jaxsnake.AbstractLinearisingController):
-            return None
         trajectory, *_ = run_case(
             robot, gaits, controller, jaxsnake.MoreauTimeStepping(), t1, ts, dt0=1e-4
         )

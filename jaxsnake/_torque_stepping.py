@@ -48,14 +48,20 @@ included. First order in $h$.
 from __future__ import annotations
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 
 from ._piecewise import Pieces, _concatenate_pieces, piecewise_impulse
 from ._schema import supports_batch_minor
 from ._time_stepping import _contacts, _ground_pieces, contact_forces
 from ._trig import sincos
-from .kinematics import _difference, _k_matrix, _v_matrix, constant, k_transpose_products, v_products
+from .kinematics import (
+    _difference,
+    _k_matrix,
+    _v_matrix,
+    constant,
+    k_transpose_products,
+    v_products,
+)
 
 __all__ = ["torque_step", "torque_pieces"]
 

@@ -98,8 +98,14 @@ def test_exact_coulomb_with_a_torque_limit_matches_the_smoothed_limit():
     smoothed = [
         speed(
             js.simulate(
-                _robot(js.CoulombFriction(0.1, 1.0, smoothing=eps), n=10), GAIT, controller, 6.0,
-                ts=ts, rtol=1e-8, atol=1e-10, max_steps=1_000_000,
+                _robot(js.CoulombFriction(0.1, 1.0, smoothing=eps), n=10),
+                GAIT,
+                controller,
+                6.0,
+                ts=ts,
+                rtol=1e-8,
+                atol=1e-10,
+                max_steps=1_000_000,
             )
         )  # fmt: skip
         for eps in (2e-3, 1e-3)
@@ -128,10 +134,10 @@ def test_a_beam_on_two_pegs_bends_by_its_moments_over_kp():
     # configuration: statics alone, nothing from the scheme but the rest state.
     n, slope, radius, width = 6, 0.2, 0.02, 0.03
     centres = (2 * np.arange(1, n + 1) - n - 1) * HALF_LENGTH
-    pegs = np.array([[centres[0], -(width + radius), radius], [centres[-1], -(width + radius), radius]])
-    environment = js.Environment(
-        slope=slope, downhill=-np.pi / 2, pegs=pegs, link_half_width=width
+    pegs = np.array(
+        [[centres[0], -(width + radius), radius], [centres[-1], -(width + radius), radius]]
     )
+    environment = js.Environment(slope=slope, downhill=-np.pi / 2, pegs=pegs, link_half_width=width)
     robot = _robot(js.ViscousFriction(1.0, 10.0), n=n, environment=environment)
     kp = 50.0
     controller = js.TorquePD(kp, 5.0, max_torque=3.0)
@@ -163,7 +169,9 @@ def test_a_beam_on_two_pegs_bends_by_its_moments_over_kp():
     for j in range(n - 1):
         joint = np.array([link_x[j] + HALF_LENGTH * c[j], link_y[j] + HALF_LENGTH * s[j]])
         moment = cross(pegs[0, :2] - joint, reactions[0] * normals[0])
-        moment += sum(cross(np.array([link_x[i], link_y[i]]) - joint, [0.0, -weight]) for i in range(j + 1))
+        moment += sum(
+            cross(np.array([link_x[i], link_y[i]]) - joint, [0.0, -weight]) for i in range(j + 1)
+        )
         moments.append(moment)
     moments = np.array(moments)
     phi, _ = joint_state(robot, trajectory.x[-1])
