@@ -93,6 +93,7 @@ nav:
       - Choosing a solver: solvers.md
       - Slopes, obstacles and paths: environments.md
       - Batches and sweeps: sweeps.md
+      - Steady gaits as periodic orbits: periodic-orbits.md
       - Optimisation and identification: optimisation.md
       - Command line and configs: cli.md
   - Examples:
