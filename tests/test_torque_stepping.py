@@ -85,9 +85,10 @@ def test_viscous_ground_converges_first_order_to_a_tight_reference():
 
 def test_exact_coulomb_with_a_torque_limit_matches_the_smoothed_limit():
     # WR's robot: TorquePD(50, 5, max_torque=3) on exact Coulomb ground. The reference is
-    # the smoothed law at tight tolerance, extrapolated linearly to zero smoothing from
-    # eps = 2e-3 and 1e-3 (its error in eps is first order; `benchmarks/` reports the
-    # sequence).
+    # the smoothed law at tight tolerance for eps = 4e-3, 2e-3, 1e-3, extrapolated to zero
+    # smoothing by Aitken's process (its error falls geometrically here, by about 5 per
+    # halving; `benchmarks/torque_stepping.py` reports it over many gaits), and the
+    # smallest eps is within the target of the limit too.
     exact = _robot(js.CoulombFriction(0.1, 1.0), n=10)
     controller = js.TorquePD(50.0, 5.0, max_torque=3.0)
     ts = jnp.linspace(0.0, 6.0, 61)
@@ -108,9 +109,12 @@ def test_exact_coulomb_with_a_torque_limit_matches_the_smoothed_limit():
                 max_steps=1_000_000,
             )
         )  # fmt: skip
-        for eps in (2e-3, 1e-3)
+        for eps in (4e-3, 2e-3, 1e-3)
     ]
-    reference = 2 * smoothed[1] - smoothed[0]
+    d1, d2 = smoothed[1] - smoothed[0], smoothed[2] - smoothed[1]
+    assert 0 < d2 < 0.5 * d1  # converging, geometrically
+    reference = smoothed[2] - d2**2 / (d2 - d1)
+    assert abs(smoothed[2] - reference) < 1e-3 * reference
     trajectory = _time_stepping(exact, GAIT, controller, 6.0, 1e-3, ts=ts)
     assert bool(trajectory.success)
     assert reference > 0.3
