@@ -29,6 +29,14 @@ multipliers: the orbit is exponentially stable when every one lies inside the un
 (Liljebäck, Pettersen, Stavdahl and Gravdahl, IEEE TAC 56(6), 2011, estimated them by
 finite differences of simulations).
 
+**Steering gaits.** `HeadingControl` sees the heading, so only shifts of the plane are
+symmetries: the reduced state keeps the link angles, $(\theta, \dot\theta,
+\dot{\mathbf p})$. `PathFollowing` on a straight path sees the cross-track offset $e$ of
+the CM as well: $(\theta, e, \dot\theta, \dot{\mathbf p})$, with the CM's projection on
+the path at its first waypoint. On the orbit the heading error and the cross-track
+offset are periodic, and the multipliers say whether the guidance is exponentially
+stable, as Liljebäck et al. (2011) showed for their controller.
+
 **On exact friction** (`MoreauTimeStepping`) the period map is that of the discrete scheme
 and is piecewise smooth: where a link sticks or slips changes from one piece to the next.
 Its derivative is the scheme's own (through the optimality conditions of each step's
@@ -38,6 +46,9 @@ multipliers are those of the piece the orbit lies on.
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
+from typing import NamedTuple
 
 import diffrax
 import equinox as eqx
@@ -50,7 +61,7 @@ from jaxtyping import Array, Float
 from ._engine import check_controller, check_robot
 from ._simulate import simulate
 from .control import AbstractController
-from .gaits import AbstractGait
+from .gaits import AbstractGait, HeadingControl, PathFollowing
 from .kinematics import _t_matrix
 from .robot import SnakeRobot
 
@@ -66,16 +77,19 @@ class PeriodicOrbit(eqx.Module):
 
     - `state`: the orbit's state (2.35) at $t = 0$ (mod the period), with heading 0 and the
       CM at the origin, shape `(2N+4,)`.
-    - `reduced`: its reduced state $(\\phi, \\dot\\phi, \\mathbf R(-\\bar\\theta)\\dot{\\mathbf
-      p}, \\dot{\\bar\\theta})$, shape `(2N+1,)`.
+    - `reduced`: its reduced state: $(\\phi, \\dot\\phi, \\mathbf R(-\\bar\\theta)\\dot{\\mathbf
+      p}, \\dot{\\bar\\theta})$, `(2N+1,)`, for a gait of time alone; $(\\theta,
+      \\dot\\theta, \\dot{\\mathbf p})$, `(2N+2,)`, under `HeadingControl`; $(\\theta, e,
+      \\dot\\theta, \\dot{\\mathbf p})$ with $e$ the cross-track offset, `(2N+3,)`, under
+      `PathFollowing` on a straight path.
     - `period`: $T$ (s).
     - `displacement`: the net motion over one period, $(\\Delta x, \\Delta y,
       \\Delta\\bar\\theta)$: the CM's displacement in the heading frame at the start (m)
       and the turn (rad), an element of SE(2).
     - `work`, `absolute_work`: the actuators' net and absolute work over one period (J).
     - `multipliers`: the Floquet multipliers, the eigenvalues of the period map's Jacobian,
-      largest modulus first (complex, shape `(2N+1,)`).
-    - `jacobian`: that Jacobian, `(2N+1, 2N+1)`.
+      largest modulus first (complex, one per entry of `reduced`).
+    - `jacobian`: that Jacobian, square in the size of `reduced`.
     - `residual`: $\\max|\\mathbf P(\\mathbf r) - \\mathbf r|$ at the returned state.
     - `newton_steps`: Newton's steps.
     - `robot`: the robot (for the per-weight measures).
@@ -138,6 +152,13 @@ def _rotation(angle, v):
     return jnp.stack([c * v[0] - s * v[1], s * v[0] + c * v[1]])
 
 
+def _displacement(n, start, end):
+    """The CM's displacement in the heading frame at `start`, and the turn."""
+    heading = jnp.mean(start[:n])
+    shift = _rotation(-heading, end[n : n + 2] - start[n : n + 2])
+    return jnp.concatenate([shift, (jnp.mean(end[:n]) - heading)[None]])
+
+
 def reduced_state(robot: SnakeRobot, x: Float[Array, " 2*n+4"]) -> Float[Array, " 2*n+1"]:
     r"""The reduced state $(\phi, \dot\phi, \mathbf R(-\bar\theta)\dot{\mathbf p},
     \dot{\bar\theta})$ of a state (2.35): what the dynamics on open, level ground see."""
@@ -165,7 +186,53 @@ def state_of_reduced(robot: SnakeRobot, r: Float[Array, " 2*n+1"]) -> Float[Arra
     return jnp.concatenate([theta, jnp.zeros(2, r.dtype), theta_dot, p_dot])
 
 
-def _check_symmetric(robot: SnakeRobot, gait) -> None:
+class _Reduction(NamedTuple):
+    """How a gait's symmetry reduces the state: `reduce(x) -> r`, `lift(r) -> x`."""
+
+    reduce: Callable
+    lift: Callable
+
+
+def _planar(robot: SnakeRobot) -> _Reduction:
+    """Turns and shifts of the plane (gaits of time alone): (2N+1) numbers."""
+    return _Reduction(
+        lambda x: reduced_state(robot, x), lambda r: state_of_reduced(robot, r)
+    )
+
+
+def _shifts(robot: SnakeRobot) -> _Reduction:
+    """Shifts of the plane alone (`HeadingControl`, which sees the heading): the angles,
+    the rates and the CM velocity, (2N+2) numbers; lifted with the CM at the origin."""
+    n = robot.n_links
+
+    def reduce(x):
+        return jnp.concatenate([x[:n], x[n + 2 :]])
+
+    def lift(r):
+        return jnp.concatenate([r[:n], jnp.zeros(2, r.dtype), r[n:]])
+
+    return _Reduction(reduce, lift)
+
+
+def _shifts_along(robot: SnakeRobot, start, direction) -> _Reduction:
+    """Shifts along a straight path (`PathFollowing` on one segment, an infinite line):
+    the angles, the signed cross-track offset of the CM, the rates and the CM velocity,
+    (2N+3) numbers; lifted with the CM's projection on the path at its first waypoint."""
+    n = robot.n_links
+    normal = jnp.stack([-direction[1], direction[0]])  # to the left of the path
+
+    def reduce(x):
+        offset = jnp.dot(x[n : n + 2] - start, normal)
+        return jnp.concatenate([x[:n], offset[None], x[n + 2 :]])
+
+    def lift(r):
+        return jnp.concatenate([r[:n], start + r[n] * normal, r[n + 1 :]])
+
+    return _Reduction(reduce, lift)
+
+
+def _reduction(robot: SnakeRobot, gait) -> _Reduction:
+    """The reduction the ground and the gait allow, or a ValueError that says why none."""
     environment = robot.environment
     if environment is not None:
         if environment.has_obstacles:
@@ -185,12 +252,31 @@ def _check_symmetric(robot: SnakeRobot, gait) -> None:
             "gait must be a periodic gait (one with a period, such as LateralUndulation or "
             f"JointGait), got {type(gait).__name__}"
         )
-    if hasattr(gait, "gait"):  # HeadingControl, PathFollowing: references see the heading
+    inner = getattr(gait, "gait", None)
+    if inner is not None and hasattr(inner, "gait"):
         raise ValueError(
-            f"gait {type(gait).__name__} steers by the heading or the position, which breaks "
-            "the plane's symmetry: periodic_orbit takes gaits whose references depend on "
-            "time alone (LateralUndulation, EelLike, JointGait)"
+            f"gait {type(gait).__name__} steers a steering gait ({type(inner).__name__}): "
+            "periodic_orbit takes one level of steering"
         )
+    if isinstance(gait, HeadingControl):
+        return _shifts(robot)
+    if isinstance(gait, PathFollowing):
+        waypoints = np.asarray(gait.waypoints)
+        if waypoints.shape != (2, 2):
+            raise ValueError(
+                "periodic_orbit follows a straight path: PathFollowing with two waypoints "
+                f"(one segment, an infinite line), got waypoints of shape {waypoints.shape}"
+            )
+        start = jnp.asarray(waypoints[0])
+        direction = jnp.asarray(waypoints[1] - waypoints[0])
+        return _shifts_along(robot, start, direction / jnp.linalg.norm(direction))
+    if inner is not None:
+        raise ValueError(
+            f"gait {type(gait).__name__} steers by the state in a way periodic_orbit does "
+            "not reduce: it takes gaits of time alone, HeadingControl, and PathFollowing on "
+            "a straight path"
+        )
+    return _planar(robot)
 
 
 def periodic_orbit(
@@ -216,8 +302,8 @@ def periodic_orbit(
     forward-mode differentiation through one period's rollout) then solves
     $\mathbf P(\mathbf r) = \mathbf r$ for the reduced state (see `jaxsnake._periodic`).
 
-    **Arguments:** the robot, a gait whose references depend on time alone and have a
-    period, and a controller; `x0`, the state to settle from; `settle_periods`, the periods
+    **Arguments:** the robot, a periodic gait (one of time alone, or one steered by
+    `HeadingControl` or by `PathFollowing` on a straight path), and a controller; `x0`, the state to settle from; `settle_periods`, the periods
     simulated before Newton starts (0 starts from `x0` itself); `rtol`, `atol`, Newton's
     tolerances on the reduced state; `max_newton_steps`; `solver`, `solve_rtol`,
     `solve_atol`, `dt0`, `max_steps`: how each period is integrated (as `jaxsnake.simulate`;
@@ -226,15 +312,15 @@ def periodic_orbit(
 
     **Returns:** a `PeriodicOrbit`.
 
-    **Raises:** `ValueError` for ground or a gait without the symmetry (slopes, obstacles,
-    steering gaits) or a gait without a period; `RuntimeError`, saying which, when the
+    **Raises:** `ValueError` for ground or a gait without a symmetry (slopes, obstacles, a
+    path of more than one segment) or a gait without a period; `RuntimeError`, saying which, when the
     rollout fails or Newton does not converge within `max_newton_steps` (the gait may not
     settle, or the start is too far from the orbit: simulate longer with
     `settle_periods`).
     """
     robot = check_robot(robot)
     controller = check_controller(controller)
-    _check_symmetric(robot, gait)
+    reduction = _reduction(robot, gait)
     if not (isinstance(settle_periods, int) and settle_periods >= 0):
         raise ValueError(f"settle_periods must be a non-negative integer, got {settle_periods!r}")
     if not (isinstance(max_newton_steps, int) and max_newton_steps > 0):
@@ -242,6 +328,11 @@ def periodic_orbit(
     period = jnp.asarray(gait.period, float)
     if period.ndim != 0:
         raise ValueError("periodic_orbit takes one gait, not a batch: its period must be a scalar")
+    if not (np.isfinite(float(period)) and float(period) > 0):
+        raise ValueError(
+            f"gait must be periodic with a finite period, got a period of {float(period)} s "
+            "(a zero angular frequency?)"
+        )
     options = dict(solver=solver, rtol=solve_rtol, atol=solve_atol, dt0=dt0, max_steps=max_steps)
 
     def one_period(x, adjoint=None):
@@ -262,13 +353,13 @@ def periodic_orbit(
             ts=jnp.asarray([settle_periods * period]), **options,
         )  # fmt: skip
         x = settled.x[-1]
-    r0 = reduced_state(robot, x)
+    r0 = reduction.reduce(x)
 
     forward = diffrax.ForwardMode()
 
     def period_map(r, args=None):
-        end = one_period(state_of_reduced(robot, r), adjoint=forward).x[-1]
-        return reduced_state(robot, end)
+        end = one_period(reduction.lift(r), adjoint=forward).x[-1]
+        return reduction.reduce(end)
 
     def residual(r, args):
         return period_map(r) - r
@@ -288,7 +379,7 @@ def periodic_orbit(
             "periods is too far from it: raise settle_periods"
         )
     r = solution.value
-    state = state_of_reduced(robot, r)
+    state = reduction.lift(r)
     trajectory = one_period(state)
     if not bool(trajectory.success):
         raise RuntimeError("periodic_orbit: the rollout over one period failed at the orbit")
@@ -296,14 +387,14 @@ def periodic_orbit(
     jacobian = jax.jacfwd(period_map)(r)
     multipliers = np.linalg.eigvals(np.asarray(jacobian))
     multipliers = multipliers[np.argsort(-np.abs(multipliers))]
-    end_residual = jnp.max(jnp.abs(reduced_state(robot, end) - r))
+    end_residual = jnp.max(jnp.abs(reduction.reduce(end) - r))
     if not bool(jnp.isfinite(end_residual)):
         raise RuntimeError("periodic_orbit: the period map is not finite at the orbit")
     return PeriodicOrbit(
         state=state,
         reduced=r,
         period=period,
-        displacement=jnp.concatenate([end[n : n + 2], jnp.mean(end[:n], keepdims=True)]),
+        displacement=_displacement(n, state, end),
         work=trajectory.work[-1],
         absolute_work=trajectory.absolute_work[-1],
         multipliers=jnp.asarray(multipliers),

@@ -154,12 +154,66 @@ def test_orbits_on_exact_coulomb_ground_under_both_controllers():
     assert float(orbit.forward_velocity) > 1e-3
 
 
+def test_path_following_on_a_straight_path_is_an_exponentially_stable_orbit():
+    # The orbit keeps the cross-track offset and the heading; on it both are periodic
+    # about the path. A robot started off the path rings onto it (a complex pair of
+    # multipliers), and near the orbit each period's deviation is the Jacobian times the
+    # last: the multipliers describe how the guidance converges (Liljebaeck et al., 2011).
+    path = jnp.asarray([[-1.0, 0.2], [9.0, 0.2]])
+    gait = js.PathFollowing(GAIT, path, look_ahead=1.0, gain=0.2)
+    robot = _robot()
+    orbit = js.periodic_orbit(robot, gait, CONTROLLER)
+    n = N
+    assert orbit.reduced.shape == (2 * n + 3,)
+    assert float(orbit.residual) < 1e-8
+    assert 0.5 < float(orbit.spectral_radius) < 1.0
+    leading = np.asarray(orbit.multipliers)[:2]
+    assert abs(leading[0].imag) > 0.05 and np.isclose(leading[0], np.conj(leading[1]))
+    assert abs(float(orbit.turning_rate)) < 1e-8  # along the path, on average
+    assert abs(float(orbit.reduced[n])) < 0.05  # the CM near the path at the period's start
+    assert float(orbit.forward_velocity) > 0.01
+    # From 5 cm off the path, at rest.
+    start = jnp.zeros(2 * n + 4).at[n + 1].set(0.25)
+    ts = PERIOD * np.arange(0, 31)
+    trajectory = js.simulate(
+        robot, gait, CONTROLLER, ts[-1], x0=start, ts=jnp.asarray(ts), rtol=1e-10, atol=1e-12
+    )
+    x = np.asarray(trajectory.x)
+    reduced = np.concatenate([x[:, :n], x[:, n + 1 : n + 2] - 0.2, x[:, n + 2 :]], axis=1)
+    deviation = reduced - np.asarray(orbit.reduced)
+    distance = np.linalg.norm(deviation, axis=1)
+    assert distance[30] < 0.1 * distance[1]
+    jacobian = np.asarray(orbit.jacobian)
+    for k in range(20, 30):
+        predicted = jacobian @ deviation[k]
+        assert np.linalg.norm(deviation[k + 1] - predicted) < 0.05 * distance[k + 1]
+
+
+def test_heading_control_keeps_the_heading_on_its_orbit():
+    gait = js.HeadingControl(GAIT, 0.2, 0.3)
+    orbit = js.periodic_orbit(_robot(), gait, CONTROLLER)
+    assert orbit.reduced.shape == (2 * N + 2,)
+    assert float(orbit.residual) < 1e-8
+    assert bool(orbit.is_stable)
+    assert abs(float(orbit.turning_rate)) < 1e-8
+    # Steered to 0.3 rad: the CM moves along that heading (to within the gait's drift).
+    shift = np.asarray(orbit.displacement[:2])
+    heading = float(jnp.mean(orbit.state[:N]))
+    direction = heading + np.arctan2(shift[1], shift[0])
+    assert abs(direction - 0.3) < 0.1
+
+
 @pytest.mark.parametrize(
     "robot, gait, match",
     [
         (_robot(environment=js.Environment(slope=0.1)), GAIT, "level ground"),
         (_robot(environment=js.Environment(pegs=[[0.0, 0.3, 0.03]])), GAIT, "open ground"),
-        (_robot(), js.HeadingControl(GAIT, 0.0, 0.5), "steers"),
+        (
+            _robot(),
+            js.PathFollowing(GAIT, [[0.0, 0.0], [1.0, 0.0], [2.0, 1.0]], 1.0, 0.2),
+            "straight path",
+        ),
+        (_robot(), js.CallableGait(lambda t: GAIT(t, N - 1)), "periodic"),
     ],
 )
 def test_ground_and_gaits_without_the_symmetry_are_refused(robot, gait, match):
