@@ -120,6 +120,13 @@ def main():
         action="store_true",
         help="recompute the default column of the existing results (no simulation)",
     )
+    parser.add_argument(
+        "--friction",
+        action="append",
+        choices=tuple(FRICTIONS),
+        help="rerun only this law's rows (repeatable), keeping the others from the existing "
+        "results",
+    )
     args = parser.parse_args()
     if args.relabel:
         return relabel("solver-table-quick" if args.quick else "solver-table")
@@ -135,7 +142,24 @@ def main():
     )
     log(f"solver table: B = {batch}, t1 = {t1} s; {info['summary']}")
     rows = []
+    kept = {}
+    table = "solver-table-quick" if args.quick else "solver-table"
+    if args.friction:
+        import json
+
+        with open(os.path.join(RESULTS, f"{table}.json")) as handle:
+            previous = json.load(handle)
+        kept = {
+            (row["friction"], row["controller"], row["kp"]): row
+            for row in previous["rows"]
+            if row["friction"] not in args.friction
+        }
+        info["summary"] += f"; the {', '.join(args.friction)} rows rerun then"
+        info["previous_summary"] = previous["machine"]["summary"]
     for law, make_friction in FRICTIONS.items():
+        if args.friction and law not in args.friction:
+            rows.extend(row for key, row in kept.items() if key[0] == law)
+            continue
         robot = make_robot(friction=make_friction())
         for kind, kp, controller in controllers(gains):
             case = dict(friction=law, controller=kind, kp=kp)
@@ -196,10 +220,9 @@ def main():
             )
             log(f"  {law:18s} {kind:14s} kp={kp:<5g} default {default}, best {best}: {summary}")
     out = {"machine": info, "batch": batch, "t1": t1, "rows": rows}
-    name = "solver-table-quick" if args.quick else "solver-table"
-    atomic_write_json(os.path.join(RESULTS, f"{name}.json"), out)
-    atomic_write_text(os.path.join(RESULTS, f"{name}.md"), markdown(out))
-    log(f"wrote benchmarks/results/{name}.json and .md")
+    atomic_write_json(os.path.join(RESULTS, f"{table}.json"), out)
+    atomic_write_text(os.path.join(RESULTS, f"{table}.md"), markdown(out))
+    log(f"wrote benchmarks/results/{table}.json and .md")
 
 
 def relabel(name: str) -> None:
