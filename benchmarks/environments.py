@@ -11,8 +11,8 @@ cost.
   (each bisection step one rollout).
 - `obstacles`: CPU time per rollout of `MoreauTimeStepping` on the same robot with
   isotropic viscous friction, on open ground and among two staggered rows of 12 pegs
-  each, with the default 6 nearest contacts of each link resolved per step (120 contact
-  components) and with all 24 (480), B = 32, t1 = 10 s.
+  each, with each link's 3 nearest contacts resolved per step (the default, "auto": 60
+  contact components), with 6 (120) and with all 24 (480), B = 32, t1 = 10 s.
 
 Writes `benchmarks/results/environments.{json,md}` atomically (`--quick`:
 `environments-quick.*`).
@@ -94,8 +94,9 @@ def obstacle_cost(batch, t1):
     x0 = jnp.zeros((batch, 24)).at[:, :10].set(np.pi)
     rows = {}
     cases = (
-        ("open ground", None, 6),
-        ("24 pegs, each link's 6 nearest contacts resolved (the default)", pegs, 6),
+        ("open ground", None, "auto"),
+        ("24 pegs, each link's 3 nearest contacts resolved (the default, \"auto\")", pegs, "auto"),
+        ("24 pegs, each link's 6 nearest contacts resolved", pegs, 6),
         ("24 pegs, every contact resolved", pegs, None),
     )
     for name, layout, per_link in cases:

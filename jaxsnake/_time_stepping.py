@@ -79,7 +79,11 @@ __all__ = ["MoreauTimeStepping", "DEFAULT_STEP", "supports_time_stepping"]
 # (`benchmarks/results/throughput.md`, the exact-friction section).
 DEFAULT_STEP = 1e-3
 DEFAULT_STICK_VELOCITY = 1e-8  # m/s
-DEFAULT_CONTACTS_PER_LINK = 6
+DEFAULT_CONTACTS_PER_LINK = "auto"
+# Under "auto": a link resolves its three nearest pegs and both ends of its two nearest
+# walls (a link in a corner).
+AUTO_PEG_CONTACTS = 3
+AUTO_WALLS = 2
 
 
 def supports_time_stepping(robot: SnakeRobot, controller: AbstractController) -> bool:
@@ -132,13 +136,13 @@ class MoreauTimeStepping(diffrax.AbstractSolver):
       only the contacts of each link that are nearest (smallest gap at the step's
       midpoint), this many of them, so that far obstacles cost nothing; a step in which
       a link penetrates more obstacles than this fails (reported, never silent). Default
-      6: a link touching two walls at both ends and two pegs at once. None resolves every
-      contact.
+      `"auto"`: three pegs, and both ends of two walls (a link in a corner), so 3 among
+      pegs alone and 7 among pegs and walls. None resolves every contact.
     """
 
     stick_velocity: float = eqx.field(static=True, default=DEFAULT_STICK_VELOCITY)
     max_iterations: int | None = eqx.field(static=True, default=None)
-    contacts_per_link: int | None = eqx.field(static=True, default=DEFAULT_CONTACTS_PER_LINK)
+    contacts_per_link: int | str | None = eqx.field(static=True, default=DEFAULT_CONTACTS_PER_LINK)
 
     term_structure: ClassVar = diffrax.AbstractTerm
     interpolation_cls: ClassVar = diffrax.LocalLinearInterpolation
@@ -150,10 +154,15 @@ class MoreauTimeStepping(diffrax.AbstractSolver):
             )
         for name in ("max_iterations", "contacts_per_link"):
             value = getattr(self, name)
+            if name == "contacts_per_link" and value == "auto":
+                continue
             if value is not None and not (
                 isinstance(value, int) and not isinstance(value, bool) and value > 0
             ):
-                raise ValueError(f"{name} must be a positive integer or None, got {value!r}")
+                allowed = ', "auto"' if name == "contacts_per_link" else ""
+                raise ValueError(
+                    f"{name} must be a positive integer{allowed} or None, got {value!r}"
+                )
 
     def order(self, terms):
         return 1
@@ -223,13 +232,23 @@ def _ground_pieces(robot, normal_load_mass, like, stick_velocity):
     return _concatenate_pieces(_viscous_pieces(ct, like), _viscous_pieces(cn, like))
 
 
-def contacts_resolved(robot: SnakeRobot, contacts_per_link: int | None) -> tuple[int, int]:
+def contacts_per_link_of(environment, contacts_per_link):
+    """The number of contacts per link a step resolves: `"auto"` made a number for this
+    environment's pegs and walls; None (all) and numbers as given."""
+    if contacts_per_link == "auto":
+        pegs = min(environment.n_pegs, AUTO_PEG_CONTACTS)
+        return pegs + 2 * min(environment.n_walls, AUTO_WALLS)
+    return contacts_per_link
+
+
+def contacts_resolved(robot: SnakeRobot, contacts_per_link) -> tuple[int, int]:
     """(C, M): the contacts of a link with every obstacle, and how many of them (the
     nearest) each step resolves; (0, 0) without obstacles."""
     if not robot.has_obstacles:
         return 0, 0
     environment = robot.environment
     every = environment.n_pegs + 2 * environment.n_walls
+    contacts_per_link = contacts_per_link_of(environment, contacts_per_link)
     return every, every if contacts_per_link is None else min(every, contacts_per_link)
 
 
@@ -519,6 +538,7 @@ def _contacts(
     count = gap.shape[0]
     warm_normal = warm_normal.reshape(gap.shape)
     selected, overflow = None, False
+    contacts_per_link = contacts_per_link_of(environment, contacts_per_link)
     if contacts_per_link is not None and contacts_per_link < count:
         # The nearest M contacts of each link; a link that penetrates the next one too
         # would need more, so that step fails.
