@@ -52,12 +52,8 @@ from ._checks import (
     check_shape,
 )
 from ._schema import supports_batch_minor
-from ._time_stepping import (
-    DEFAULT_STEP,
-    MoreauTimeStepping,
-    contact_impulse_size,
-    supports_time_stepping,
-)
+from ._step_terms import contact_impulse_size
+from ._time_stepping import DEFAULT_STEP, MoreauTimeStepping, supports_time_stepping
 from ._torque_scheme import ClosedLoopRosenbrock
 from ._trajectory import Trajectory
 from .control import AbstractController, AbstractTorqueController, TorquePD, joint_state

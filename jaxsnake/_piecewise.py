@@ -6,7 +6,7 @@ contact's normal force or its friction) is a scalar velocity $v_k = a_k + \mathb
 (`_coulomb_pieces`, stuck within a stiff band), a linear one (`_viscous_pieces`) or a
 contact's normal force (`_contact_pieces`). `piecewise_impulse` minimises their sum plus
 the kinetic term over the three unknowns $\Delta\nu = (\Delta\dot\theta_N,
-\Delta\dot{\mathbf p})$ by an active-set walk (see `jaxsnake._time_stepping`).
+\Delta\dot{\mathbf p})$ by an active-set walk (see `jaxsnake._time_stepping` for the scheme).
 """
 
 from __future__ import annotations

@@ -16,7 +16,7 @@ import pytest
 import scipy.optimize
 
 import jaxsnake
-from jaxsnake import _piecewise, _time_stepping
+from jaxsnake import _piecewise, _prescribed_step
 from jaxsnake._engine import add_batch_axis
 from jaxsnake.kinematics import link_positions
 
@@ -304,7 +304,7 @@ def test_friction_power_is_never_positive_along_a_rollout():
     warm = solver.init(None, 0.0, 1.0, y, args)
     h = 2e-3
     captured = []
-    original = _time_stepping.piecewise_impulse
+    original = _prescribed_step.piecewise_impulse
 
     def capture(jac, free, *rest):
         out = original(jac, free, *rest)
@@ -315,14 +315,14 @@ def test_friction_power_is_never_positive_along_a_rollout():
 
     def step(carry, t):
         y, warm = carry
-        y, warm, _ = _time_stepping.moreau_step(*args, t, h, y, warm)
+        y, warm, _ = _prescribed_step.moreau_step(*args, t, h, y, warm)
         return (y, warm), captured[-1]
 
-    _time_stepping.piecewise_impulse = capture
+    _prescribed_step.piecewise_impulse = capture
     try:
         _, (power, converged) = jax.lax.scan(step, (y, warm), jnp.arange(1500) * h)
     finally:
-        _time_stepping.piecewise_impulse = original
+        _prescribed_step.piecewise_impulse = original
     assert bool(jnp.all(converged))
     assert float(jnp.max(power)) <= 1e-12
 

@@ -1,5 +1,5 @@
 """`MoreauTimeStepping` under torque controllers: one implicit step over all N + 2
-velocities (jaxsnake/_torque_stepping.py).
+velocities (jaxsnake/_torque_step.py).
 
 Checked against references written here, independent of the scheme: a Rosenbrock
 reference at tight tolerance on viscous ground (first-order convergence), the smoothed

@@ -52,7 +52,7 @@ import jax.numpy as jnp
 
 from ._piecewise import Pieces, _concatenate_pieces, piecewise_impulse
 from ._schema import supports_batch_minor
-from ._time_stepping import _contacts, _ground_pieces, contact_forces
+from ._step_terms import contact_forces, contact_terms, ground_pieces
 from ._trig import sincos
 from .kinematics import (
     _difference,
@@ -118,7 +118,7 @@ def torque_step(
     contacts_per_link,
 ):
     r"""One step of the scheme on the engine's batch-minor state `y` (see
-    `jaxsnake._time_stepping.moreau_step` for its layout) under a torque controller.
+    `jaxsnake._prescribed_step.moreau_step` for its layout) under a torque controller.
 
     `warm_start` is the previous step's `(velocity change (N+2, B), modes, contact normal
     forces)`.
@@ -204,7 +204,7 @@ def torque_step(
     rate = theta_dot[:-1] - theta_dot[1:]
     free = jnp.concatenate([c * v_x + s * v_y, -s * v_x + c * v_y, rate])
     pieces = _concatenate_pieces(
-        _ground_pieces(robot, robot.normal_load_mass, s, stick_velocity),
+        ground_pieces(robot, robot.normal_load_mass, s, stick_velocity),
         torque_pieces(torque, slope, limit, rate),
     )
     warm_impulse, warm_modes, warm_normal = warm_start
@@ -223,7 +223,7 @@ def torque_step(
             ]
             return columns + [(1.0, 0.0), (0.0, 1.0)]
 
-        contact = _contacts(
+        contact = contact_terms(
             environment,
             robot,
             h,
