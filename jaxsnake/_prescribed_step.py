@@ -10,7 +10,7 @@ import jax.numpy as jnp
 
 from ._piecewise import _concatenate_pieces, piecewise_impulse
 from ._schema import supports_batch_minor
-from ._step_terms import contact_forces, contact_terms, ground_pieces
+from ._step_terms import contact_forces, contact_terms, ground_pieces, next_state
 from ._trig import sincos
 from .kinematics import cumulative_sum, k_products, k_transpose_products, v_products
 
@@ -173,21 +173,15 @@ def moreau_step(
     theta_n_ddot = theta_n_ddot_free + impulse[0] / h
     bias = coriolis - l * (s * k_f_x - c * k_f_y) - link_moment
     u = cumulative_sum(mass_actuated + theta_n_ddot * mass_ones + bias)[:-1]
-    rate = 0.5 * (theta_dot + theta_dot_new)
-    power = u * (rate[:-1] - rate[1:])
-    y_new = jnp.concatenate(
-        [
-            theta_new,
-            p_new,
-            theta_dot_new,
-            p_dot_new,
-            y[size : size + 1] + h * jnp.sum(power, axis=0),
-            y[size + 1 : size + 2] + h * jnp.sum(jnp.abs(power), axis=0),
-        ]
-        + ([y[size + 2 : -(n - 1)] + jnp.concatenate(impulses)] if obstacles else [])
-        # This step's joint torques, which hold stuck links and press on obstacles: the
-        # torques the `Trajectory` reports.
-        + [u]
+    y_new = next_state(
+        y,
+        n,
+        h,
+        theta_dot,
+        jnp.concatenate([theta_new, p_new]),
+        jnp.concatenate([theta_dot_new, p_dot_new]),
+        u,
+        impulses,
     )
     return y_new, (impulse, modes, warm_normal), converged
 

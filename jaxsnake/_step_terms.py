@@ -28,6 +28,7 @@ from .robot import SnakeRobot
 
 __all__ = [
     "Contacts",
+    "next_state",
     "contact_forces",
     "contact_impulse_size",
     "contact_terms",
@@ -232,4 +233,26 @@ def contact_terms(
         count=count,
         selected=selected,
         overflow=overflow,
+    )
+
+
+def next_state(y, n, h, theta_dot, configuration, velocities, u, impulses):
+    r"""The engine's state after a step: the new `configuration` $(\theta, \mathbf p)$ and
+    `velocities` $(\dot\theta, \dot{\mathbf p})$, the work quadratures advanced by the
+    power of the step's torques `u` at the mean joint rates over the step (from the
+    start's `theta_dot`), the contact impulses advanced by `impulses` (a list of the x
+    and y parts, empty without obstacles) and the step's torques, which the `Trajectory`
+    reports (they hold stuck links, press on obstacles and meet the torque limit)."""
+    size = 2 * n + 4
+    rate = 0.5 * (theta_dot + velocities[:n])
+    power = u * (rate[:-1] - rate[1:])
+    return jnp.concatenate(
+        [
+            configuration,
+            velocities,
+            y[size : size + 1] + h * jnp.sum(power, axis=0),
+            y[size + 1 : size + 2] + h * jnp.sum(jnp.abs(power), axis=0),
+        ]
+        + ([y[size + 2 : -(n - 1)] + jnp.concatenate(impulses)] if impulses else [])
+        + [u]
     )

@@ -52,7 +52,7 @@ import jax.numpy as jnp
 
 from ._piecewise import Pieces, _concatenate_pieces, piecewise_impulse
 from ._schema import supports_batch_minor
-from ._step_terms import contact_forces, contact_terms, ground_pieces
+from ._step_terms import contact_forces, contact_terms, ground_pieces, next_state
 from ._trig import sincos
 from .kinematics import (
     _difference,
@@ -268,22 +268,18 @@ def torque_step(
     theta_new = theta_mid + 0.5 * h * theta_dot_new
     p_new = p_mid + 0.5 * h * p_dot_new
     u = force[2 * n : joints_end]
-    mean_rate = 0.5 * (theta_dot + theta_dot_new)
-    power = u * (mean_rate[:-1] - mean_rate[1:])
     impulses = []
     if obstacles:
         *_, impulses, warm_normal = contact_forces(environment, contact, force[joints_end:], h, n)
         converged = converged & ~contact.overflow
-    y_new = jnp.concatenate(
-        [
-            theta_new,
-            p_new,
-            theta_dot_new,
-            p_dot_new,
-            y[size : size + 1] + h * jnp.sum(power, axis=0),
-            y[size + 1 : size + 2] + h * jnp.sum(jnp.abs(power), axis=0),
-        ]
-        + ([y[size + 2 : -(n - 1)] + jnp.concatenate(impulses)] if obstacles else [])
-        + [u]
+    y_new = next_state(
+        y,
+        n,
+        h,
+        theta_dot,
+        jnp.concatenate([theta_new, p_new]),
+        jnp.concatenate([theta_dot_new, p_dot_new]),
+        u,
+        impulses,
     )
     return y_new, (change, modes, warm_normal), converged
