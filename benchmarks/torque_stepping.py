@@ -19,6 +19,11 @@ Parts (``--part``):
 - ``pegs``: `docs/examples/peg-field.toml` (amplitude 0.5 rad) under its linearising
   controller and under `TorquePD(50, 5, max_torque=3)`: the largest contact force and
   penetration, and how far the joints leave their reference.
+- ``mujoco``: WR against its MuJoCo peer, the chain on a plane of
+  `baselines/mujoco_contact.py` with one clipped PD servo per joint (kp 50, kv 5,
+  forcerange ±3 N m) commanded with the gait's reference, rolled out with
+  `mujoco.rollout` on 2 threads at its largest step within 1 % of its own 0.25 ms
+  solution (final CM positions, on probe rollouts), beside WR at 1 ms on the same gaits.
 
 Writes `benchmarks/results/torque-stepping.{json,md}` (``--quick``: small batches and
 short horizons, ``*-quick.*``), atomically.
@@ -64,8 +69,17 @@ from jaxsnake.control import joint_state  # noqa: E402
 HERE = os.path.dirname(os.path.abspath(__file__))
 RESULTS = os.path.join(HERE, "results")
 PEG_FIELD = os.path.join(os.path.dirname(HERE), "docs", "examples", "peg-field.toml")
-FULL = dict(batch=256, reference=8, t1=10.0, steps_ms=(0.5, 1.0, 2.0, 4.0), repeats=1, peg_t1=3.0)
-QUICK = dict(batch=8, reference=2, t1=2.0, steps_ms=(1.0, 2.0), repeats=1, peg_t1=0.5)
+FULL = dict(
+    batch=256, reference=8, t1=10.0, steps_ms=(0.5, 1.0, 2.0, 4.0), repeats=1, peg_t1=3.0,
+    mujoco_batch=64, mujoco_probe=8,
+)  # fmt: skip
+QUICK = dict(
+    batch=8, reference=2, t1=2.0, steps_ms=(1.0, 2.0), repeats=1, peg_t1=0.5,
+    mujoco_batch=4, mujoco_probe=2,
+)  # fmt: skip
+MUJOCO_REFERENCE_DT = 0.00025
+MUJOCO_CANDIDATE_DTS = (0.004, 0.003, 0.002, 0.0015, 0.001, 0.00075, 0.0005)
+MUJOCO_TARGET = 10.0  # jaxsnake at least 10x faster (CPU)
 # A reference rollout is judged only where the smoothed sequence has settled: its limit
 # within this of the smallest smoothing (relative).
 SETTLED = 1e-3
@@ -260,6 +274,68 @@ def run_pegs(cfg):
     return out
 
 
+def run_mujoco(cfg):
+    import dataclasses
+
+    import mujoco
+
+    from benchmarks.baselines import mujoco_contact
+    from benchmarks.baselines._mujoco_snake import search_timestep
+
+    batch, probe, t1 = cfg["mujoco_batch"], cfg["mujoco_probe"], cfg["t1"]
+    params = draw_parameters(batch)
+    times = (t1 / 2, t1)
+    timing, trajectory = timed_sweep(
+        make_robot(friction=wc_friction()), make_gait(params), wr_controller(), t1,
+        ts=jnp.asarray(times), repeats=cfg["repeats"],
+    )  # fmt: skip
+    jx = per_rollout(timing, batch)
+    jax_speed = speed(trajectory, t1 / 2)
+    log(f"  WR, B = {batch}: {jx['cpu_ms']:.3g} ms CPU / rollout")
+    friction = wc_friction()
+    base = mujoco_contact.ContactSpec(
+        mu_t=float(friction.mu_t), mu_n=float(friction.mu_n), g=float(friction.g),
+        kp=WR_CONTROLLER["kp"], kv=WR_CONTROLLER["kd"], max_torque=WR_CONTROLLER["max_torque"],
+        error_gains=None,
+    )  # fmt: skip
+
+    def run(dt, rows):
+        spec = dataclasses.replace(base, timestep=dt)
+        return mujoco_contact.run(spec, *rows.T, t1, times=times, nthread=2)
+
+    reference = run(MUJOCO_REFERENCE_DT, params[:probe])
+    table, _, accurate = search_timestep(
+        lambda dt: run(dt, params[:probe]), MUJOCO_CANDIDATE_DTS, reference, log=log
+    )
+    dt = MUJOCO_REFERENCE_DT if accurate is None else accurate
+    run(dt, params[: min(4, batch)])  # warm-up
+    w0, c0 = time.perf_counter(), time.process_time()
+    last = run(dt, params)
+    wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+    mujoco_speed = (last["positions"][:, 1, 0] - last["positions"][:, 0, 0]) / (t1 / 2)
+    out = {
+        "mujoco": mujoco.__version__,
+        "batch": batch,
+        "probe": probe,
+        "dt": dt,
+        "step_search": table,
+        "mujoco_cpu_ms": 1e3 * cpu / batch,
+        "mujoco_wall_ms": 1e3 * wall / batch,
+        "jaxsnake_cpu_ms": jx["cpu_ms"],
+        "jaxsnake_wall_ms": jx["wall_ms"],
+        "speedup_cpu": 1e3 * cpu / batch / jx["cpu_ms"],
+        "speedup_wall": 1e3 * wall / batch / jx["wall_ms"],
+        "all_finite": bool(np.all(last["finite"])),
+        "forward_speed_ratio_median": float(np.median(mujoco_speed / jax_speed)),
+    }
+    out["target_met"] = bool(out["speedup_cpu"] >= MUJOCO_TARGET)
+    log(
+        f"  MuJoCo at dt = {dt} s: {out['mujoco_cpu_ms']:.3g} ms CPU / rollout; jaxsnake "
+        f"faster by {out['speedup_cpu']:.2f}x (CPU)"
+    )
+    return out
+
+
 def report(results, quick) -> str:
     lines = [
         "# Torque-controlled joints in the implicit step" + (" (quick)" if quick else ""),
@@ -373,6 +449,39 @@ def report(results, quick) -> str:
             ),
             "",
         ]
+    peer = results.get("mujoco")
+    if peer:
+        lines += [
+            f"## WR against MuJoCo {peer['mujoco']}'s position-servoed chain on a plane",
+            "",
+            markdown_table(
+                ["what", "step", "CPU ms / rollout", "wall ms / rollout", "jaxsnake faster (CPU)", "target"],
+                [
+                    [
+                        f"jaxsnake WR, MoreauTimeStepping (B = {peer['batch']})",
+                        "1 ms",
+                        f"{peer['jaxsnake_cpu_ms']:.3g}",
+                        f"{peer['jaxsnake_wall_ms']:.3g}",
+                        "1",
+                        "–",
+                    ],
+                    [
+                        "MuJoCo, clipped PD servos (kp 50, kv 5, ±3 N m), elliptic cone, Newton",
+                        f"{peer['dt'] * 1e3:g} ms (largest within 1 % of its 0.25 ms run)",
+                        f"{peer['mujoco_cpu_ms']:.3g}",
+                        f"{peer['mujoco_wall_ms']:.3g}",
+                        f"{peer['speedup_cpu']:.2f}",
+                        f"≥ {MUJOCO_TARGET:g}x: {'met' if peer['target_met'] else 'not met'}",
+                    ],
+                ],
+            ),
+            "",
+            f"MuJoCo's forward speed over the second half is {peer['forward_speed_ratio_median']:.2f}x "
+            "jaxsnake's (median over the batch): its contacts are soft, its cone elliptic and "
+            "its weight shared unevenly (see `baselines/mujoco_contact.py`), so the motions "
+            "agree in kind, not to tolerance.",
+            "",
+        ]
     pegs = results.get("pegs")
     if pegs:
         lines += [
@@ -411,7 +520,7 @@ def report(results, quick) -> str:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true")
-    parser.add_argument("--part", choices=("cost", "pegs", "all"), default="all")
+    parser.add_argument("--part", choices=("cost", "pegs", "mujoco", "all"), default="all")
     args = parser.parse_args(argv)
     cfg = QUICK if args.quick else FULL
     suffix = "-quick" if args.quick else ""
@@ -428,6 +537,9 @@ def main(argv=None) -> int:
     if args.part in ("cost", "all"):
         log("Cost and accuracy")
         results["cost"] = run_cost(cfg)
+    if args.part in ("mujoco", "all"):
+        log("Against MuJoCo")
+        results["mujoco"] = run_mujoco(cfg)
     atomic_write_json(path + ".json", results)
     atomic_write_text(path + ".md", report(results, args.quick))
     log(f"wrote {path}.md")

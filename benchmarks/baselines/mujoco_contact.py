@@ -127,6 +127,9 @@ class ContactSpec:
     g: float = 9.81
     kp: float = 200.0  # N m / rad
     kv: float = 2.0  # N m s / rad
+    # A torque limit (N m): each joint then has one PD servo whose total force is clipped,
+    # as `TorquePD(kp, kv, max_torque)`; None: a position and a velocity servo, unlimited.
+    max_torque: float | None = None
     # The gains of the linearising PD (2.44) whose joint motion the servos are given;
     # None: the plain lateral-undulation reference.
     error_gains: tuple[float, float] | None = (20.0, 5.0)
@@ -150,6 +153,8 @@ class ContactSpec:
         for name in ("mu_t", "mu_n", "kv"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"{name} must be non-negative, got {getattr(self, name)!r}")
+        if self.max_torque is not None and not self.max_torque > 0:
+            raise ValueError(f"max_torque must be positive or None, got {self.max_torque!r}")
         if not 0 < self.contact_half_length <= self.half_length:
             raise ValueError(
                 f"contact_half_length must be in (0, half_length], got {self.contact_half_length!r}"
@@ -213,9 +218,31 @@ def build_model(spec: ContactSpec) -> mujoco.MjModel:
     {chain_xml(n, l, inertial, geoms, base_joints, height=r)}
   </worldbody>
   <contact>{pairs}</contact>
-  <actuator>{servo_xml(n, spec.kp, spec.kv)}</actuator>
+  <actuator>{_actuators(spec)}</actuator>
 </mujoco>"""
     return mujoco.MjModel.from_xml_string(xml)
+
+
+def _actuators(spec: ContactSpec) -> str:
+    r"""The joints' servos. With `max_torque`, one `<general>` actuator per joint with the
+    affine bias $-k_p q - k_v\dot q$ and gain $k_p$, its force clipped to the limit: on
+    the control $q_{cmd} + (k_v/k_p)\dot q_{cmd}$ it is the clipped PD torque
+    $\mathrm{clip}(k_p(q_{cmd} - q) + k_v(\dot q_{cmd} - \dot q), \pm\tau)$."""
+    if spec.max_torque is None:
+        return servo_xml(spec.n_links, spec.kp, spec.kv)
+    return "".join(
+        f'<general joint="j{i}" gainprm="{spec.kp}" biastype="affine" '
+        f'biasprm="0 {-spec.kp} {-spec.kv}" forcelimited="true" '
+        f'forcerange="{-spec.max_torque} {spec.max_torque}"/>'
+        for i in range(1, spec.n_links)
+    )
+
+
+def _commands(spec: ContactSpec, ctrl: np.ndarray) -> np.ndarray:
+    """`controls`' per-joint pairs [q_cmd, q̇_cmd] as the controls of `_actuators`."""
+    if spec.max_torque is None:
+        return ctrl
+    return ctrl[..., 0::2] + (spec.kv / spec.kp) * ctrl[..., 1::2]
 
 
 def height_address(model: mujoco.MjModel) -> int:
@@ -254,7 +281,7 @@ def load_statistics(spec: ContactSpec, gait, t1: float, *, t_from: float | None 
     model = build_model(spec)
     data = mujoco.MjData(model)
     nstep = int(round(t1 / spec.timestep))
-    [ctrl] = controls(spec, *([v] for v in gait), nstep, error_gains=spec.error_gains)
+    [ctrl] = _commands(spec, controls(spec, *([v] for v in gait), nstep, error_gains=spec.error_gains))
     z = height_address(model)
     loads, heights = [], []
     for k in range(nstep):
@@ -314,7 +341,9 @@ def run(
 
     return rollout(
         model,
-        lambda sl: controls(spec, *(v[sl] for v in gait), nstep, error_gains=spec.error_gains),
+        lambda sl: _commands(
+            spec, controls(spec, *(v[sl] for v in gait), nstep, error_gains=spec.error_gains)
+        ),
         gait[0].shape[0],
         nstep,
         spec.timestep,
