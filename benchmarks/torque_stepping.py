@@ -467,7 +467,12 @@ def report(results, quick) -> str:
                     ],
                     [
                         "MuJoCo, clipped PD servos (kp 50, kv 5, ±3 N m), elliptic cone, Newton",
-                        f"{peer['dt'] * 1e3:g} ms (largest within 1 % of its 0.25 ms run)",
+                        f"{peer['dt'] * 1e3:g} ms "
+                        + (
+                            "(its reference: no larger step within 1 % of it)"
+                            if peer["dt"] == MUJOCO_REFERENCE_DT
+                            else f"(largest within 1 % of its {MUJOCO_REFERENCE_DT * 1e3:g} ms run)"
+                        ),
                         f"{peer['mujoco_cpu_ms']:.3g}",
                         f"{peer['mujoco_wall_ms']:.3g}",
                         f"{peer['speedup_cpu']:.2f}",
@@ -475,6 +480,11 @@ def report(results, quick) -> str:
                     ],
                 ],
             ),
+            "",
+            "MuJoCo's step search (largest error of the final CM positions against its "
+            "reference step, on the probe rollouts): "
+            + ", ".join(f"{row['dt'] * 1e3:g} ms {row['max_relative_error']:.1%}" for row in peer["step_search"])
+            + ".",
             "",
             f"MuJoCo's forward speed over the second half is {peer['forward_speed_ratio_median']:.2f}x "
             "jaxsnake's (median over the batch): its contacts are soft, its cone elliptic and "
