@@ -380,11 +380,18 @@ def periodic_orbit(
         )
     r = solution.value
     state = reduction.lift(r)
-    trajectory = one_period(state)
-    if not bool(trajectory.success):
+
+    # The Jacobian at the orbit and its rollout's ends, from one compiled program.
+    def period_map_and_ends(r):
+        trajectory = one_period(reduction.lift(r), adjoint=forward)
+        ends = (trajectory.x[-1], trajectory.work[-1], trajectory.absolute_work[-1])
+        return reduction.reduce(trajectory.x[-1]), (ends, trajectory.success)
+
+    jacobian, ((end, work, absolute_work), success) = eqx.filter_jit(
+        jax.jacfwd(period_map_and_ends, has_aux=True)
+    )(r)
+    if not bool(success):
         raise RuntimeError("periodic_orbit: the rollout over one period failed at the orbit")
-    end = trajectory.x[-1]
-    jacobian = jax.jacfwd(period_map)(r)
     multipliers = np.linalg.eigvals(np.asarray(jacobian))
     multipliers = multipliers[np.argsort(-np.abs(multipliers))]
     end_residual = jnp.max(jnp.abs(reduction.reduce(end) - r))
@@ -395,8 +402,8 @@ def periodic_orbit(
         reduced=r,
         period=period,
         displacement=_displacement(n, state, end),
-        work=trajectory.work[-1],
-        absolute_work=trajectory.absolute_work[-1],
+        work=work,
+        absolute_work=absolute_work,
         multipliers=jnp.asarray(multipliers),
         jacobian=jacobian,
         residual=end_residual,
