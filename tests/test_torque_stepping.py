@@ -232,3 +232,61 @@ def test_gradient_through_the_scheme_matches_finite_differences():
     central = float((final_x(amplitude + step) - final_x(amplitude - step)) / (2 * step))
     assert abs(gradient) > 1e-3
     assert abs(gradient - central) < 1e-5 * max(1.0, abs(central))
+
+
+# ----------------------------------------------------------------------------------------
+# Obstacle-aided locomotion with a compliant body
+# ----------------------------------------------------------------------------------------
+
+
+def test_pegs_bend_a_torque_controlled_body_where_the_linearising_one_is_pierced():
+    # The peg field of docs/examples/peg-field.toml at amplitude 0.5 rad: its shape does
+    # not fit between the rows. The linearising controller holds the shape and presses the
+    # pegs centimetres deep; TorquePD(50, 5, max_torque=3) gives way: its joints leave
+    # their reference where a peg presses, its torques stay within the limit, and the
+    # pegs are pressed less than a millimetre deep.
+    import tomllib
+    from pathlib import Path
+
+    example = Path(__file__).parent.parent / "docs" / "examples" / "peg-field.toml"
+    table = tomllib.loads(example.read_text())
+    environment = js.Environment(**table["environment"])
+    robot = js.SnakeRobot(
+        10, 0.07, 1.0, js.ViscousFriction(3.0, 3.0), environment=environment
+    )
+    gait = js.LateralUndulation(0.5, 2.0, 0.6)
+    ts = jnp.linspace(0.0, 1.0, 201)
+    out = {}
+    for name, controller in (
+        ("rigid", js.LinearisingPD(20.0, 5.0)),
+        ("compliant", js.TorquePD(50.0, 5.0, max_torque=3.0)),
+    ):
+        trajectory = js.simulate(robot, gait, controller, 1.0, ts=ts)
+        assert bool(trajectory.success)
+        gaps = jax.vmap(lambda x: js.kinematics.contact_gaps(robot, x))(trajectory.x)
+        phi, _ = jax.vmap(lambda x: joint_state(robot, x))(trajectory.x)
+        reference = jax.vmap(lambda t, x: gait.reference(t, robot, x)[0])(ts, trajectory.x)
+        impulse = np.asarray(trajectory.contact_impulse)  # (T, N, K, 2), accumulated
+        force = np.linalg.norm(np.diff(impulse, axis=0), axis=-1).sum(axis=-1) / (ts[1] - ts[0])
+        out[name] = dict(
+            penetration=float(max(0.0, -float(jnp.min(gaps)))),
+            deviation=np.abs(np.asarray(phi - reference))[1:],  # (T-1, N-1)
+            force=force,  # (T-1, N): the pegs' mean force on each link per save interval
+            torque=float(jnp.max(jnp.abs(trajectory.u))),
+        )
+    rigid, compliant = out["rigid"], out["compliant"]
+    assert rigid["penetration"] > 0.01  # centimetres deep
+    assert compliant["penetration"] < 1e-3
+    assert compliant["torque"] <= 3.0 + 1e-12
+    assert rigid["torque"] > 100.0
+    # Where a peg presses a link (over 5 N), the joints at its ends leave their reference
+    # further than where none does: the pegs bend the body.
+    pressed = compliant["force"][50:] > 5.0  # after 0.25 s, past the start-up
+    assert 0.1 < pressed.mean() < 0.9
+    neighbour = np.maximum(
+        np.pad(compliant["deviation"][50:], ((0, 0), (0, 1))),
+        np.pad(compliant["deviation"][50:], ((0, 0), (1, 0))),
+    )  # (T-51, N): the larger deviation of the joints at each link's ends
+    assert np.median(neighbour[pressed]) > 0.05
+    assert np.median(neighbour[pressed]) > 1.4 * np.median(neighbour[~pressed])
+    assert compliant["force"].max() < rigid["force"].max() / 10
