@@ -16,6 +16,7 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import jax.scipy.linalg
 from jaxtyping import Array
 
 __all__ = ["Pieces", "friction_impulse", "piecewise_impulse"]
@@ -91,11 +92,29 @@ def _concatenate_pieces(*parts: Pieces) -> Pieces:
 # ----------------------------------------------------------------------------------------
 
 
+# Up to this many unknowns the step's Cholesky factorisation is unrolled into elementwise
+# arithmetic over the batch (n^3 / 6 operations in the program); above it, the batch is
+# factorised as stacked matrices, so that a long robot's program stays small.
+UNROLLED_MAX_UNKNOWNS = 24
+
+
 def _solve_symmetric(hessian, rhs):
-    """Solve a symmetric positive-definite n x n system by an unrolled Cholesky
-    factorisation, elementwise over a batch: `hessian[i][j]` (j <= i) and `rhs[i]` are
-    arrays of the batch's shape. Returns the solution, an array `(n, *B)`."""
+    """Solve a symmetric positive-definite n x n system by Cholesky, elementwise over a
+    batch: `hessian[i][j]` (j <= i) and `rhs[i]` are arrays of the batch's shape. Returns
+    the solution, an array `(n, *B)`."""
     n = len(rhs)
+    if n > UNROLLED_MAX_UNKNOWNS:
+        lower = jnp.stack(
+            [
+                jnp.stack([hessian[i][j] if j <= i else hessian[j][i] for j in range(n)])
+                for i in range(n)
+            ]
+        )  # (n, n, *B)
+        matrices = jnp.moveaxis(lower, (0, 1), (-2, -1))
+        vectors = jnp.moveaxis(jnp.stack(rhs), 0, -1)[..., None]
+        factor = jnp.linalg.cholesky(matrices)
+        solution = jax.scipy.linalg.cho_solve((factor, True), vectors)[..., 0]
+        return jnp.moveaxis(solution, -1, 0)
     low = [[None] * n for _ in range(n)]
     for j in range(n):
         low[j][j] = jnp.sqrt(hessian[j][j] - sum(low[j][k] ** 2 for k in range(j)))

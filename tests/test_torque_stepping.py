@@ -290,3 +290,22 @@ def test_pegs_bend_a_torque_controlled_body_where_the_linearising_one_is_pierced
     assert np.median(neighbour[pressed]) > 0.05
     assert np.median(neighbour[pressed]) > 1.4 * np.median(neighbour[~pressed])
     assert compliant["force"].max() < rigid["force"].max() / 10
+
+
+@pytest.mark.parametrize("n", [3, 12, 30])
+def test_the_steps_cholesky_solve_unrolled_and_stacked(n):
+    # Up to UNROLLED_MAX_UNKNOWNS the factorisation is unrolled; above it (a long robot
+    # under a torque controller) the batch is solved as stacked matrices. Both against
+    # NumPy's dense solve.
+    from jaxsnake import _piecewise
+
+    rng = np.random.default_rng(n)
+    batch = 4
+    a = rng.normal(size=(batch, n, n))
+    matrices = a @ a.transpose(0, 2, 1) + n * np.eye(n)
+    rhs = rng.normal(size=(batch, n))
+    hessian = [[jnp.asarray(matrices[:, i, j]) for j in range(i + 1)] for i in range(n)]
+    solution = _piecewise._solve_symmetric(hessian, [jnp.asarray(rhs[:, i]) for i in range(n)])
+    expected = np.linalg.solve(matrices, rhs[..., None])[..., 0].T
+    np.testing.assert_allclose(np.asarray(solution), expected, rtol=1e-10, atol=1e-12)
+    assert (n > _piecewise.UNROLLED_MAX_UNKNOWNS) == (n == 30)
