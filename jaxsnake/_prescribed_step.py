@@ -148,11 +148,9 @@ def moreau_step(
         jac, free, pieces, metric, h, (warm_impulse, warm_modes), stick_velocity, iterations
     )
 
-    # 4. The new velocities and configuration.
+    # 4. The new velocities (`next_state` takes the configuration on from the midpoint).
     theta_dot_new = theta_dot_free + impulse[0]
     p_dot_new = p_dot_free + impulse[1:]
-    theta_new = theta_mid + 0.5 * h * theta_dot_new
-    p_new = p_mid + 0.5 * h * p_dot_new
 
     # The joint torques of (2.33a) over the step, for the work quadratures: the ground's
     # forces (and the slope's gravity) at the link CMs, and the contact forces with their
@@ -178,7 +176,7 @@ def moreau_step(
         n,
         h,
         theta_dot,
-        jnp.concatenate([theta_new, p_new]),
+        jnp.concatenate([theta_mid, p_mid]),
         jnp.concatenate([theta_dot_new, p_dot_new]),
         u,
         impulses,

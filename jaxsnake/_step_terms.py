@@ -236,14 +236,17 @@ def contact_terms(
     )
 
 
-def next_state(y, n, h, theta_dot, configuration, velocities, u, impulses):
-    r"""The engine's state after a step: the new `configuration` $(\theta, \mathbf p)$ and
-    `velocities` $(\dot\theta, \dot{\mathbf p})$, the work quadratures advanced by the
-    power of the step's torques `u` at the mean joint rates over the step (from the
-    start's `theta_dot`), the contact impulses advanced by `impulses` (a list of the x
-    and y parts, empty without obstacles) and the step's torques, which the `Trajectory`
-    reports (they hold stuck links, press on obstacles and meet the torque limit)."""
+def next_state(y, n, h, theta_dot, midpoint, velocities, u, impulses):
+    r"""The engine's state after a step of Moreau's midpoint scheme: the configuration
+    $\mathbf q_{n+1} = \mathbf q_m + \tfrac h2\mathbf v_{n+1}$ from the `midpoint`
+    configuration $(\theta, \mathbf p)$ and the new `velocities` $(\dot\theta,
+    \dot{\mathbf p})$, the work quadratures advanced by the power of the step's torques
+    `u` at the mean joint rates over the step (from the start's `theta_dot`), the contact
+    impulses advanced by `impulses` (a list of the x and y parts, empty without obstacles)
+    and the step's torques, which the `Trajectory` reports (they hold stuck links, press
+    on obstacles and meet the torque limit)."""
     size = 2 * n + 4
+    configuration = midpoint + 0.5 * h * velocities
     rate = 0.5 * (theta_dot + velocities[:n])
     power = u * (rate[:-1] - rate[1:])
     return jnp.concatenate(

@@ -261,12 +261,10 @@ def torque_step(
         momentum=momentum,
     )
 
-    # 4. The new velocities and configuration; the torques are the joint components'
-    # forces.
+    # 4. The new velocities (`next_state` takes the configuration on from the midpoint);
+    # the torques are the joint components' forces.
     theta_dot_new = theta_dot + change[:n]
     p_dot_new = p_dot + change[n:]
-    theta_new = theta_mid + 0.5 * h * theta_dot_new
-    p_new = p_mid + 0.5 * h * p_dot_new
     u = force[2 * n : joints_end]
     impulses = []
     if obstacles:
@@ -277,7 +275,7 @@ def torque_step(
         n,
         h,
         theta_dot,
-        jnp.concatenate([theta_new, p_new]),
+        jnp.concatenate([theta_mid, p_mid]),
         jnp.concatenate([theta_dot_new, p_dot_new]),
         u,
         impulses,
