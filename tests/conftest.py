@@ -11,17 +11,34 @@ from __future__ import annotations
 
 import collections
 import os
+import subprocess
 import sys
 
-# XLA compiles the suite's many small programs at its lowest backend optimisation level:
-# compiling, not running, is where the tests spend their time, and this cuts compile time
-# by about a third. The flag changes how LLVM optimises the machine code, not the
-# floating-point semantics, so results are the same up to rounding. Set in the
-# environment, before JAX is imported, so that the subprocesses the tests start (the
-# command line, the notebooks' kernels) inherit it. A run may set XLA_FLAGS itself.
+# XLA compiles the suite's many small programs quickly: compiling, not running, is where
+# the tests spend their time.
+# - The lowest backend optimisation level changes how LLVM optimises the machine code.
+# - Without the fusion emitters, XLA:CPU emits its fused loops with its older elemental
+#   emitter, which compiles the suite's rollouts about a quarter faster (and runs them no
+#   slower).
+# Neither changes the floating-point semantics: results agree to rounding (1e-14 on the
+# rollouts and gradients compared). Set in the environment, before JAX is imported, so that
+# the xdist workers and the subprocesses the tests start (the command line, the notebooks'
+# kernels) inherit them. A run may set XLA_FLAGS itself.
+QUICK_COMPILE_FLAGS = ("--xla_backend_optimization_level=0", "--xla_cpu_use_fusion_emitters=false")
+
+
+def _xla_accepts(flags: str) -> bool:
+    """Whether this jaxlib knows the flags: an unknown XLA flag aborts the process."""
+    probe = [sys.executable, "-c", "import jax; jax.devices()"]
+    env = dict(os.environ, XLA_FLAGS=flags, JAX_PLATFORMS="cpu")
+    return subprocess.run(probe, env=env, capture_output=True, timeout=120).returncode == 0
+
+
 if "--xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
     flags = os.environ.get("XLA_FLAGS", "")
-    os.environ["XLA_FLAGS"] = f"{flags} --xla_backend_optimization_level=0".strip()
+    quick = f"{flags} {' '.join(QUICK_COMPILE_FLAGS)}".strip()
+    fallback = f"{flags} {QUICK_COMPILE_FLAGS[0]}".strip()
+    os.environ["XLA_FLAGS"] = quick if _xla_accepts(quick) else fallback
 
 import jax  # noqa: E402
 import pytest  # noqa: E402
