@@ -7,7 +7,10 @@ renders without executing them) and the plots that the benchmark scripts write t
 (`notebooks/01_model_tour.ipynb` becomes the page `notebooks/01_model_tour/`), and
 `on_page_markdown` points the links that the pages of `docs/` write to them as paths in the
 repository (`../notebooks/01_model_tour.ipynb`, which works wherever the Markdown is read on
-its own) to their place in the site.
+its own) to their place in the site. It also writes the generated tables in place of
+their markers: `<!-- solver-rules -->` and `<!-- support-matrix -->` become the solver
+rules and the support matrix of `jaxsnake._solver_rules`, the one table that the library
+itself reads, so the page cannot drift from the code.
 """
 
 from __future__ import annotations
@@ -48,7 +51,19 @@ def on_files(files, config):
     return files
 
 
+def _generated_tables() -> dict[str, str]:
+    from jaxsnake import _solver_rules
+
+    return {
+        "<!-- solver-rules -->": _solver_rules.rules_table(),
+        "<!-- support-matrix -->": _solver_rules.support_matrix(),
+    }
+
+
 def on_page_markdown(markdown, page, config, files):
+    if "<!-- " in markdown:
+        for marker, table in _generated_tables().items():
+            markdown = markdown.replace(marker, table)
     root = _root(config)
     docs = Path(config.docs_dir).resolve().relative_to(root).as_posix()
     page_dir = posixpath.dirname(page.file.src_uri)

@@ -52,12 +52,11 @@ from ._checks import (
     check_shape,
 )
 from ._schema import supports_batch_minor
+from ._solver_rules import check_solver, default_solver
 from ._step_terms import contact_impulse_size
-from ._time_stepping import DEFAULT_STEP, MoreauTimeStepping, supports_time_stepping
-from ._torque_scheme import ClosedLoopRosenbrock
+from ._time_stepping import DEFAULT_STEP, MoreauTimeStepping
 from ._trajectory import Trajectory
-from .control import AbstractController, AbstractTorqueController, TorquePD, joint_state
-from .dynamics import DENSE_SOLVE_MAX_LINKS, check_dense_solve
+from .control import AbstractController, joint_state
 from .gaits import AbstractGait
 from .kinematics import DENSE_PRODUCT_MAX_LINKS
 from .robot import SnakeRobot
@@ -91,108 +90,6 @@ MIN_STEP_FRACTION = 1e-12
 # ----------------------------------------------------------------------------------------
 # Options
 # ----------------------------------------------------------------------------------------
-
-
-def default_solver(robot: SnakeRobot, controller: AbstractController) -> diffrax.AbstractSolver:
-    r"""The solver `simulate` and `jaxsnake.sweep` use when none is given.
-
-    - `jaxsnake.MoreauTimeStepping` (implicit time-stepping, first order, constant step)
-      for a friction law that is exact and rate-independent (`CoulombFriction` and
-      `DirectionalCoulombFriction` without smoothing), and for any robot among obstacles
-      (pegs, walls) on such ground or on viscous ground: stick, slip and contact are
-      resolved in every step as one convex problem, with no stability bound. Under a
-      linearising controller such as `LinearisingPD` its unknowns are the three
-      velocities of (2.45b); under a torque controller (`TorquePD`, with or without
-      `max_torque`, or one of your own) all N + 2 velocities, with the torques implicit.
-    - For `TorquePD`: `jaxsnake.ClosedLoopRosenbrock` (linearly implicit, L-stable, 5th
-      order, the exact Jacobian of the closed loop, a batch sharing one step) when its
-      damping on the link inertia, $4\max k_d / J$, exceeds `TORQUE_STIFF_RATE`
-      (`TORQUE_STIFF_RATE_SATURATED` with `max_torque`, whose saturation kinks shrink a
-      shared step; any rate under a smoothed friction law, itself stiff), or when the gains
-      are traced; `diffrax.Tsit5` otherwise.
-    - `diffrax.Kvaerno5` (implicit, L-stable, 5th order) when another controller that sets
-      the torques directly declares itself stiff (`controller.is_stiff`): such gains act on
-      the small link inertia $J = ml^2/3$, which makes the closed loop stiff.
-    - `diffrax.Tsit5` (explicit, 5th order) for a friction law that declares itself
-      `nonsmooth` at zero slip, as the Coulomb laws do. Smoothed Coulomb friction
-      is stiff near zero slip (slope $mg\mu/\varepsilon$), so an explicit solver's step is
-      bounded by stability and a low-order method takes such steps with fewer evaluations
-      than an 8th-order one. Its stiff region is also where the force bends sharply, so an
-      implicit solver must take small steps there as well, each with Newton iterations.
-      For much smaller $\varepsilon$ pass `solver=diffrax.Kvaerno5()`.
-    - `diffrax.Dopri8` (explicit, 8th order) otherwise: the closed loop under viscous
-      friction is smooth, and at the default tolerances an 8th-order method takes fewer
-      steps than a 5th-order one and is more accurate.
-
-    The measurements behind this rule are in `benchmarks/results/solver-table.md` (every
-    friction law and controller against every solver; `benchmarks/solver_table.py` checks
-    this function against it) and `benchmarks/results/torque-scheme.md`.
-    """
-    exact = robot.friction.sliding_force_bounds(robot.mass) is not None
-    if robot.has_obstacles:
-        if supports_time_stepping(robot, controller):
-            return MoreauTimeStepping()
-        raise ValueError(_OBSTACLES_NEED_TIME_STEPPING.format(robot=_described(robot, controller)))
-    if exact and supports_time_stepping(robot, controller):
-        return MoreauTimeStepping()
-    if exact:
-        raise ValueError(
-            f"{type(robot.friction).__name__} without smoothing under "
-            f"{type(controller).__name__}: exact Coulomb friction is resolved by "
-            "MoreauTimeStepping, which needs a linearising controller (such as LinearisingPD) "
-            "or a torque controller (such as TorquePD); give the friction law a smoothing "
-            "(m/s), or pass a solver yourself"
-        )
-    if isinstance(controller, TorquePD):
-        rate = torque_damping_rate(robot, controller)
-        # Each saturation kink shrinks a step the batch shares, so under `max_torque` the
-        # Rosenbrock solver pays off only at stiffer gains; a smoothed friction law is
-        # stiff by itself, and the Rosenbrock solver takes it at any gain.
-        threshold = (
-            TORQUE_STIFF_RATE_SATURATED
-            if controller.max_torque is not None
-            else (0.0 if robot.friction.nonsmooth else TORQUE_STIFF_RATE)
-        )
-        if rate is None or rate > threshold:
-            return ClosedLoopRosenbrock()
-        return diffrax.Tsit5()
-    if controller.is_stiff:
-        return diffrax.Kvaerno5()
-    if robot.friction.nonsmooth:
-        return diffrax.Tsit5()
-    return diffrax.Dopri8()
-
-
-_OBSTACLES_NEED_TIME_STEPPING = (
-    "obstacles (pegs, walls) are resolved by MoreauTimeStepping, which needs a linearising "
-    "or a torque controller and exact Coulomb friction (CoulombFriction or "
-    "DirectionalCoulombFriction without smoothing) or ViscousFriction; got {robot}"
-)
-
-
-def _described(robot, controller) -> str:
-    smoothed = getattr(robot.friction, "smoothing", None) is not None
-    return (
-        f"{type(robot.friction).__name__}{' with smoothing' if smoothed else ''} and "
-        f"{type(controller).__name__}"
-    )
-
-
-# Above these damping rates 4 max(k_d) / J (1/s) the closed loop of `TorquePD` is stiff
-# enough that the Rosenbrock solver is cheaper than Tsit5: each sits between the gains
-# at which `benchmarks/results/torque-scheme.md` and `solver-table.md` measure Tsit5 the
-# cheaper and those at which they measure the Rosenbrock solver the cheaper.
-TORQUE_STIFF_RATE = 500.0
-TORQUE_STIFF_RATE_SATURATED = 5000.0
-
-
-def torque_damping_rate(robot: SnakeRobot, controller) -> float | None:
-    """The fastest decay rate of a joint's PD term on a link's inertia, 4 max(k_d) / J
-    (1/s), or None when the gains or the inertia are traced."""
-    leaves = (controller.kd, robot.inertia)
-    if any(isinstance(a, jax.core.Tracer) for a in leaves):
-        return None
-    return float(4 * np.max(np.asarray(controller.kd)) / np.min(np.asarray(robot.inertia)))
 
 
 class SolveOptions(eqx.Module):
@@ -241,21 +138,7 @@ def resolve_options(
     solver = default_solver(robot, controller) if solver is None else solver
     if not isinstance(solver, diffrax.AbstractSolver):
         raise TypeError(f"solver must be a Diffrax solver, got {type(solver).__name__}")
-    if isinstance(solver, MoreauTimeStepping) and not supports_time_stepping(robot, controller):
-        raise ValueError(
-            "solver MoreauTimeStepping needs an exact Coulomb-type friction law (CoulombFriction "
-            "or DirectionalCoulombFriction without smoothing) or ViscousFriction, and a "
-            "linearising controller (such as LinearisingPD) or a torque controller (such as "
-            f"TorquePD), got {_described(robot, controller)}"
-        )
-    if robot.has_obstacles and not isinstance(solver, MoreauTimeStepping):
-        raise ValueError(
-            f"solver {type(solver).__name__} cannot resolve obstacle contacts: "
-            + _OBSTACLES_NEED_TIME_STEPPING.format(robot=_described(robot, controller))
-        )
-    _check_implicit_size(robot, solver)
-    if isinstance(controller, AbstractTorqueController):
-        check_dense_solve(robot, f"{type(controller).__name__}, a torque controller,")
+    check_solver(robot, controller, solver)
     adjoint = diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint
     if not isinstance(adjoint, diffrax.AbstractAdjoint):
         raise TypeError(f"adjoint must be a Diffrax adjoint, got {type(adjoint).__name__}")
@@ -286,21 +169,6 @@ def _constant_steps(horizon, dt0) -> int:
     if any(isinstance(a, jax.core.Tracer) for a in (t0, t1, step)):
         return 0
     return int(np.ceil(float(np.max(np.asarray(t1) - np.asarray(t0))) / float(step))) + 1
-
-
-def _check_implicit_size(robot: SnakeRobot, solver: diffrax.AbstractSolver) -> None:
-    """Refuse an implicit solver on a robot too large for its dense Jacobian."""
-    n = robot.n_links
-    if isinstance(solver, diffrax.AbstractImplicitSolver) and n > DENSE_SOLVE_MAX_LINKS:
-        size = 2 * n + 6
-        raise ValueError(
-            f"n_links = {n} is more than {DENSE_SOLVE_MAX_LINKS}, the most links for an "
-            f"implicit solver ({type(solver).__name__}, the default for torque controllers "
-            f"such as TorquePD): its Newton iterations factorise the dense {size} x {size} "
-            f"Jacobian of the closed loop ({8 * size**2 / 2**30:.3g} GiB in float64); for a "
-            "robot this large use an explicit solver with LinearisingPD, whose closed loop "
-            "(2.45) costs O(N) memory and time"
-        )
 
 
 def check_robot(robot) -> SnakeRobot:

@@ -301,35 +301,59 @@ def _build_checked(config: Mapping):
 
 
 def _check_size(robot, controller, simulation: Mapping) -> None:
-    """Refuse, naming `robot.n_links`, a robot too large for the solver or the controller
-    (a dense N x N solve), as the rollout would before allocating it."""
+    """Refuse, naming the key to change, a case that the solver rules refuse
+    (`jaxsnake._solver_rules`: the same decision as the rollout's, read from the same
+    table, in the configuration's words), and a rollout that cannot fit in memory."""
     from .._engine import resolve_options
-    from .._time_stepping import MoreauTimeStepping, supports_time_stepping
+    from .._solver_rules import SolverRefusal
 
     solver = _solver(simulation["solver"])
-    if robot.has_obstacles:
-        _check_obstacles(robot, controller, solver)
-    exact = robot.friction.sliding_force_bounds(robot.mass) is not None
-    if exact and not supports_time_stepping(robot, controller) and solver is None:
-        raise ConfigError(
+    try:
+        resolve_options(robot, controller, solver=solver)
+    except SolverRefusal as refusal:
+        raise _config_refusal(robot, controller, solver, refusal) from None
+    _check_memory(robot, simulation["n_save"])
+
+
+def _config_refusal(robot, controller, solver, refusal) -> ConfigError:
+    """The `ConfigError` of a `SolverRefusal`: its `part` names the key to change."""
+    smoothed = getattr(robot.friction, "smoothing", None) is not None
+    if refusal.part == "n_links":
+        return ConfigError(f"robot.{refusal}", "robot.n_links")
+    if refusal.part == "solver":  # an ODE solver among obstacles
+        return ConfigError(
+            f"simulation.solver: {type(solver).__name__} cannot resolve the contacts: "
+            f'{_OBSTACLES}; use solver = "auto" or "MoreauTimeStepping"',
+            "simulation.solver",
+        )
+    if robot.has_obstacles and smoothed:
+        return ConfigError(
+            f"friction.smoothing: {_OBSTACLES}; remove friction.smoothing (the exact "
+            "law's stick and slip are resolved with the contacts)",
+            "friction.smoothing",
+        )
+    if robot.has_obstacles and refusal.part == "friction":
+        return ConfigError(
+            f"friction.model: {_OBSTACLES}; {_model_label(robot.friction)} friction is none of "
+            "them",
+            "friction.model",
+        )
+    if solver is not None:  # MoreauTimeStepping named for a case it cannot take
+        return ConfigError(
+            "simulation.solver: MoreauTimeStepping needs exact coulomb or directional_coulomb "
+            "friction (no smoothing) or viscous friction, and a linearising or a torque "
+            "controller",
+            "simulation.solver",
+        )
+    if refusal.part == "friction":  # exact friction that no default solver takes
+        return ConfigError(
             f"friction.smoothing: exact {_model_label(robot.friction)} friction under "
             f"{_model_label(controller)} is not resolved (its stick and slip are solved "
             "under a linearising or a torque controller); give friction.smoothing (m/s), or "
             "a simulation.solver",
             "friction.smoothing",
         )
-    if isinstance(solver, MoreauTimeStepping) and not supports_time_stepping(robot, controller):
-        raise ConfigError(
-            "simulation.solver: MoreauTimeStepping needs exact coulomb or directional_coulomb "
-            "friction (no smoothing) or viscous friction, and a linearising or a torque "
-            "controller",
-            "simulation.solver",
-        )
-    try:
-        resolve_options(robot, controller, solver=solver)
-    except ValueError as error:
-        raise ConfigError(f"robot.{error}", "robot.n_links") from None
-    _check_memory(robot, simulation["n_save"])
+    return ConfigError(f"controller.type: {refusal}", "controller.type")
 
 
 def _check_memory(robot, n_save: int) -> None:
@@ -359,32 +383,6 @@ _OBSTACLES = (
     "obstacles (environment.pegs, environment.walls) are resolved only by MoreauTimeStepping, "
     "with exact coulomb or directional_coulomb friction (no smoothing) or viscous friction"
 )
-
-
-def _check_obstacles(robot, controller, solver) -> None:
-    """Refuse, naming the key to change, obstacles with a friction law or a solver that
-    `MoreauTimeStepping` cannot take (`jaxsnake.default_solver` and `resolve_options`
-    raise ValueError for them)."""
-    from .._time_stepping import MoreauTimeStepping, supports_time_stepping
-
-    if not supports_time_stepping(robot, controller):
-        if getattr(robot.friction, "smoothing", None) is not None:
-            raise ConfigError(
-                f"friction.smoothing: {_OBSTACLES}; remove friction.smoothing (the exact "
-                "law's stick and slip are resolved with the contacts)",
-                "friction.smoothing",
-            )
-        raise ConfigError(
-            f"friction.model: {_OBSTACLES}; {_model_label(robot.friction)} friction is none of "
-            "them",
-            "friction.model",
-        )
-    if solver is not None and not isinstance(solver, MoreauTimeStepping):
-        raise ConfigError(
-            f"simulation.solver: {type(solver).__name__} cannot resolve the contacts: "
-            f'{_OBSTACLES}; use solver = "auto" or "MoreauTimeStepping"',
-            "simulation.solver",
-        )
 
 
 def _model_label(model) -> str:

@@ -1,0 +1,471 @@
+r"""Which solver integrates which robot: jaxsnake's solver rules, in one table.
+
+A robot's *case* is its friction law, its joint controller and its ground. Two tables
+decide everything about solvers, and nothing else in jaxsnake does:
+
+- `DEFAULT_RULES`, in order: the first rule whose condition holds names the default
+  solver (`default_solver`).
+- `REQUIREMENTS`: what a solver needs of the case. A solver that is passed, or that a rule
+  chooses, is refused when one of its requirements fails (`check_solver`), with a
+  `SolverRefusal` that says why and which part of the case to change.
+
+`default_solver`, `jaxsnake.resolve_options` and the configuration's validation read
+them (the configuration names a key from the refusal's `part`); the documentation's
+tables of the rules and of the support matrix are generated from them (`rules_table`,
+`support_matrix`), and the tests check every cell of that matrix. The thresholds were
+measured: `benchmarks/results/solver-table.md` (every friction law and controller
+against every solver; `benchmarks/solver_table.py` checks `default_solver` against it)
+and `benchmarks/results/torque-scheme.md`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+
+import diffrax
+import jax
+import numpy as np
+
+from ._time_stepping import MoreauTimeStepping, supports_time_stepping
+from ._torque_scheme import ClosedLoopRosenbrock
+from .control import (
+    AbstractController,
+    AbstractLinearisingController,
+    AbstractTorqueController,
+    LinearisingPD,
+    TorquePD,
+    joint_state,
+)
+from .dynamics import DENSE_SOLVE_MAX_LINKS
+from .robot import SnakeRobot
+
+__all__ = [
+    "DEFAULT_RULES",
+    "REQUIREMENTS",
+    "SolverRefusal",
+    "check_solver",
+    "default_solver",
+    "rules_table",
+    "support_matrix",
+]
+
+# Above these damping rates 4 max(k_d) / J (1/s) the closed loop of `TorquePD` is stiff
+# enough that the Rosenbrock solver is cheaper than Tsit5: each sits between the gains
+# at which `benchmarks/results/torque-scheme.md` and `solver-table.md` measure Tsit5 the
+# cheaper and those at which they measure the Rosenbrock solver the cheaper.
+TORQUE_STIFF_RATE = 500.0
+TORQUE_STIFF_RATE_SATURATED = 5000.0
+
+
+class SolverRefusal(ValueError):
+    """A solver that cannot integrate the case, or a case that no solver integrates.
+
+    `part` names what to change: `"friction"`, `"controller"`, `"environment"` (the
+    obstacles), `"solver"` or `"n_links"`; `reason` is the requirement's short name.
+    """
+
+    def __init__(self, message: str, part: str, reason: str, summary: str = ""):
+        super().__init__(message)
+        self.part = part
+        self.reason = reason
+        self.summary = summary or message
+
+
+# ----------------------------------------------------------------------------------------
+# The case
+# ----------------------------------------------------------------------------------------
+
+
+def exact_friction(robot: SnakeRobot) -> bool:
+    """Whether the friction law is exact and rate-independent (Coulomb-type, unsmoothed)."""
+    return robot.friction.sliding_force_bounds(robot.mass) is not None
+
+
+def torque_damping_rate(robot: SnakeRobot, controller) -> float | None:
+    """The fastest decay rate of a joint's PD term on a link's inertia, 4 max(k_d) / J
+    (1/s), or None when the gains or the inertia are traced."""
+    leaves = (controller.kd, robot.inertia)
+    if any(isinstance(a, jax.core.Tracer) for a in leaves):
+        return None
+    return float(4 * np.max(np.asarray(controller.kd)) / np.min(np.asarray(robot.inertia)))
+
+
+def _stiff_torque_pd(robot: SnakeRobot, controller: AbstractController) -> bool:
+    if not isinstance(controller, TorquePD):
+        return False
+    rate = torque_damping_rate(robot, controller)
+    # Each saturation kink shrinks a step the batch shares, so under `max_torque` the
+    # Rosenbrock solver pays off only at stiffer gains; a smoothed friction law is stiff
+    # by itself, and the Rosenbrock solver takes it at any gain.
+    threshold = (
+        TORQUE_STIFF_RATE_SATURATED
+        if controller.max_torque is not None
+        else (0.0 if robot.friction.nonsmooth else TORQUE_STIFF_RATE)
+    )
+    return rate is None or rate > threshold
+
+
+def described(robot: SnakeRobot, controller: AbstractController) -> str:
+    """The case in words, for messages: the friction law and the controller."""
+    smoothed = getattr(robot.friction, "smoothing", None) is not None
+    return (
+        f"{type(robot.friction).__name__}{' with smoothing' if smoothed else ''} and "
+        f"{type(controller).__name__}"
+    )
+
+
+# ----------------------------------------------------------------------------------------
+# The default
+# ----------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class DefaultRule:
+    """A row of `DEFAULT_RULES`: in `case`, `solver()` is the default, for `why`."""
+
+    case: str
+    condition: Callable[[SnakeRobot, AbstractController], bool]
+    solver: Callable[[], diffrax.AbstractSolver]
+    why: str
+
+
+DEFAULT_RULES: tuple[DefaultRule, ...] = (
+    DefaultRule(
+        "obstacles (pegs, walls)",
+        lambda robot, controller: robot.has_obstacles,
+        MoreauTimeStepping,
+        "the contacts are resolved in the same implicit step as the friction, as one convex "
+        "problem with no stability bound; under a torque controller they bend the body",
+    ),
+    DefaultRule(
+        "exact Coulomb-type friction (`CoulombFriction`, `DirectionalCoulombFriction` "
+        "without smoothing)",
+        lambda robot, controller: exact_friction(robot),
+        MoreauTimeStepping,
+        "the set-valued sign at zero slip is resolved exactly in every step; under a "
+        "linearising controller the step has the three unknowns of (2.45b), under a torque "
+        "controller all N + 2 velocities, with the torques implicit and `max_torque` exact",
+    ),
+    DefaultRule(
+        "`TorquePD` with stiff gains (damping rate $4\\max k_d / J$ above "
+        f"{TORQUE_STIFF_RATE:g}/s, {TORQUE_STIFF_RATE_SATURATED:g}/s under `max_torque`, any "
+        "under smoothed friction; traced gains)",
+        _stiff_torque_pd,
+        ClosedLoopRosenbrock,
+        "the gains act on the small link inertia $J = ml^2/3$: a linearly implicit method "
+        "with the exact Jacobian of the closed loop, a batch sharing one step",
+    ),
+    DefaultRule(
+        "`TorquePD` with soft gains",
+        lambda robot, controller: isinstance(controller, TorquePD),
+        diffrax.Tsit5,
+        "not stiff enough for an implicit step to pay for itself",
+    ),
+    DefaultRule(
+        "another torque controller that declares `is_stiff`",
+        lambda robot, controller: (
+            isinstance(controller, AbstractTorqueController) and controller.is_stiff
+        ),
+        ClosedLoopRosenbrock,
+        "the scheme built for stiff torque control: the exact Jacobian of the closed loop "
+        "by forward-mode differentiation, whatever the torque law",
+    ),
+    DefaultRule(
+        "another controller that declares `is_stiff`",
+        lambda robot, controller: controller.is_stiff,
+        diffrax.Kvaerno5,
+        "implicit and L-stable, for gains that act on the small link inertia",
+    ),
+    DefaultRule(
+        "smoothed Coulomb-type friction (a law that declares itself `nonsmooth`)",
+        lambda robot, controller: robot.friction.nonsmooth,
+        diffrax.Tsit5,
+        "stiff near zero slip (slope $mg\\mu/\\varepsilon$), where an explicit step is bounded "
+        "by stability and a low-order method takes such steps with fewer evaluations; for "
+        "much smaller $\\varepsilon$ pass `solver=diffrax.Kvaerno5()`",
+    ),
+    DefaultRule(
+        "anything else (viscous friction)",
+        lambda robot, controller: True,
+        diffrax.Dopri8,
+        "the closed loop is smooth: at the default tolerances an 8th-order method takes fewer "
+        "steps than a 5th-order one, and is more accurate",
+    ),
+)
+
+
+# ----------------------------------------------------------------------------------------
+# What each solver needs
+# ----------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class Requirement:
+    """A row of `REQUIREMENTS`: a solver for which `concerns(solver)` holds needs
+    `holds(robot, controller)`; when it fails, `refusal(robot, controller, solver)` is the
+    message and `part` what to change."""
+
+    name: str
+    concerns: Callable[[diffrax.AbstractSolver], bool]
+    holds: Callable[[SnakeRobot, AbstractController], bool]
+    part: Callable[[SnakeRobot, AbstractController], str]
+    refusal: Callable[[SnakeRobot, AbstractController, diffrax.AbstractSolver], str]
+    summary: str
+
+
+OBSTACLES_NEED_TIME_STEPPING = (
+    "obstacles (pegs, walls) are resolved by MoreauTimeStepping, which needs a linearising "
+    "or a torque controller and exact Coulomb friction (CoulombFriction or "
+    "DirectionalCoulombFriction without smoothing) or ViscousFriction; got {case}"
+)
+
+
+def _time_stepping_part(robot, controller) -> str:
+    # Exact friction on open ground can be smoothed instead; otherwise, when the controller
+    # is the one the scheme cannot take, change the controller.
+    controller_fits = isinstance(
+        controller, (AbstractLinearisingController, AbstractTorqueController)
+    )
+    if controller_fits or (exact_friction(robot) and not robot.has_obstacles):
+        return "friction"
+    return "controller"
+
+
+def _time_stepping_refusal(robot, controller, solver) -> str:
+    case = described(robot, controller)
+    if robot.has_obstacles:
+        return OBSTACLES_NEED_TIME_STEPPING.format(case=case)
+    if exact_friction(robot):
+        return (
+            f"{type(robot.friction).__name__} without smoothing under "
+            f"{type(controller).__name__}: exact Coulomb friction is resolved by "
+            "MoreauTimeStepping, which needs a linearising controller (such as LinearisingPD) "
+            "or a torque controller (such as TorquePD); give the friction law a smoothing "
+            "(m/s), or pass a solver yourself"
+        )
+    return (
+        "solver MoreauTimeStepping needs an exact Coulomb-type friction law (CoulombFriction "
+        "or DirectionalCoulombFriction without smoothing) or ViscousFriction, and a "
+        "linearising controller (such as LinearisingPD) or a torque controller (such as "
+        f"TorquePD), got {case}"
+    )
+
+
+def _dense_size_refusal(robot, controller, solver) -> str:
+    n = robot.n_links
+    if isinstance(solver, diffrax.AbstractImplicitSolver):
+        size = 2 * n + 6
+        return (
+            f"n_links = {n} is more than {DENSE_SOLVE_MAX_LINKS}, the most links for an "
+            f"implicit solver ({type(solver).__name__}, the default for torque controllers "
+            f"such as TorquePD): its Newton iterations factorise the dense {size} x {size} "
+            f"Jacobian of the closed loop ({8 * size**2 / 2**30:.3g} GiB in float64); for a "
+            "robot this large use an explicit solver with LinearisingPD, whose closed loop "
+            "(2.45) costs O(N) memory and time"
+        )
+    gib = 8 * n**2 / 2**30
+    return (
+        f"n_links = {n} is more than {DENSE_SOLVE_MAX_LINKS}, the most links for which "
+        f"{type(controller).__name__}, a torque controller, solves (2.33a) with the dense "
+        f"N x N mass matrix M_theta ({gib:.3g} GiB in float64, and O(N³) time per "
+        "evaluation); for a robot this large control the joints with LinearisingPD, whose "
+        "closed loop (2.45) costs O(N) memory and time"
+    )
+
+
+def _is_time_stepping(solver) -> bool:
+    return isinstance(solver, MoreauTimeStepping)
+
+
+REQUIREMENTS: tuple[Requirement, ...] = (
+    Requirement(
+        "time-stepping case",
+        _is_time_stepping,
+        supports_time_stepping,
+        _time_stepping_part,
+        _time_stepping_refusal,
+        "`MoreauTimeStepping` needs a linearising or a torque controller, and exact "
+        "Coulomb-type or viscous friction (its step's terms are piecewise quadratic)",
+    ),
+    Requirement(
+        "contacts",
+        lambda solver: not _is_time_stepping(solver),
+        lambda robot, controller: not robot.has_obstacles,
+        lambda robot, controller: "solver",
+        lambda robot, controller, solver: (
+            f"solver {type(solver).__name__} cannot resolve obstacle contacts: "
+            + OBSTACLES_NEED_TIME_STEPPING.format(case=described(robot, controller))
+        ),
+        "only `MoreauTimeStepping` resolves obstacle contacts",
+    ),
+    Requirement(
+        "dense Jacobian",
+        lambda solver: isinstance(solver, diffrax.AbstractImplicitSolver),
+        lambda robot, controller: robot.n_links <= DENSE_SOLVE_MAX_LINKS,
+        lambda robot, controller: "n_links",
+        _dense_size_refusal,
+        "an implicit Diffrax solver factorises the dense Jacobian of the closed loop: at "
+        f"most {DENSE_SOLVE_MAX_LINKS} links",
+    ),
+    Requirement(
+        "dense mass matrix",
+        lambda solver: True,
+        lambda robot, controller: (
+            not isinstance(controller, AbstractTorqueController)
+            or robot.n_links <= DENSE_SOLVE_MAX_LINKS
+        ),
+        lambda robot, controller: "n_links",
+        _dense_size_refusal,
+        "a torque controller solves (2.33a) with the dense N × N mass matrix: at most "
+        f"{DENSE_SOLVE_MAX_LINKS} links, under any solver",
+    ),
+)
+
+
+def check_solver(
+    robot: SnakeRobot, controller: AbstractController, solver: diffrax.AbstractSolver
+) -> None:
+    """Raise `SolverRefusal` for the first requirement of `REQUIREMENTS` that `solver`
+    fails for this robot and controller."""
+    for requirement in REQUIREMENTS:
+        if requirement.concerns(solver) and not requirement.holds(robot, controller):
+            raise SolverRefusal(
+                requirement.refusal(robot, controller, solver),
+                requirement.part(robot, controller),
+                requirement.name,
+                requirement.summary,
+            )
+
+
+def default_rule(robot: SnakeRobot, controller: AbstractController) -> DefaultRule:
+    """The first rule of `DEFAULT_RULES` whose condition holds."""
+    return next(rule for rule in DEFAULT_RULES if rule.condition(robot, controller))
+
+
+def default_solver(robot: SnakeRobot, controller: AbstractController) -> diffrax.AbstractSolver:
+    r"""The solver `simulate` and `jaxsnake.sweep` use when none is given: that of the first
+    rule of `jaxsnake._solver_rules.DEFAULT_RULES` whose case holds.
+
+    - `jaxsnake.MoreauTimeStepping` (implicit time-stepping, first order, constant step)
+      for any robot among obstacles (pegs, walls), and for a friction law that is exact
+      and rate-independent (`CoulombFriction` and `DirectionalCoulombFriction` without
+      smoothing): stick, slip and contact are resolved in every step as one convex
+      problem, with no stability bound. Under a linearising controller such as
+      `LinearisingPD` its unknowns are the three velocities of (2.45b); under a torque
+      controller (`TorquePD`, with or without `max_torque`, or one of your own) all N + 2
+      velocities, with the torques implicit.
+    - For `TorquePD`: `jaxsnake.ClosedLoopRosenbrock` (linearly implicit, L-stable, 5th
+      order, the exact Jacobian of the closed loop, a batch sharing one step) when its
+      damping on the link inertia, $4\max k_d / J$, is above a measured threshold (higher
+      under `max_torque`, whose saturation kinks shrink a shared step; any rate under a
+      smoothed friction law, itself stiff), or when the gains are traced; `diffrax.Tsit5`
+      otherwise.
+    - `diffrax.Kvaerno5` (implicit, L-stable, 5th order) when another controller declares
+      itself stiff (`controller.is_stiff`).
+    - `diffrax.Tsit5` (explicit, 5th order) for a friction law that declares itself
+      `nonsmooth` at zero slip, as the smoothed Coulomb laws do: stiff near zero slip, where
+      an explicit step is bounded by stability and a low-order method takes such steps
+      with fewer evaluations. For much smaller $\varepsilon$ pass `solver=diffrax.Kvaerno5()`.
+    - `diffrax.Dopri8` (explicit, 8th order) otherwise: the closed loop under viscous
+      friction is smooth.
+
+    **Raises:** `SolverRefusal` (a `ValueError`) for a case that no solver of jaxsnake
+    integrates: obstacles on smoothed friction, or exact friction or obstacles under a
+    controller that is neither linearising nor sets the torques; the message says what to
+    change. The measurements behind the rules are in `benchmarks/results/solver-table.md`.
+    """
+    solver = default_rule(robot, controller).solver()
+    check_solver(robot, controller, solver)
+    return solver
+
+
+# ----------------------------------------------------------------------------------------
+# The documentation's tables
+# ----------------------------------------------------------------------------------------
+
+
+def rules_table() -> str:
+    """`DEFAULT_RULES` and `REQUIREMENTS` as Markdown, for the documentation."""
+    lines = ["| | case | default solver | why |", "| --- | --- | --- | --- |"]
+    for k, rule in enumerate(DEFAULT_RULES, 1):
+        lines.append(f"| {k} | {rule.case} | `{_solver_name(rule.solver())}` | {rule.why} |")
+    lines += ["", "A solver is refused, with a message that says what to change, where:", ""]
+    lines += [f"- {requirement.summary}." for requirement in REQUIREMENTS]
+    return "\n".join(lines)
+
+
+def _solver_name(solver) -> str:
+    name = type(solver).__name__
+    return f"diffrax.{name}" if type(solver).__module__.startswith("diffrax") else name
+
+
+class _OwnTorqueController(AbstractTorqueController):
+    """A torque controller of one's own, written through the documented hook only (a PD
+    law on the joint error): the support matrix's fourth column."""
+
+    def torque(self, robot, x, reference):
+        phi, phi_dot = joint_state(robot, x)
+        phi_ref, phi_ref_dot, _ = reference
+        return 20.0 * (phi_ref - phi) + 2.0 * (phi_ref_dot - phi_dot)
+
+
+def representative_cases() -> dict:
+    """One robot and controller for every friction law × controller × ground of the
+    support matrix: `{(friction, controller, ground): (robot, controller)}`."""
+    from .environment import Environment
+    from .friction import CoulombFriction, DirectionalCoulombFriction, ViscousFriction
+
+    frictions = {
+        "viscous": ViscousFriction(1.0, 10.0),
+        "smoothed Coulomb": CoulombFriction(0.1, 1.0, smoothing=1e-3),
+        "exact Coulomb": CoulombFriction(0.1, 1.0),
+        "exact directional": DirectionalCoulombFriction(0.1, 0.5, 1.0),
+    }
+    controllers = {
+        "LinearisingPD": LinearisingPD(20.0, 5.0),
+        "TorquePD": TorquePD(5.0, 0.5),
+        "TorquePD, max_torque": TorquePD(50.0, 5.0, max_torque=3.0),
+        "own torque controller": _OwnTorqueController(),
+    }
+    grounds = {
+        "open": Environment(),
+        "slope": Environment(slope=0.1),
+        "pegs": Environment(pegs=[[0.0, 0.2, 0.03]]),
+    }
+    cases = {}
+    for friction_name, friction in frictions.items():
+        for ground_name, ground in grounds.items():
+            robot = SnakeRobot(6, 0.07, 1.0, friction, environment=ground)
+            for controller_name, controller in controllers.items():
+                cases[friction_name, controller_name, ground_name] = (robot, controller)
+    return cases
+
+
+def support_matrix() -> str:
+    """The default solver of every case of `representative_cases`, as a Markdown table
+    (rows: friction law and ground; columns: controller), with "refused" and its reason
+    where no solver applies."""
+    cases = representative_cases()
+    controllers = list(dict.fromkeys(key[1] for key in cases))
+    rows = list(dict.fromkeys((key[0], key[2]) for key in cases))
+    header = [f"`{c}`" if c.isidentifier() else c for c in controllers]
+    lines = [
+        "| friction | ground | " + " | ".join(header) + " |",
+        "| --- | --- | " + " | ".join("---" for _ in controllers) + " |",
+    ]
+    refusals: dict[str, int] = {}
+    for friction_name, ground_name in rows:
+        cells = []
+        for controller_name in controllers:
+            robot, controller = cases[friction_name, controller_name, ground_name]
+            try:
+                cells.append(f"`{_solver_name(default_solver(robot, controller))}`")
+            except SolverRefusal as refusal:
+                mark = refusals.setdefault(refusal.summary, len(refusals) + 1)
+                cells.append(f"refused ({mark})")
+        lines.append(f"| {friction_name} | {ground_name} | " + " | ".join(cells) + " |")
+    if refusals:
+        lines.append("")
+        lines += [f"({mark}) {summary}" for summary, mark in refusals.items()]
+    return "\n".join(lines)

@@ -1,0 +1,227 @@
+"""The one table of solver rules (jaxsnake/_solver_rules.py): every cell of the support
+matrix against the expectation written here, every refusal naming the part to change, the
+configuration reading the same table, and the documentation generated from it.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import pathlib
+import types
+
+import diffrax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxsnake as js
+from jaxsnake import _solver_rules as rules
+from jaxsnake import config as C
+from jaxsnake._engine import resolve_options
+from jaxsnake.control import joint_state
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+CASES = rules.representative_cases()
+MOREAU, ROSENBROCK = js.MoreauTimeStepping, js.ClosedLoopRosenbrock
+
+
+def expected_default(friction: str, controller: str, ground: str):
+    """The support matrix as the issue states it, written independently of the table: the
+    implicit step wherever the ground is exact or has obstacles; on smooth ground the
+    Rosenbrock solver for TorquePD at these gains (damping rate 4 kd / J = 1224 /s and
+    12 245 /s, above both thresholds), an explicit solver otherwise; obstacles on smoothed
+    ground refused."""
+    if ground == "pegs":
+        return None if friction == "smoothed Coulomb" else MOREAU
+    if friction.startswith("exact"):
+        return MOREAU
+    if controller.startswith("TorquePD"):
+        return ROSENBROCK
+    return diffrax.Tsit5 if friction == "smoothed Coulomb" else diffrax.Dopri8
+
+
+def test_the_matrix_has_every_friction_controller_and_ground():
+    frictions, controllers, grounds = (sorted({key[k] for key in CASES}) for k in range(3))
+    assert len(frictions) == 4 and len(controllers) == 4 and len(grounds) == 3
+    assert len(CASES) == 48
+
+
+@pytest.mark.parametrize("cell", list(CASES), ids=lambda cell: "/".join(cell))
+def test_each_cell_defaults_to_the_expected_solver_or_is_refused_by_name(cell):
+    robot, controller = CASES[cell]
+    expected = expected_default(*cell)
+    if expected is None:
+        with pytest.raises(rules.SolverRefusal, match="obstacles") as refused:
+            js.default_solver(robot, controller)
+        assert refused.value.part == "friction"
+        assert "smoothing" in str(refused.value)
+        return
+    solver = js.default_solver(robot, controller)
+    assert type(solver) is expected
+    # The rollout's own check accepts its default: the same table decides both.
+    assert resolve_options(robot, controller).solver == solver
+
+
+def _refusal(robot, controller, solver):
+    with pytest.raises(rules.SolverRefusal) as refused:
+        rules.check_solver(robot, controller, solver)
+    return refused.value
+
+
+class _Unactuated(js.AbstractController):
+    """Neither linearising nor a torque controller."""
+
+    def closed_loop(self, robot, x, reference):
+        u = jnp.zeros(robot.n_links - 1)
+        return js.dynamics(robot, x, u), u
+
+
+def test_each_refusal_names_the_part_to_change():
+    viscous, smoothed, exact, pegs = (
+        CASES["viscous", "LinearisingPD", "open"][0],
+        CASES["smoothed Coulomb", "LinearisingPD", "open"][0],
+        CASES["exact Coulomb", "LinearisingPD", "open"][0],
+        CASES["viscous", "LinearisingPD", "pegs"][0],
+    )
+    pd = js.LinearisingPD(20.0, 5.0)
+    # An ODE solver among obstacles: the solver.
+    refusal = _refusal(pegs, pd, diffrax.Tsit5())
+    assert (refusal.part, refusal.reason) == ("solver", "contacts")
+    assert "cannot resolve obstacle contacts" in str(refusal)
+    # The implicit step on a smoothed law: the friction.
+    refusal = _refusal(smoothed, pd, MOREAU())
+    assert refusal.part == "friction" and "MoreauTimeStepping needs" in str(refusal)
+    # The implicit step under a controller it has no step for: the controller; exact
+    # friction on open ground can be smoothed instead.
+    assert _refusal(viscous, _Unactuated(), MOREAU()).part == "controller"
+    refusal = _refusal(exact, _Unactuated(), MOREAU())
+    assert refusal.part == "friction" and "smoothing" in str(refusal)
+    # Too many links for a dense solve: the number of links.
+    big = js.SnakeRobot(rules.DENSE_SOLVE_MAX_LINKS + 1, 0.07, 1.0,
+                        js.ViscousFriction(1.0, 10.0))  # fmt: skip
+    assert _refusal(big, pd, diffrax.Kvaerno5()).part == "n_links"
+    assert _refusal(big, js.TorquePD(5.0, 0.5), diffrax.Tsit5()).part == "n_links"
+    rules.check_solver(big, pd, diffrax.Tsit5())  # explicit under LinearisingPD: O(N)
+    # A refusal is a ValueError, as every bad input is.
+    assert issubclass(rules.SolverRefusal, ValueError)
+
+
+def test_the_first_matching_rule_decides_and_the_last_matches_everything():
+    assert rules.DEFAULT_RULES[-1].condition(None, None)
+    robot, controller = CASES["exact Coulomb", "TorquePD", "pegs"]
+    assert rules.default_rule(robot, controller) is rules.DEFAULT_RULES[0]  # obstacles first
+    stiff = js.TorquePD(5.0, 0.5)
+    robot = CASES["viscous", "TorquePD", "open"][0]
+    assert rules.torque_damping_rate(robot, stiff) == pytest.approx(4 * 0.5 / (0.07**2 / 3))
+    soft = js.TorquePD(0.5, 0.02)  # 4 kd / J = 49 /s
+    assert isinstance(js.default_solver(robot, soft), diffrax.Tsit5)
+    # Under max_torque the threshold is ten times higher: 1224 /s is soft there.
+    assert isinstance(js.default_solver(robot, js.TorquePD(5.0, 0.5, max_torque=1.0)),
+                      diffrax.Tsit5)  # fmt: skip
+
+
+class _StiffPD(js.AbstractTorqueController):
+    """A PD law of one's own that declares itself stiff."""
+
+    kp: float = 5.0
+    kd: float = 0.5
+
+    def torque(self, robot, x, reference):
+        phi, phi_dot = joint_state(robot, x)
+        phi_ref, phi_ref_dot, _ = reference
+        return self.kp * (phi_ref - phi) + self.kd * (phi_ref_dot - phi_dot)
+
+    @property
+    def is_stiff(self):
+        return True
+
+
+def test_a_stiff_torque_controller_of_ones_own_reaches_the_rosenbrock_solver():
+    robot = CASES["viscous", "TorquePD", "open"][0]
+    assert isinstance(js.default_solver(robot, _StiffPD()), ROSENBROCK)
+    # The same law as TorquePD, integrated by the same solver with its generic
+    # closed-loop Jacobian: the same rollout.
+    gait = js.LateralUndulation(0.4, 2.0, 0.6)
+    own = js.simulate(robot, gait, _StiffPD(), 1.0, rtol=1e-9, atol=1e-11)
+    pd = js.simulate(robot, gait, js.TorquePD(5.0, 0.5), 1.0, rtol=1e-9, atol=1e-11)
+    np.testing.assert_allclose(own.x[-1], pd.x[-1], rtol=0, atol=1e-7)
+    assert float(np.max(np.abs(own.u))) > 1e-3
+
+
+def _config(friction=None, environment=None, controller=None, solver=None):
+    config = C.default_config()
+    config["robot"]["n_links"] = 3
+    if friction:
+        config["friction"] = friction
+    if environment:
+        config["environment"] = environment
+    if controller:
+        config["controller"] = controller
+    if solver:
+        config["simulation"]["solver"] = solver
+    return config
+
+
+PEGS = [[0.0, 0.2, 0.03]]
+SMOOTHED = {"model": "coulomb", "mu_t": 0.1, "mu_n": 1.0, "smoothing": 0.01}
+
+
+def _library_case(pegs: bool, smoothed: bool, solver):
+    friction = (
+        js.CoulombFriction(0.1, 1.0, smoothing=0.01) if smoothed else js.ViscousFriction(1.0, 10.0)
+    )
+    environment = js.Environment(pegs=PEGS) if pegs else None
+    robot = js.SnakeRobot(3, 0.07, 1.0, friction, environment=environment)
+    return robot, js.LinearisingPD(20.0, 5.0), solver
+
+
+@pytest.mark.parametrize(
+    "tables, key, case",
+    [
+        (
+            dict(environment={"pegs": PEGS}, solver="Tsit5"),
+            "simulation.solver",
+            (True, False, diffrax.Tsit5()),
+        ),
+        (
+            dict(environment={"pegs": PEGS}, friction=SMOOTHED),
+            "friction.smoothing",
+            (True, True, None),
+        ),
+        (
+            dict(friction=SMOOTHED, solver="MoreauTimeStepping"),
+            "simulation.solver",
+            (False, True, MOREAU()),
+        ),
+    ],
+)
+def test_the_configuration_reads_the_same_table(tables, key, case):
+    with pytest.raises(C.ConfigError) as refused:
+        C.validate(_config(**tables))
+    assert refused.value.key == key
+    # The library refuses the same case.
+    with pytest.raises(rules.SolverRefusal):
+        resolve_options(*_library_case(*case)[:2], solver=case[2])
+
+
+def _load_hooks():
+    spec = importlib.util.spec_from_file_location("docs_hooks", ROOT / "docs" / "hooks.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_solver_page_is_generated_from_the_table():
+    source = (ROOT / "docs" / "solvers.md").read_text()
+    assert "<!-- solver-rules -->" in source and "<!-- support-matrix -->" in source
+    hooks = _load_hooks()
+    page = types.SimpleNamespace(file=types.SimpleNamespace(src_uri="solvers.md"))
+    config = types.SimpleNamespace(
+        config_file_path=str(ROOT / "mkdocs.yml"), docs_dir=str(ROOT / "docs")
+    )
+    built = hooks.on_page_markdown(source, page, config, None)
+    assert rules.rules_table() in built and rules.support_matrix() in built
+    assert "<!-- support-matrix -->" not in built
+    # Every row of the rules appears, and the matrix has a row per friction and ground.
+    assert all(f"| {k} | " in built for k in range(1, len(rules.DEFAULT_RULES) + 1))
+    assert rules.support_matrix().count("\n| ") == 1 + 12
