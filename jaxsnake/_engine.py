@@ -54,7 +54,6 @@ from ._checks import (
 from ._schema import supports_batch_minor
 from ._solver_rules import check_solver, default_solver
 from ._step_terms import contact_impulse_size
-from ._time_stepping import DEFAULT_STEP, MoreauTimeStepping
 from ._trajectory import Trajectory
 from .control import AbstractController, joint_state
 from .gaits import AbstractGait
@@ -62,7 +61,9 @@ from .kinematics import DENSE_PRODUCT_MAX_LINKS
 from .robot import SnakeRobot
 
 __all__ = [
+    "DEFAULT_CHUNK_SIZE",
     "DEFAULT_MAX_STEPS",
+    "EngineLayout",
     "SolveOptions",
     "add_batch_axis",
     "as_initial_states",
@@ -72,6 +73,7 @@ __all__ = [
     "check_times",
     "default_solver",
     "drop_batch_axis",
+    "engine_layout",
     "initial_state",
     "integrate",
     "integrate_single",
@@ -80,6 +82,9 @@ __all__ = [
 ]
 
 DEFAULT_MAX_STEPS = 65536
+# Rollouts integrated together on a CPU device: small enough that a chunk's arrays stay in
+# cache (`benchmarks/results/throughput.md` has the measurements behind this choice).
+DEFAULT_CHUNK_SIZE = 128
 DEFAULT_RTOL = 1e-6
 DEFAULT_ATOL = 1e-8
 # A step rejected down to this fraction of the horizon means the vector field is not
@@ -90,6 +95,34 @@ MIN_STEP_FRACTION = 1e-12
 # ----------------------------------------------------------------------------------------
 # Options
 # ----------------------------------------------------------------------------------------
+
+
+class EngineLayout(eqx.Module):
+    """What a solver declares to the engine, read by `engine_layout`.
+
+    - `carries_torques`: the engine's state carries the joint torques, which the
+      solver's own step sets (from the closed loop's at the start) and `Trajectory.u`
+      reads, instead of the torques being evaluated from the saved states.
+    - `constant_step`: None for an adaptive step under the tolerances; else the solver
+      steps at a constant `dt0`, this by default, with the step budget the horizon needs.
+    - `default_chunk_size`: the rollouts integrated together per device by default.
+    """
+
+    carries_torques: bool = False
+    constant_step: float | None = None
+    default_chunk_size: int = DEFAULT_CHUNK_SIZE
+
+
+def engine_layout(solver: diffrax.AbstractSolver) -> EngineLayout:
+    """The `EngineLayout` a solver declares through class attributes of the same names
+    (as `MoreauTimeStepping` does); any other Diffrax solver has the default one."""
+    default = EngineLayout()
+    return EngineLayout(
+        **{
+            name: getattr(solver, name, getattr(default, name))
+            for name in ("carries_torques", "constant_step", "default_chunk_size")
+        }
+    )
 
 
 class SolveOptions(eqx.Module):
@@ -133,7 +166,8 @@ def resolve_options(
     an implicit solver or a torque controller on a robot of more than
     `DENSE_SOLVE_MAX_LINKS` links (both need a dense N x N solve), before anything is
     allocated. With `horizon = (t0, t1)` the step budget of a constant-step solver
-    (`MoreauTimeStepping`) is raised to the steps the horizon needs.
+    (one whose `EngineLayout` has a `constant_step`, as `MoreauTimeStepping`'s does) is
+    raised to the steps the horizon needs.
     """
     solver = default_solver(robot, controller) if solver is None else solver
     if not isinstance(solver, diffrax.AbstractSolver):
@@ -143,9 +177,9 @@ def resolve_options(
     if not isinstance(adjoint, diffrax.AbstractAdjoint):
         raise TypeError(f"adjoint must be a Diffrax adjoint, got {type(adjoint).__name__}")
     max_steps = DEFAULT_MAX_STEPS if max_steps is None else as_count("max_steps", max_steps)
-    if isinstance(solver, MoreauTimeStepping) and horizon is not None:
+    if engine_layout(solver).constant_step is not None and horizon is not None:
         # A constant step: the step count is known, and the budget covers it.
-        max_steps = max(max_steps, _constant_steps(horizon, dt0))
+        max_steps = max(max_steps, _constant_steps(horizon, dt0, engine_layout(solver).constant_step))
     if dt0 is not None:
         # Checked, not converted: a number given stays a number (static under `jit`).
         checked = as_float_array("dt0", dt0)
@@ -162,10 +196,10 @@ def resolve_options(
     )
 
 
-def _constant_steps(horizon, dt0) -> int:
+def _constant_steps(horizon, dt0, default_step: float) -> int:
     """The steps of a constant-step solve over `horizon = (t0, t1)` (0 when traced)."""
     t0, t1 = horizon
-    step = DEFAULT_STEP if dt0 is None else dt0
+    step = default_step if dt0 is None else dt0
     if any(isinstance(a, jax.core.Tracer) for a in (t0, t1, step)):
         return 0
     return int(np.ceil(float(np.max(np.asarray(t1) - np.asarray(t0))) / float(step))) + 1
@@ -306,8 +340,8 @@ def _vector_field(t, y, args):
     else:
         x_dot, _, power, absolute_power = _per_rollout(robot, gait, controller, t, y[:size].T)
         x_dot = x_dot.T
-    # What MoreauTimeStepping carries besides (the contact impulses, its step's torques) is
-    # set by its own step, never by this field.
+    # What a solver carries besides (the contact impulses, the torques it declares in its
+    # `EngineLayout`) is set by its own step, never by this field.
     rest = jnp.zeros((y.shape[0] - size - 2,) + power.shape, y.dtype)
     return jnp.concatenate([x_dot, power[None], absolute_power[None], rest], axis=0)
 
@@ -364,24 +398,24 @@ def integrate(
     # the vector field and the solver's stage arithmetic run as dense vector operations.
     # Then the two work quadratures, and under obstacles the contact impulses.
     impulses = contact_impulse_size(robot)
-    time_stepping = isinstance(options.solver, MoreauTimeStepping)
-    # MoreauTimeStepping also carries its last step's torques (it starts from the closed
-    # loop's at x0), which know the forces that hold stuck links and press on obstacles.
+    layout = engine_layout(options.solver)
+    # A solver that carries the torques starts from the closed loop's at x0 (under
+    # MoreauTimeStepping they know the forces that hold stuck links and press on obstacles).
     torques0 = (
         [
             eqx.filter_vmap(_torques_at_save_times, in_axes=(_MAPPED, _MAPPED, _MAPPED, None, 0))(
                 robot, gait, controller, jnp.reshape(t0, (1,)), x0[:, None]
             )[:, 0]
         ]
-        if time_stepping
+        if layout.carries_torques
         else []
     )
     y0 = jnp.concatenate([x0, jnp.zeros((x0.shape[0], 2 + impulses), dtype)] + torques0, axis=1).T
     dt0, max_steps = options.dt0, options.max_steps
-    if isinstance(options.solver, MoreauTimeStepping):
+    if layout.constant_step is not None:
         step_control = diffrax.ConstantStepSize()
-        dt0 = DEFAULT_STEP if dt0 is None else dt0
-        max_steps = max(max_steps, _constant_steps((t0, t1), dt0))
+        dt0 = layout.constant_step if dt0 is None else dt0
+        max_steps = max(max_steps, _constant_steps((t0, t1), dt0, layout.constant_step))
     else:
         step_control = diffrax.PIDController(
             rtol=options.rtol,
@@ -408,7 +442,7 @@ def integrate(
     xs = ys[..., :size]
     finite = jnp.all(jnp.isfinite(ys), axis=(1, 2))
     success = finite & (solution.result == diffrax.RESULTS.successful)
-    if time_stepping:
+    if layout.carries_torques:
         us = ys[..., ys.shape[-1] - (robot.n_links - 1) :]
     else:
         us = eqx.filter_vmap(_torques_at_save_times, in_axes=(_MAPPED, _MAPPED, _MAPPED, None, 0))(

@@ -16,6 +16,7 @@ from ._engine import (
     check_controller,
     check_robot,
     check_times,
+    engine_layout,
     initial_state,
     integrate,
     integrate_single,
@@ -23,7 +24,6 @@ from ._engine import (
 )
 from ._memory import check_rollouts_fit
 from ._parameters import ROOTS, batched_parameters, path_name
-from ._time_stepping import MoreauTimeStepping
 from ._timescales import rate_order, reference_rates
 from ._trajectory import PER_ROLLOUT_FIELDS, Trajectory
 from .control import AbstractController
@@ -32,20 +32,11 @@ from .robot import SnakeRobot
 
 __all__ = ["simulate"]
 
-# Rollouts integrated together on a CPU device: small enough that a chunk's arrays stay in
-# cache (`benchmarks/results/throughput.md` has the measurements behind this choice).
-DEFAULT_CHUNK_SIZE = 128
-# Under `MoreauTimeStepping` each step's friction walk runs until every rollout of the
-# chunk has found its minimiser, so the chunk pays for its slowest rollout's iterations:
-# smaller chunks waste fewer (measured in `benchmarks/results/throughput.md`).
-TIME_STEPPING_CHUNK_SIZE = 32
-
-
 def default_chunk_size(solver) -> int:
-    """The rollouts integrated together per device when `chunk_size` is not given."""
-    if isinstance(solver, MoreauTimeStepping):
-        return TIME_STEPPING_CHUNK_SIZE
-    return DEFAULT_CHUNK_SIZE
+    """The rollouts integrated together per device when `chunk_size` is not given: the
+    solver's own `EngineLayout.default_chunk_size` (32 under `MoreauTimeStepping`, whose
+    chunk pays for its slowest rollout's active-set walk), else `DEFAULT_CHUNK_SIZE`."""
+    return engine_layout(solver).default_chunk_size
 
 
 def simulate(

@@ -106,6 +106,7 @@ from ._checkpoints import OUTPUTS
 from ._checks import as_count, check_finite
 from ._engine import (
     DEFAULT_ATOL,
+    DEFAULT_CHUNK_SIZE,
     DEFAULT_RTOL,
     SolveOptions,
     as_initial_states,
@@ -119,7 +120,7 @@ from ._engine import (
 from ._files import remove_stale_temporaries
 from ._memory import check_rollouts_fit
 from ._parameters import batch_size, parameter_leaves, take_rollouts
-from ._simulate import DEFAULT_CHUNK_SIZE, default_chunk_size
+from ._simulate import default_chunk_size
 from ._timescales import rate_order, reference_rates
 from ._trajectory import Trajectory
 from .control import AbstractController

@@ -130,6 +130,16 @@ class MoreauTimeStepping(diffrax.AbstractSolver):
     term_structure: ClassVar = diffrax.AbstractTerm
     interpolation_cls: ClassVar = diffrax.LocalLinearInterpolation
 
+    # What this solver declares to the engine (`jaxsnake._engine.engine_layout`): the
+    # engine's state carries its last step's joint torques (the closed loop's at the
+    # start), which its step sets and `Trajectory.u` reads; it steps at a constant `dt0`
+    # of `constant_step` by default, with the budget the horizon needs; and a chunk of a
+    # batch pays for its slowest rollout's active-set walk, so chunks are smaller
+    # (measured in `benchmarks/results/throughput.md`).
+    carries_torques: ClassVar[bool] = True
+    constant_step: ClassVar[float] = DEFAULT_STEP
+    default_chunk_size: ClassVar[int] = 32
+
     def __check_init__(self):
         if not (isinstance(self.stick_velocity, (int, float)) and self.stick_velocity > 0):
             raise ValueError(

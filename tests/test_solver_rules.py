@@ -225,3 +225,43 @@ def test_the_solver_page_is_generated_from_the_table():
     # Every row of the rules appears, and the matrix has a row per friction and ground.
     assert all(f"| {k} | " in built for k in range(1, len(rules.DEFAULT_RULES) + 1))
     assert rules.support_matrix().count("\n| ") == 1 + 12
+
+
+# ----------------------------------------------------------------------------------------
+# What a solver declares to the engine
+# ----------------------------------------------------------------------------------------
+
+
+class _ConstantStepHeun(diffrax.Heun):
+    """A Diffrax solver that declares a constant step of its own to the engine."""
+
+    constant_step = 2e-3
+    default_chunk_size = 8
+
+
+def test_a_solver_declares_its_layout_to_the_engine_instead_of_being_recognised():
+    from jaxsnake._engine import EngineLayout, engine_layout
+
+    assert engine_layout(diffrax.Tsit5()) == EngineLayout()
+    moreau = engine_layout(MOREAU())
+    assert moreau.carries_torques and moreau.constant_step == 1e-3
+    assert moreau.default_chunk_size == 32
+    # A solver of one's own steps at its declared constant step with the budget the horizon
+    # needs: the same rollout as Heun under a constant step passed by hand.
+    robot = CASES["viscous", "LinearisingPD", "open"][0]
+    gait, controller = js.LateralUndulation(0.4, 2.0, 0.6), js.LinearisingPD(20.0, 5.0)
+    declared = js.simulate(robot, gait, controller, 0.5, solver=_ConstantStepHeun(), max_steps=4)
+    assert int(declared.num_steps) == 250
+    by_hand = diffrax.diffeqsolve(
+        diffrax.ODETerm(lambda t, x, args: controller.closed_loop(robot, x, gait(t, 5))[0]),
+        diffrax.Heun(),
+        0.0,
+        0.5,
+        2e-3,
+        jnp.zeros(robot.state_size),
+        max_steps=300,
+    )
+    np.testing.assert_allclose(declared.x[-1], by_hand.ys[-1], rtol=0, atol=1e-10)
+    from jaxsnake._simulate import default_chunk_size
+
+    assert default_chunk_size(_ConstantStepHeun()) == 8

@@ -168,15 +168,15 @@ def describe(robot, gait, controller, sim_kwargs: dict) -> list[str]:
         if math.isclose(float(robot.inertia), float(default_inertia), rel_tol=1e-12)
         else f"inertia {_number(robot.inertia)} kg m²"
     )
-    from .. import MoreauTimeStepping
-    from .._time_stepping import DEFAULT_STEP
+    from .._engine import engine_layout
 
     chosen = sim_kwargs["solver"]
     resolved = default_solver(robot, controller) if chosen is None else chosen
     solver = f"{type(resolved).__name__}{' (auto)' if chosen is None else ''}"
-    if isinstance(resolved, MoreauTimeStepping):
+    constant_step = engine_layout(resolved).constant_step
+    if constant_step is not None:
         # A constant step; the tolerances do not apply to it.
-        step = sim_kwargs.get("dt0") or DEFAULT_STEP
+        step = sim_kwargs.get("dt0") or constant_step
         accuracy = f"constant step {_number(1e3 * step)} ms"
     else:
         accuracy = f"rtol {sim_kwargs['rtol']:g}, atol {sim_kwargs['atol']:g}"
