@@ -230,8 +230,9 @@ def power_study(steps_ms):
         )
         log(f"  step {h} ms: {rows[-1]}")
     rollout = make_rollout(
-        robot, controller, None, 1, 0.0, t1, np.array([t0, t1]), None, 1e-6, 1e-8, None, None
-    )
+        robot, controller, None, 1, 0.0, t1, np.array([t0, t1]), jaxsnake.SolveOptions(),
+        default_tolerances=(1e-6, 1e-8),
+    )  # fmt: skip
 
     def power(omega, absolute):
         batched = jaxsnake.LateralUndulation(
@@ -273,8 +274,9 @@ def joint_gait_study(directions=3, seed=0):
     for label, band in (("exact", None), ("stick band 1 mm/s", 1e-3)):
         solver = None if band is None else jaxsnake.MoreauTimeStepping(stick_velocity=band)
         rollout = make_rollout(
-            robot, controller, None, 1, 0.0, t1, np.array([t0, t1]), solver, 1e-6, 1e-8, None, None
-        )
+            robot, controller, None, 1, 0.0, t1, np.array([t0, t1]),
+            jaxsnake.SolveOptions(solver=solver), default_tolerances=(1e-6, 1e-8),
+        )  # fmt: skip
 
         def terms(z, rollout=rollout):
             batched = jaxsnake.JointGait(

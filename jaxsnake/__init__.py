@@ -21,6 +21,7 @@ Modelling, Mechatronics, and Control* (Springer 2013), chapter 2, as pure functi
 """
 
 from . import checks as checks
+from ._engine import SolveOptions as SolveOptions
 from ._fit import FitResult as FitResult
 from ._fit import fit_friction as fit_friction
 from ._grid_sweep import grid_sweep as grid_sweep

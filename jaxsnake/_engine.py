@@ -126,18 +126,41 @@ def engine_layout(solver: diffrax.AbstractSolver) -> EngineLayout:
 
 
 class SolveOptions(eqx.Module):
-    """How a rollout is integrated: the output of `resolve_options`.
+    """How a rollout is integrated: the one options object of `simulate`, `sweep`,
+    `optimise_gait`, `fit_friction` and `periodic_orbit`, as Diffrax bundles its
+    tolerances in a step-size controller.
 
-    The solver and the adjoint are pytrees. The tolerances are array leaves, so that
-    rollouts that differ only in them (a convergence study, a tolerance sweep) share one
+    ```python
+    options = jaxsnake.SolveOptions(rtol=1e-9, atol=1e-11, max_steps=2**18)
+    jaxsnake.simulate(robot, gait, controller, 20.0, options=options)
+    jaxsnake.sweep(robot, gait, controller, 20.0, options=options)
+    ```
+
+    **Fields** (every one optional; what is left out takes its default when the rollout
+    starts, through `resolve_options`):
+
+    - `solver`: a Diffrax solver; default `jaxsnake.default_solver(robot, controller)`.
+    - `rtol`, `atol`: the tolerances of the adaptive step (default 1e-6 and 1e-8, or the
+      calling function's own, such as `fit_friction`'s 1e-8 and 1e-10); a constant-step
+      solver such as `MoreauTimeStepping` ignores them.
+    - `max_steps`: the step budget (default 65536, raised to the steps a constant-step
+      solver's horizon needs).
+    - `adjoint`: how gradients pass through the solve (default
+      `diffrax.RecursiveCheckpointAdjoint()`).
+    - `dt0`: the initial step, or a constant-step solver's step (default: chosen
+      automatically, 1 ms for `MoreauTimeStepping`).
+
+    The functions also take each field as a keyword of their own (`rtol=1e-9`), a
+    shortcut for this object; giving both is refused. Resolved, the tolerances are array
+    leaves, so that rollouts that differ only in them (a convergence study) share one
     compilation; the step budget is static, as it sizes the solver's loop.
     """
 
-    solver: diffrax.AbstractSolver
-    adjoint: diffrax.AbstractAdjoint
-    rtol: Array
-    atol: Array
-    max_steps: int = eqx.field(static=True)
+    solver: diffrax.AbstractSolver | None = None
+    rtol: float | Array | None = None
+    atol: float | Array | None = None
+    max_steps: int | None = eqx.field(static=True, default=None)
+    adjoint: diffrax.AbstractAdjoint | None = None
     dt0: float | Array | None = None
 
     @property
@@ -145,30 +168,64 @@ class SolveOptions(eqx.Module):
         return isinstance(self.solver, diffrax.AbstractImplicitSolver)
 
 
+SOLVE_FIELDS = ("solver", "rtol", "atol", "max_steps", "adjoint", "dt0")
+
+
+def solve_options(options: SolveOptions | None = None, **shortcuts) -> SolveOptions:
+    """`options`, or the `SolveOptions` that the keyword shortcuts (`solver`, `rtol`,
+    `atol`, `max_steps`, `adjoint`, `dt0`; None for not given) describe.
+
+    **Raises:** `TypeError` for `options` that is not a `SolveOptions`, for an unknown
+    shortcut, and for shortcuts given beside `options` (naming them).
+    """
+    unknown = set(shortcuts) - set(SOLVE_FIELDS)
+    if unknown:
+        raise TypeError(f"unknown solve options: {', '.join(sorted(unknown))}")
+    given = {name: value for name, value in shortcuts.items() if value is not None}
+    if options is None:
+        return SolveOptions(**given)
+    if not isinstance(options, SolveOptions):
+        raise TypeError(f"options must be a jaxsnake.SolveOptions, got {type(options).__name__}")
+    if given:
+        raise TypeError(
+            "give the solve options either as options= or as keywords, not both: got "
+            f"options and {', '.join(given)}"
+        )
+    return options
+
+
 def resolve_options(
     robot: SnakeRobot,
     controller: AbstractController,
+    options: SolveOptions | None = None,
     *,
-    solver: diffrax.AbstractSolver | None = None,
-    rtol: float = DEFAULT_RTOL,
-    atol: float = DEFAULT_ATOL,
-    max_steps: int | None = None,
-    adjoint: diffrax.AbstractAdjoint | None = None,
-    dt0=None,
     horizon=None,
+    default_rtol: float = DEFAULT_RTOL,
+    default_atol: float = DEFAULT_ATOL,
+    **shortcuts,
 ) -> SolveOptions:
     """The checked `SolveOptions` of a rollout, with every default filled in.
+
+    `options` (or the keyword shortcuts of `solve_options`) as the user gave them;
+    `default_rtol` and `default_atol`, the calling function's own tolerances, fill in
+    tolerances left out.
 
     **Raises:** `TypeError` for a solver or adjoint that is not Diffrax's, or for a
     tolerance, step budget or initial step that is not a number; `ValueError` for a
     tolerance that is not positive and finite, a `max_steps` that is not a positive integer
-    (within JAX's default integer type) or a `dt0` that is not positive and finite, and for
-    an implicit solver or a torque controller on a robot of more than
-    `DENSE_SOLVE_MAX_LINKS` links (both need a dense N x N solve), before anything is
-    allocated. With `horizon = (t0, t1)` the step budget of a constant-step solver
-    (one whose `EngineLayout` has a `constant_step`, as `MoreauTimeStepping`'s does) is
-    raised to the steps the horizon needs.
+    (within JAX's default integer type) or a `dt0` that is not positive and finite;
+    `jaxsnake.SolverRefusal` (a `ValueError`) for a solver that cannot integrate the case
+    (`jaxsnake._solver_rules`), before anything is allocated. With `horizon = (t0, t1)` the
+    step budget of a constant-step solver (one whose `EngineLayout` has a
+    `constant_step`, as `MoreauTimeStepping`'s does) is raised to the steps the horizon
+    needs.
     """
+    options = solve_options(options, **shortcuts)
+    solver, adjoint, max_steps, dt0 = (
+        options.solver, options.adjoint, options.max_steps, options.dt0
+    )  # fmt: skip
+    rtol = default_rtol if options.rtol is None else options.rtol
+    atol = default_atol if options.atol is None else options.atol
     solver = default_solver(robot, controller) if solver is None else solver
     if not isinstance(solver, diffrax.AbstractSolver):
         raise TypeError(f"solver must be a Diffrax solver, got {type(solver).__name__}")

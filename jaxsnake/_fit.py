@@ -23,7 +23,7 @@ import optax
 from jaxtyping import Array
 
 from ._checks import refuse_non_numeric
-from ._engine import broadcast_batch_axis
+from ._engine import SolveOptions, broadcast_batch_axis, solve_options
 from ._optimise.rollout import Rollout, make_rollout, strongly_typed
 from ._trajectory import Trajectory
 from .control import AbstractController
@@ -34,6 +34,10 @@ from .gaits import AbstractGait
 from .robot import SnakeRobot
 
 __all__ = ["FitHistory", "FitResult", "fit_friction", "friction_coefficients"]
+
+# The rollout's tolerances when `options` leaves them out: tighter than simulate's, so that
+# the solver's error stays well below the observations' noise.
+DEFAULT_TOLERANCES = (1e-8, 1e-10)
 
 
 def friction_coefficients(friction: AbstractFriction) -> tuple[str, ...]:
@@ -239,9 +243,10 @@ def fit_friction(
     progress: bool = False,
     x0=None,
     t0=0.0,
+    options: SolveOptions | None = None,
     solver: diffrax.AbstractSolver | None = None,
-    rtol: float = 1e-8,
-    atol: float = 1e-10,
+    rtol: float | None = None,
+    atol: float | None = None,
     max_steps: int | None = None,
     adjoint: diffrax.AbstractAdjoint | None = None,
     dt0: float | None = None,
@@ -279,9 +284,10 @@ def fit_friction(
     - `standard_errors`: also compute the Gauss–Newton standard errors (one forward-mode
       Jacobian with `diffrax.ForwardMode`).
     - `progress`: show a tqdm progress bar.
-    - `x0`, `t0`, `solver`, `rtol`, `atol`, `max_steps`, `adjoint`, `dt0`: the rollout, as for
-      `jaxsnake.simulate` (tolerances tighter by default, so the solver's error stays
-      well below the observations' noise).
+    - `x0`, `t0`, and `options` or its shortcuts `solver`, `rtol`, `atol`, `max_steps`,
+      `adjoint`, `dt0`: the rollout, as for `jaxsnake.simulate` (tolerances tighter by
+      default, 1e-8 and 1e-10, so the solver's error stays well below the observations'
+      noise).
 
     **Returns:** a `FitResult`.
     """
@@ -330,6 +336,7 @@ def fit_friction(
     target = jnp.asarray(
         np.concatenate([a.reshape(-1) for a in (cm, links) if a is not None]), dtype
     )
+    shortcuts = dict(solver=solver, rtol=rtol, atol=atol, max_steps=max_steps, adjoint=adjoint)
     rollout = make_rollout(
         robot,
         controller,
@@ -338,12 +345,8 @@ def fit_friction(
         t0,
         ts_np[-1],
         jnp.asarray(ts_np, dtype),
-        solver,
-        rtol,
-        atol,
-        max_steps,
-        adjoint,
-        dt0=dt0,
+        solve_options(options, dt0=dt0, **shortcuts),
+        default_tolerances=DEFAULT_TOLERANCES,
     )
     problem = _FitProblem(rollout, gait, target, names, cm is not None, links is not None)
 

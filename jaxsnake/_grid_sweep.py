@@ -13,7 +13,15 @@ import jax
 import numpy as np
 
 from ._checks import refuse_non_numeric
-from ._engine import DEFAULT_ATOL, DEFAULT_MAX_STEPS, DEFAULT_RTOL, check_times, default_solver
+from ._engine import (
+    DEFAULT_ATOL,
+    DEFAULT_MAX_STEPS,
+    DEFAULT_RTOL,
+    SOLVE_FIELDS,
+    check_times,
+    default_solver,
+    solve_options,
+)
 from ._files import atomic_path
 from ._parameters import ROOTS, declared_parameter, parameter_leaves, resolve_parameter_name
 from ._reprs import stable_repr
@@ -106,7 +114,7 @@ def grid_sweep(
     - `window`: the averaging window (s) at the end of the rollout; defaults to the last
       half of $[t_0, t_1]$.
     - `out`: a path ending in `.nc` to save the Dataset to as netCDF (written atomically).
-    - `sweep_kwargs`: passed to `sweep` (`t0`, `x0`, `solver`, `rtol`, `atol`, `max_steps`,
+    - `sweep_kwargs`: passed to `sweep` (`t0`, `x0`, `options`, `solver`, `rtol`, `atol`, `max_steps`,
       `chunk_size`, `progress`, `checkpoint_dir`, `devices`, ...).
 
     **Returns:** an `xarray.Dataset` with one dimension per grid name (in the order given,
@@ -211,8 +219,12 @@ def grid_sweep(
         )
         for name, value in values.items()
     }
-    options = {k: v for k, v in sweep_kwargs.items() if k in ("rtol", "atol", "max_steps")}
-    solver = sweep_kwargs.get("solver") or default_solver(*trees[::2])
+    # The options the sweep ran with, recorded with the dataset (defaults filled in).
+    shortcuts = {k: sweep_kwargs.get(k) for k in SOLVE_FIELDS}
+    chosen = solve_options(sweep_kwargs.get("options"), **shortcuts)
+    options = {k: getattr(chosen, k) for k in ("rtol", "atol", "max_steps")}
+    options = {k: v for k, v in options.items() if v is not None}
+    solver = chosen.solver or default_solver(*trees[::2])
     labels = {path: "swept" for path in paths}
     if follow_inertia:
         labels["robot.inertia"] = "mass * half_length**2 / 3"

@@ -10,8 +10,7 @@ import jax.numpy as jnp
 
 from ._checks import as_count, as_float_array, check_finite
 from ._engine import (
-    DEFAULT_ATOL,
-    DEFAULT_RTOL,
+    SolveOptions,
     as_initial_states,
     check_controller,
     check_robot,
@@ -48,9 +47,10 @@ def simulate(
     x0=None,
     ts=None,
     t0=0.0,
+    options: SolveOptions | None = None,
     solver: diffrax.AbstractSolver | None = None,
-    rtol: float = DEFAULT_RTOL,
-    atol: float = DEFAULT_ATOL,
+    rtol: float | None = None,
+    atol: float | None = None,
     max_steps: int | None = None,
     adjoint: diffrax.AbstractAdjoint | None = None,
     dt0=None,
@@ -83,16 +83,19 @@ def simulate(
     - `x0`: initial state of (2.35), shape `(2N+4,)` or `(B, 2N+4)`; defaults to the robot
       at rest, straight, at the origin.
     - `ts`: save times in `[t0, t1]`; defaults to `(t1,)`.
-    - `solver`: a Diffrax solver; defaults to `default_solver(robot, controller)`
-      (Dopri8; `MoreauTimeStepping` under exact Coulomb friction, Tsit5 under smoothed;
-      `ClosedLoopRosenbrock` or Tsit5 for `TorquePD`, by how stiff its gains make it).
-    - `rtol`, `atol`: tolerances of the adaptive step-size controller.
-    - `max_steps`: the solver's step budget (default 65536).
-    - `adjoint`: how gradients pass through the solve. The default
-      `diffrax.RecursiveCheckpointAdjoint()` is reverse mode with checkpointing, bounded
-      memory and exact gradients of the discretised solve, suited to many parameters;
-      pass `diffrax.ForwardMode()` for `jax.jacfwd` with few parameters.
-    - `dt0`: initial step; chosen automatically when None.
+    - `options`: how the rollout is integrated, a `SolveOptions` (the solver, the
+      tolerances, the step budget, the adjoint, the initial step); every field left out
+      takes its default.
+    - `solver`, `rtol`, `atol`, `max_steps`, `adjoint`, `dt0`: shortcuts for the fields of
+      `options` (not both). The solver defaults to `default_solver(robot, controller)`
+      (Dopri8; `MoreauTimeStepping` under exact Coulomb friction or among obstacles, Tsit5
+      under smoothed; `ClosedLoopRosenbrock` or Tsit5 for `TorquePD`, by how stiff its
+      gains make it); the tolerances of the adaptive step to 1e-6 and 1e-8; the step
+      budget to 65536. `adjoint`: how gradients pass through the solve, by default
+      `diffrax.RecursiveCheckpointAdjoint()` (reverse mode with checkpointing, bounded
+      memory and exact gradients of the discretised solve, suited to many parameters);
+      `diffrax.ForwardMode()` suits `jax.jacfwd` with few. `dt0`: the initial step
+      (chosen automatically), or `MoreauTimeStepping`'s constant step (1 ms).
     - `chunk_size`: for a batch, the rollouts integrated together as one system (default
       128, or 32 under `MoreauTimeStepping`: `jaxsnake.sweep`'s defaults per device).
 
@@ -114,17 +117,8 @@ def simulate(
         x0 = as_initial_states(robot, x0)
     x0_shape = jax.ShapeDtypeStruct((state_size,) if x0 is None else x0.shape, ts.dtype)
     batch, batched = batched_parameters((robot, gait, controller), x0_shape, state_size)
-    options = resolve_options(
-        robot,
-        controller,
-        solver=solver,
-        rtol=rtol,
-        atol=atol,
-        max_steps=max_steps,
-        adjoint=adjoint,
-        dt0=dt0,
-        horizon=(t0, t1),
-    )
+    shortcuts = dict(solver=solver, rtol=rtol, atol=atol, max_steps=max_steps, adjoint=adjoint)
+    options = resolve_options(robot, controller, options, horizon=(t0, t1), dt0=dt0, **shortcuts)
     chunk = (
         default_chunk_size(options.solver)
         if chunk_size is None

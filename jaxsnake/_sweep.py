@@ -105,9 +105,7 @@ from . import _checkpoints
 from ._checkpoints import OUTPUTS
 from ._checks import as_count, check_finite
 from ._engine import (
-    DEFAULT_ATOL,
     DEFAULT_CHUNK_SIZE,
-    DEFAULT_RTOL,
     SolveOptions,
     as_initial_states,
     check_controller,
@@ -296,9 +294,10 @@ def sweep(
     ts=None,
     x0=None,
     t0=0.0,
+    options: SolveOptions | None = None,
     solver: diffrax.AbstractSolver | None = None,
-    rtol: float = DEFAULT_RTOL,
-    atol: float = DEFAULT_ATOL,
+    rtol: float | None = None,
+    atol: float | None = None,
     max_steps: int | None = None,
     adjoint: diffrax.AbstractAdjoint | None = None,
     chunk_size: int | None = None,
@@ -326,12 +325,11 @@ def sweep(
     - `x0`: the initial state, shape `(2N+4,)` for all rollouts or `(B, 2N+4)` for one
       each; defaults to the robot at rest, straight, at the origin.
     - `t0`: the initial time (s).
-    - `solver`: a Diffrax solver; defaults to `jaxsnake.default_solver(robot, controller)`.
-      An implicit solver (`diffrax.AbstractImplicitSolver`) integrates each rollout
-      separately, an explicit one the whole chunk as one system.
-    - `rtol`, `atol`: tolerances of the adaptive step, met by every rollout.
-    - `max_steps`: each integration's step budget (default 65536).
-    - `adjoint`: as for `simulate`; it matters only when the sweep is differentiated.
+    - `options`, `solver`, `rtol`, `atol`, `max_steps`, `adjoint`, `dt0`: how each chunk
+      is integrated, a `SolveOptions` or its fields as shortcuts (not both), as for
+      `simulate`. An implicit solver (`diffrax.AbstractImplicitSolver`) integrates each
+      rollout separately, an explicit one the whole chunk as one system; the tolerances
+      are met by every rollout; the adjoint matters only when the sweep is differentiated.
     - `chunk_size`: rollouts integrated at once (default 128 per device, 32 under
       `MoreauTimeStepping`, and never more than B), rounded up to a multiple of the device count. It bounds memory; on a GPU a
       larger chunk (thousands) keeps the device busy.
@@ -341,7 +339,6 @@ def sweep(
       Python function enters the key by its name only: after changing its code, use a
       fresh folder.
     - `devices`: the devices to shard each chunk over; defaults to `jax.devices()`.
-    - `dt0`: initial step; chosen automatically when None.
     - `engine`: `"shared"` (the default) integrates a chunk as one system with one adaptive
       step that every rollout's error norm must accept: it takes as many steps as the
       union of the rollouts' hardest moments, but avoids the masking of a vmapped while
@@ -375,17 +372,8 @@ def sweep(
         not isinstance(checkpoint_dir, (str, os.PathLike)) or not os.fspath(checkpoint_dir)
     ):
         raise TypeError(f"checkpoint_dir must be None or a folder's path, got {checkpoint_dir!r}")
-    options = resolve_options(
-        robot,
-        controller,
-        solver=solver,
-        rtol=rtol,
-        atol=atol,
-        max_steps=max_steps,
-        adjoint=adjoint,
-        dt0=dt0,
-        horizon=(t0, t1),
-    )
+    shortcuts = dict(solver=solver, rtol=rtol, atol=atol, max_steps=max_steps, adjoint=adjoint)
+    options = resolve_options(robot, controller, options, horizon=(t0, t1), dt0=dt0, **shortcuts)
     try:
         devices = list(jax.devices() if devices is None else devices)
     except TypeError:

@@ -155,8 +155,9 @@ def test_the_gradient_of_the_net_power_matches_finite_differences_of_the_scheme(
     t0, t1 = 2.0, 4.0
     constraint = js.MeanPowerLimit(5.0, t0, t1, absolute=False)
     rollout = make_rollout(
-        robot, controller, None, 1, 0.0, t1, np.array([t0, t1]), None, 1e-6, 1e-8, None, None
-    )
+        robot, controller, None, 1, 0.0, t1, np.array([t0, t1]), js.SolveOptions(),
+        default_tolerances=(1e-6, 1e-8),
+    )  # fmt: skip
 
     @jax.jit
     def power(omega):

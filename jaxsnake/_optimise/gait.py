@@ -39,6 +39,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from .._engine import SolveOptions, solve_options
 from ..control import AbstractController
 from ..gaits import AbstractGait
 from ..robot import SnakeRobot
@@ -58,6 +59,9 @@ _ALL_FAILED = (
 )
 
 _TINY = 1e-12
+
+# The rollout's tolerances when `options` leaves them out.
+DEFAULT_TOLERANCES = (1e-6, 1e-8)
 
 
 @eqx.filter_jit
@@ -93,6 +97,7 @@ def _gait_value_and_grad(
     squared = sum(jnp.sum(a.reshape(batch, -1) ** 2, axis=1) for a in grads)
     grad_norm = jnp.sqrt(squared) if grads else jnp.zeros((batch,), f.dtype)
     return f, g, success, grads, grad_norm, _from_unconstrained(spec, z, frozen)
+
 
 
 def _expand(mask, a):
@@ -186,9 +191,10 @@ def optimise_gait(
     x0=None,
     t1=None,
     ts=None,
+    options: SolveOptions | None = None,
     solver: diffrax.AbstractSolver | None = None,
-    rtol: float = 1e-6,
-    atol: float = 1e-8,
+    rtol: float | None = None,
+    atol: float | None = None,
     max_steps: int | None = None,
     adjoint: diffrax.AbstractAdjoint | None = None,
     dt0: float | None = None,
@@ -228,7 +234,8 @@ def optimise_gait(
     - `x0`: the initial state (default: at rest, straight).
     - `t1`, `ts`: extra save times; the rollout ends at the latest of these and the
       objective's and constraints' times.
-    - `solver`, `rtol`, `atol`, `max_steps`, `adjoint`, `dt0`: as for `jaxsnake.simulate`.
+    - `options`, or its shortcuts `solver`, `rtol`, `atol`, `max_steps`, `adjoint`, `dt0`:
+      how each rollout is integrated, as for `jaxsnake.simulate`.
     - `method`: `"adam"` (default): the optax optimiser under the augmented Lagrangian,
       K starts together. `"slsqp"`: SciPy's sequential quadratic programming on the
       constraints and bounds as they are (`jaxsnake._optimise.sqp`), one start, `steps`
@@ -274,6 +281,7 @@ def optimise_gait(
         raise ValueError("every gait leaf is frozen: nothing to optimise")
     grid, t_end = save_times((objective, *constraints), t1, ts)
     dtype = values[0].dtype
+    shortcuts = dict(solver=solver, rtol=rtol, atol=atol, max_steps=max_steps, adjoint=adjoint)
     rollout = make_rollout(
         robot,
         controller,
@@ -282,12 +290,8 @@ def optimise_gait(
         0.0,
         t_end,
         jnp.asarray(grid, dtype),
-        solver,
-        rtol,
-        atol,
-        max_steps,
-        adjoint,
-        dt0=dt0,
+        solve_options(options, dt0=dt0, **shortcuts),
+        default_tolerances=DEFAULT_TOLERANCES,
     )
 
     start_leaves = _draw_starts(spec, values, starts, key)

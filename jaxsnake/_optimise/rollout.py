@@ -123,22 +123,19 @@ class Rollout(eqx.Module):
 
 
 def make_rollout(
-    robot, controller, x0, batch, t0, t1, ts, solver, rtol, atol, max_steps, adjoint, *, dt0=None
+    robot, controller, x0, batch, t0, t1, ts, options: SolveOptions, *, default_tolerances
 ) -> Rollout:
+    """The `Rollout` of B = `batch` copies of the initial state, integrated as `options`
+    (a `SolveOptions`, fields left out filled in, the tolerances by `default_tolerances`,
+    the calling optimiser's `(rtol, atol)`)."""
     t0, t1, ts = check_times(t0, t1, ts)
     x0 = initial_state(robot, x0, ts.dtype)
     x0 = jnp.broadcast_to(x0, (batch,) + x0.shape)
+    default_rtol, default_atol = default_tolerances
     options = resolve_options(
-        robot,
-        controller,
-        solver=solver,
-        rtol=rtol,
-        atol=atol,
-        max_steps=max_steps,
-        adjoint=adjoint,
-        dt0=dt0,
-        horizon=(t0, t1),
-    )
+        robot, controller, options, horizon=(t0, t1),
+        default_rtol=default_rtol, default_atol=default_atol,
+    )  # fmt: skip
     t0 = jnp.asarray(t0, ts.dtype)
     t1 = jnp.asarray(t1, ts.dtype)
     return Rollout(robot, controller, x0, t0, t1, ts, options)

@@ -1,0 +1,79 @@
+"""`SolveOptions`, the one options object of every rollout: the same rollout as its keyword
+shortcuts, the calling function's own default tolerances, and misuse refused by name."""
+
+from __future__ import annotations
+
+import diffrax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxsnake as js
+from jaxsnake import _fit
+from jaxsnake._engine import resolve_options, solve_options
+from jaxsnake._optimise import gait as optimise_module
+from jaxsnake._optimise.rollout import make_rollout
+
+ROBOT = js.SnakeRobot(3, 0.07, 1.0, js.ViscousFriction(1.0, 10.0))
+GAIT = js.LateralUndulation(0.4, 2.0, 0.6)
+CONTROLLER = js.LinearisingPD(20.0, 5.0)
+TS = jnp.linspace(0.0, 0.5, 3)
+TIGHT = js.SolveOptions(rtol=1e-9, atol=1e-11, max_steps=4096)
+
+
+def test_options_and_their_shortcuts_give_the_same_rollout_and_sweep():
+    by_options = js.simulate(ROBOT, GAIT, CONTROLLER, 0.5, ts=TS, options=TIGHT)
+    by_keywords = js.simulate(
+        ROBOT, GAIT, CONTROLLER, 0.5, ts=TS, rtol=1e-9, atol=1e-11, max_steps=4096
+    )
+    np.testing.assert_array_equal(by_options.x, by_keywords.x)
+    batch = js.LateralUndulation(jnp.asarray([0.3, 0.4]), 2.0, 0.6)
+    swept = js.sweep(ROBOT, batch, CONTROLLER, 0.5, ts=TS, options=TIGHT)
+    np.testing.assert_allclose(swept.x[1], by_options.x, rtol=0, atol=1e-9)
+    # Looser tolerances are a different rollout: the options are not ignored.
+    loose = js.simulate(ROBOT, GAIT, CONTROLLER, 0.5, ts=TS, rtol=1e-3, atol=1e-3)
+    assert float(jnp.max(jnp.abs(loose.x - by_options.x))) > 1e-9
+
+
+def test_fields_left_out_take_the_calling_functions_defaults():
+    resolved = resolve_options(ROBOT, CONTROLLER, js.SolveOptions(max_steps=100))
+    assert (float(resolved.rtol), float(resolved.atol)) == (1e-6, 1e-8)
+    assert resolved.max_steps == 100 and isinstance(resolved.solver, diffrax.Dopri8)
+    assert isinstance(resolved.adjoint, diffrax.RecursiveCheckpointAdjoint)
+    # The identification's rollouts are tighter unless told otherwise; the optimiser's not.
+    for module, options, expected in (
+        (_fit, None, (1e-8, 1e-10)),
+        (optimise_module, None, (1e-6, 1e-8)),
+        (_fit, js.SolveOptions(atol=1e-7), (1e-8, 1e-7)),
+    ):
+        rollout = make_rollout(
+            ROBOT, CONTROLLER, None, 1, 0.0, 0.5, TS, solve_options(options),
+            default_tolerances=module.DEFAULT_TOLERANCES,
+        )  # fmt: skip
+        assert (float(rollout.options.rtol), float(rollout.options.atol)) == expected
+    # A constant-step solver's budget covers its horizon.
+    moreau = resolve_options(ROBOT, CONTROLLER, js.SolveOptions(solver=js.MoreauTimeStepping(),
+                             max_steps=10), horizon=(0.0, 2.0))  # fmt: skip
+    assert moreau.max_steps == 2001
+
+
+def test_misuse_is_refused_by_name():
+    with pytest.raises(TypeError, match="not both: got options and dt0, rtol"):
+        js.simulate(ROBOT, GAIT, CONTROLLER, 0.5, options=TIGHT, rtol=1e-8, dt0=1e-3)
+    with pytest.raises(TypeError, match="options must be a jaxsnake.SolveOptions, got dict"):
+        js.sweep(ROBOT, GAIT, CONTROLLER, 0.5, options={"rtol": 1e-9})
+    with pytest.raises(ValueError, match="rtol"):
+        js.simulate(ROBOT, GAIT, CONTROLLER, 0.5, options=js.SolveOptions(rtol=-1.0))
+    with pytest.raises(TypeError, match="unknown solve options: rtl"):
+        solve_options(None, rtl=1e-6)
+    with pytest.raises(js.SolverRefusal, match="cannot resolve obstacle contacts"):
+        robot = js.SnakeRobot(3, 0.07, 1.0, js.ViscousFriction(1.0, 10.0),
+                              environment=js.Environment(pegs=[[0.0, 0.2, 0.03]]))  # fmt: skip
+        js.simulate(robot, GAIT, CONTROLLER, 0.5, options=js.SolveOptions(solver=diffrax.Tsit5()))
+
+
+def test_a_grid_sweep_records_the_options_it_ran_with(tmp_path):
+    grid = {"amplitude": [0.3, 0.4]}
+    dataset = js.grid_sweep(ROBOT, GAIT, CONTROLLER, 0.5, grid, options=TIGHT)
+    assert (dataset.attrs["rtol"], dataset.attrs["atol"]) == (1e-9, 1e-11)
+    assert dataset.attrs["max_steps"] == 4096 and dataset.attrs["solver"] == "Dopri8"
