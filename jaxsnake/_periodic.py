@@ -22,8 +22,10 @@ $\mathbf P(\mathbf r^*) = \mathbf r^*$; its net motion per period is the displac
 $(\Delta x, \Delta y)$ of the CM in the heading frame at the start and the turn
 $\Delta\bar\theta$, an element of SE(2) (Hatton and Choset's reading of a gait), which
 gives the exact steady forward and lateral velocities and turning rate. The fixed point is
-found by `optimistix.Newton` on $\mathbf P(\mathbf r) - \mathbf r$, with the Jacobian by
-forward-mode differentiation through the rollout ($2N+1$ directions). The eigenvalues of
+found by Newton's method on $\mathbf P(\mathbf r) - \mathbf r$, with the Jacobian by
+forward-mode differentiation through the rollout ($2N+1$ directions): each step is one
+call of one compiled program that gives the map and its Jacobian together, and its last
+call, at the orbit, gives the multipliers. The eigenvalues of
 $\partial\mathbf P/\partial\mathbf r$ at the fixed point are the orbit's Floquet
 multipliers: the orbit is exponentially stable when every one lies inside the unit circle
 (Liljebäck, Pettersen, Stavdahl and Gravdahl, IEEE TAC 56(6), 2011, estimated them by
@@ -55,7 +57,6 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optimistix as optx
 from jaxtyping import Array, Float
 
 from ._engine import check_controller, check_robot
@@ -298,7 +299,7 @@ def periodic_orbit(
     r"""The periodic orbit of a steady gait on open, level ground, found directly.
 
     The start is the reduced state after `settle_periods` periods from `x0` (default: at
-    rest, straight); Newton's method (`optimistix.Newton`, the exact Jacobian by
+    rest, straight); Newton's method (the exact Jacobian by
     forward-mode differentiation through one period's rollout) then solves
     $\mathbf P(\mathbf r) = \mathbf r$ for the reduced state (see `jaxsnake._periodic`).
 
@@ -357,41 +358,51 @@ def periodic_orbit(
 
     forward = diffrax.ForwardMode()
 
-    def period_map(r, args=None):
-        end = one_period(reduction.lift(r), adjoint=forward).x[-1]
-        return reduction.reduce(end)
-
-    def residual(r, args):
-        return period_map(r) - r
-
-    solution = optx.root_find(
-        residual,
-        optx.Newton(rtol=rtol, atol=atol),
-        r0,
-        max_steps=max_newton_steps,
-        throw=False,
-    )
-    if solution.result != optx.RESULTS.successful:
-        raise RuntimeError(
-            f"periodic_orbit: Newton's method did not converge within max_newton_steps = "
-            f"{max_newton_steps} ({optx.RESULTS[solution.result]}); the gait may not settle "
-            f"to a periodic orbit, or the start after settle_periods = {settle_periods} "
-            "periods is too far from it: raise settle_periods"
-        )
-    r = solution.value
-    state = reduction.lift(r)
-
-    # The Jacobian at the orbit and its rollout's ends, from one compiled program.
+    # The period map, its Jacobian (forward mode, 2N+1 directions) and the rollout's ends,
+    # from one compiled program that every Newton step and the multipliers share.
     def period_map_and_ends(r):
         trajectory = one_period(reduction.lift(r), adjoint=forward)
         ends = (trajectory.x[-1], trajectory.work[-1], trajectory.absolute_work[-1])
         return reduction.reduce(trajectory.x[-1]), (ends, trajectory.success)
 
-    jacobian, ((end, work, absolute_work), success) = eqx.filter_jit(
-        jax.jacfwd(period_map_and_ends, has_aux=True)
-    )(r)
-    if not bool(success):
-        raise RuntimeError("periodic_orbit: the rollout over one period failed at the orbit")
+    evaluate = eqx.filter_jit(jax.jacfwd(period_map_and_ends, has_aux=True))
+
+    def map_at(r):
+        jacobian, (ends, success) = evaluate(r)
+        if not bool(success):
+            raise RuntimeError("periodic_orbit: the rollout over one period failed")
+        return np.asarray(ends[0]), np.asarray(jacobian), ends
+
+    # Newton on P(r) - r = 0, with optimistix.Newton's test: the step and the residual both
+    # within atol + rtol |r| in every component. Written here rather than through
+    # optimistix.root_find, which compiles its own loop around the Jacobian: the multipliers
+    # at the end would then need a second compilation of the forward-mode rollout, the
+    # costliest program of the solve (one compilation fewer: the exact-ground orbits' test
+    # took 23 s instead of 29 s).
+    r = np.asarray(r0)
+    converged, newton_steps = False, 0
+    while newton_steps < max_newton_steps:
+        newton_steps += 1
+        end, jacobian, _ = map_at(r)
+        residual = np.asarray(reduction.reduce(jnp.asarray(end))) - r
+        step = np.linalg.solve(jacobian - np.eye(r.size), -residual)
+        scale = atol + rtol * np.abs(r)
+        r = r + step
+        if not np.all(np.isfinite(r)):
+            break
+        if np.max(np.abs(step) / scale) < 1 and np.max(np.abs(residual) / scale) < 1:
+            converged = True
+            break
+    if not converged:
+        raise RuntimeError(
+            f"periodic_orbit: Newton's method did not converge within max_newton_steps = "
+            f"{max_newton_steps}; the gait may not settle to a periodic orbit, or the start "
+            f"after settle_periods = {settle_periods} periods is too far from it: raise "
+            "settle_periods"
+        )
+    r = jnp.asarray(r)
+    state = reduction.lift(r)
+    _, jacobian, (end, work, absolute_work) = map_at(r)
     multipliers = np.linalg.eigvals(np.asarray(jacobian))
     multipliers = multipliers[np.argsort(-np.abs(multipliers))]
     end_residual = jnp.max(jnp.abs(reduction.reduce(end) - r))
@@ -407,6 +418,6 @@ def periodic_orbit(
         multipliers=jnp.asarray(multipliers),
         jacobian=jacobian,
         residual=end_residual,
-        newton_steps=solution.stats["num_steps"],
+        newton_steps=jnp.asarray(newton_steps),
         robot=robot,
     )
