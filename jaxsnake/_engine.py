@@ -3,8 +3,9 @@ r"""The rollout engine: solver options, batch axes and the integration of the cl
 Every rollout in jaxsnake — `simulate`, `sweep`, `optimise_gait`, `fit_friction` — is set
 up and integrated here, and nowhere else:
 
-- `resolve_options` turns the user's `solver`, `rtol`, `atol`, `max_steps`, `adjoint` and
-  `dt0` into checked `SolveOptions`, with `default_solver` filling in the solver;
+- `resolve_options` (from `jaxsnake._solve_options`) turns the user's `SolveOptions`, or
+  its keyword shortcuts, into checked ones, with `default_solver` (the one table of
+  solver rules, `jaxsnake._solver_rules`) filling in the solver;
 - `check_times` and `initial_state` check the horizon, the save times and the state;
 - `add_batch_axis`, `drop_batch_axis` and `broadcast_batch_axis` move a pytree of
   parameters between one rollout and a batch;
@@ -43,16 +44,26 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from ._checks import (
-    as_count,
     as_float_array,
-    as_positive_float,
     check_finite,
-    check_positive,
     check_scalar,
     check_shape,
 )
 from ._schema import supports_batch_minor
-from ._solver_rules import check_solver, default_solver
+from ._solve_options import (
+    DEFAULT_ATOL,
+    DEFAULT_CHUNK_SIZE,
+    DEFAULT_MAX_STEPS,
+    DEFAULT_RTOL,
+    SOLVE_FIELDS,
+    EngineLayout,
+    SolveOptions,
+    _constant_steps,
+    engine_layout,
+    resolve_options,
+    solve_options,
+)
+from ._solver_rules import default_solver
 from ._step_terms import contact_impulse_size
 from ._trajectory import Trajectory
 from .control import AbstractController, joint_state
@@ -60,9 +71,13 @@ from .gaits import AbstractGait
 from .kinematics import DENSE_PRODUCT_MAX_LINKS
 from .robot import SnakeRobot
 
+# The options are re-exported: every rollout of jaxsnake is set up through this module.
 __all__ = [
+    "DEFAULT_ATOL",
     "DEFAULT_CHUNK_SIZE",
     "DEFAULT_MAX_STEPS",
+    "DEFAULT_RTOL",
+    "SOLVE_FIELDS",
     "EngineLayout",
     "SolveOptions",
     "add_batch_axis",
@@ -78,188 +93,13 @@ __all__ = [
     "integrate",
     "integrate_single",
     "resolve_options",
+    "solve_options",
     "supports_batch_minor",
 ]
 
-DEFAULT_MAX_STEPS = 65536
-# Rollouts integrated together on a CPU device: small enough that a chunk's arrays stay in
-# cache (`benchmarks/results/throughput.md` has the measurements behind this choice).
-DEFAULT_CHUNK_SIZE = 128
-DEFAULT_RTOL = 1e-6
-DEFAULT_ATOL = 1e-8
 # A step rejected down to this fraction of the horizon means the vector field is not
 # finite or the problem is singular: fail then instead of spinning through the budget.
 MIN_STEP_FRACTION = 1e-12
-
-
-# ----------------------------------------------------------------------------------------
-# Options
-# ----------------------------------------------------------------------------------------
-
-
-class EngineLayout(eqx.Module):
-    """What a solver declares to the engine, read by `engine_layout`.
-
-    - `carries_torques`: the engine's state carries the joint torques, which the
-      solver's own step sets (from the closed loop's at the start) and `Trajectory.u`
-      reads, instead of the torques being evaluated from the saved states.
-    - `constant_step`: None for an adaptive step under the tolerances; else the solver
-      steps at a constant `dt0`, this by default, with the step budget the horizon needs.
-    - `default_chunk_size`: the rollouts integrated together per device by default.
-    """
-
-    carries_torques: bool = False
-    constant_step: float | None = None
-    default_chunk_size: int = DEFAULT_CHUNK_SIZE
-
-
-def engine_layout(solver: diffrax.AbstractSolver) -> EngineLayout:
-    """The `EngineLayout` a solver declares through class attributes of the same names
-    (as `MoreauTimeStepping` does); any other Diffrax solver has the default one."""
-    default = EngineLayout()
-    return EngineLayout(
-        **{
-            name: getattr(solver, name, getattr(default, name))
-            for name in ("carries_torques", "constant_step", "default_chunk_size")
-        }
-    )
-
-
-class SolveOptions(eqx.Module):
-    """How a rollout is integrated: the one options object of `simulate`, `sweep`,
-    `optimise_gait`, `fit_friction` and `periodic_orbit`, as Diffrax bundles its
-    tolerances in a step-size controller.
-
-    ```python
-    options = jaxsnake.SolveOptions(rtol=1e-9, atol=1e-11, max_steps=2**18)
-    jaxsnake.simulate(robot, gait, controller, 20.0, options=options)
-    jaxsnake.sweep(robot, gait, controller, 20.0, options=options)
-    ```
-
-    **Fields** (every one optional; what is left out takes its default when the rollout
-    starts, through `resolve_options`):
-
-    - `solver`: a Diffrax solver; default `jaxsnake.default_solver(robot, controller)`.
-    - `rtol`, `atol`: the tolerances of the adaptive step (default 1e-6 and 1e-8, or the
-      calling function's own, such as `fit_friction`'s 1e-8 and 1e-10); a constant-step
-      solver such as `MoreauTimeStepping` ignores them.
-    - `max_steps`: the step budget (default 65536, raised to the steps a constant-step
-      solver's horizon needs).
-    - `adjoint`: how gradients pass through the solve (default
-      `diffrax.RecursiveCheckpointAdjoint()`).
-    - `dt0`: the initial step, or a constant-step solver's step (default: chosen
-      automatically, 1 ms for `MoreauTimeStepping`).
-
-    The functions also take each field as a keyword of their own (`rtol=1e-9`), a
-    shortcut for this object; giving both is refused. Resolved, the tolerances are array
-    leaves, so that rollouts that differ only in them (a convergence study) share one
-    compilation; the step budget is static, as it sizes the solver's loop.
-    """
-
-    solver: diffrax.AbstractSolver | None = None
-    rtol: float | Array | None = None
-    atol: float | Array | None = None
-    max_steps: int | None = eqx.field(static=True, default=None)
-    adjoint: diffrax.AbstractAdjoint | None = None
-    dt0: float | Array | None = None
-
-    @property
-    def is_implicit(self) -> bool:
-        return isinstance(self.solver, diffrax.AbstractImplicitSolver)
-
-
-SOLVE_FIELDS = ("solver", "rtol", "atol", "max_steps", "adjoint", "dt0")
-
-
-def solve_options(options: SolveOptions | None = None, **shortcuts) -> SolveOptions:
-    """`options`, or the `SolveOptions` that the keyword shortcuts (`solver`, `rtol`,
-    `atol`, `max_steps`, `adjoint`, `dt0`; None for not given) describe.
-
-    **Raises:** `TypeError` for `options` that is not a `SolveOptions`, for an unknown
-    shortcut, and for shortcuts given beside `options` (naming them).
-    """
-    unknown = set(shortcuts) - set(SOLVE_FIELDS)
-    if unknown:
-        raise TypeError(f"unknown solve options: {', '.join(sorted(unknown))}")
-    given = {name: value for name, value in shortcuts.items() if value is not None}
-    if options is None:
-        return SolveOptions(**given)
-    if not isinstance(options, SolveOptions):
-        raise TypeError(f"options must be a jaxsnake.SolveOptions, got {type(options).__name__}")
-    if given:
-        raise TypeError(
-            "give the solve options either as options= or as keywords, not both: got "
-            f"options and {', '.join(given)}"
-        )
-    return options
-
-
-def resolve_options(
-    robot: SnakeRobot,
-    controller: AbstractController,
-    options: SolveOptions | None = None,
-    *,
-    horizon=None,
-    default_rtol: float = DEFAULT_RTOL,
-    default_atol: float = DEFAULT_ATOL,
-    **shortcuts,
-) -> SolveOptions:
-    """The checked `SolveOptions` of a rollout, with every default filled in.
-
-    `options` (or the keyword shortcuts of `solve_options`) as the user gave them;
-    `default_rtol` and `default_atol`, the calling function's own tolerances, fill in
-    tolerances left out.
-
-    **Raises:** `TypeError` for a solver or adjoint that is not Diffrax's, or for a
-    tolerance, step budget or initial step that is not a number; `ValueError` for a
-    tolerance that is not positive and finite, a `max_steps` that is not a positive integer
-    (within JAX's default integer type) or a `dt0` that is not positive and finite;
-    `jaxsnake.SolverRefusal` (a `ValueError`) for a solver that cannot integrate the case
-    (`jaxsnake._solver_rules`), before anything is allocated. With `horizon = (t0, t1)` the
-    step budget of a constant-step solver (one whose `EngineLayout` has a
-    `constant_step`, as `MoreauTimeStepping`'s does) is raised to the steps the horizon
-    needs.
-    """
-    options = solve_options(options, **shortcuts)
-    solver, adjoint, max_steps, dt0 = (
-        options.solver, options.adjoint, options.max_steps, options.dt0
-    )  # fmt: skip
-    rtol = default_rtol if options.rtol is None else options.rtol
-    atol = default_atol if options.atol is None else options.atol
-    solver = default_solver(robot, controller) if solver is None else solver
-    if not isinstance(solver, diffrax.AbstractSolver):
-        raise TypeError(f"solver must be a Diffrax solver, got {type(solver).__name__}")
-    check_solver(robot, controller, solver)
-    adjoint = diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint
-    if not isinstance(adjoint, diffrax.AbstractAdjoint):
-        raise TypeError(f"adjoint must be a Diffrax adjoint, got {type(adjoint).__name__}")
-    max_steps = DEFAULT_MAX_STEPS if max_steps is None else as_count("max_steps", max_steps)
-    if engine_layout(solver).constant_step is not None and horizon is not None:
-        # A constant step: the step count is known, and the budget covers it.
-        max_steps = max(max_steps, _constant_steps(horizon, dt0, engine_layout(solver).constant_step))
-    if dt0 is not None:
-        # Checked, not converted: a number given stays a number (static under `jit`).
-        checked = as_float_array("dt0", dt0)
-        check_scalar("dt0", checked)
-        check_positive("dt0", checked)
-    return SolveOptions(
-        solver=solver,
-        adjoint=adjoint,
-        # Weakly typed, so that they do not promote a float32 rollout to float64.
-        rtol=jnp.asarray(as_positive_float("rtol", rtol)),
-        atol=jnp.asarray(as_positive_float("atol", atol)),
-        max_steps=max_steps,
-        dt0=dt0,
-    )
-
-
-def _constant_steps(horizon, dt0, default_step: float) -> int:
-    """The steps of a constant-step solve over `horizon = (t0, t1)` (0 when traced)."""
-    t0, t1 = horizon
-    step = default_step if dt0 is None else dt0
-    if any(isinstance(a, jax.core.Tracer) for a in (t0, t1, step)):
-        return 0
-    return int(np.ceil(float(np.max(np.asarray(t1) - np.asarray(t0))) / float(step))) + 1
 
 
 def check_robot(robot) -> SnakeRobot:
