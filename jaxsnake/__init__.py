@@ -67,10 +67,10 @@ from .friction import ViscousFriction as ViscousFriction
 from .gaits import AbstractGait as AbstractGait
 from .gaits import CallableGait as CallableGait
 from .gaits import EelLike as EelLike
-from .gaits import HeadingControl as HeadingControl
 from .gaits import JointGait as JointGait
 from .gaits import LateralUndulation as LateralUndulation
-from .gaits import PathFollowing as PathFollowing
+from .guidance import HeadingControl as HeadingControl
+from .guidance import PathFollowing as PathFollowing
 from .joint_space import control_affine as control_affine
 from .joint_space import from_joint_coordinates as from_joint_coordinates
 from .joint_space import joint_space_model as joint_space_model

@@ -62,7 +62,8 @@ from jaxtyping import Array, Float
 from ._engine import check_controller, check_robot
 from ._simulate import simulate
 from .control import AbstractController
-from .gaits import AbstractGait, HeadingControl, PathFollowing
+from .gaits import AbstractGait
+from .guidance import HeadingControl, PathFollowing
 from .kinematics import _t_matrix
 from .robot import SnakeRobot
 

@@ -20,7 +20,7 @@ from helpers import assert_close
 
 import jaxsnake
 from jaxsnake import _engine
-from jaxsnake.gaits import cross_track_error
+from jaxsnake.guidance import cross_track_error
 
 N = 10
 ROBOT = jaxsnake.SnakeRobot(N, 0.07, 1.0, jaxsnake.ViscousFriction(1.0, 10.0))

@@ -40,7 +40,8 @@ def gait_table(gait) -> dict:
     """The `[gait]` table of a configuration describing `gait`."""
     import numpy as np
 
-    from ..gaits import EelLike, HeadingControl, JointGait, LateralUndulation, PathFollowing
+    from ..gaits import EelLike, JointGait, LateralUndulation
+    from ..guidance import HeadingControl, PathFollowing
 
     heading = {}
     if isinstance(gait, HeadingControl):
@@ -175,7 +176,7 @@ def _steered_bounds(config: Mapping, bounds: dict) -> dict:
     path and look-ahead) fixed unless `[optimise.bounds]` frees them."""
     from .._optimise import gait_leaf_names
     from ..config import build
-    from ..gaits import HeadingControl, PathFollowing
+    from ..guidance import HeadingControl, PathFollowing
 
     _, gait, _, _ = build(config)
     if not isinstance(gait, (HeadingControl, PathFollowing)):

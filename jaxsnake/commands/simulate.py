@@ -110,7 +110,8 @@ def _path_text(waypoints) -> str:
 
 
 def _gait_text(gait) -> str:
-    from ..gaits import HeadingControl, JointGait, LateralUndulation, PathFollowing
+    from ..gaits import JointGait, LateralUndulation
+    from ..guidance import HeadingControl, PathFollowing
 
     if isinstance(gait, HeadingControl):
         return (

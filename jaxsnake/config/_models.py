@@ -6,7 +6,7 @@ import re
 from collections.abc import Mapping
 
 from ..environment import Environment
-from ..gaits import HeadingControl, PathFollowing
+from ..guidance import HeadingControl, PathFollowing
 from ..robot import SnakeRobot
 from ._tables import _PATH_FOLLOWING, NUMBERS, ConfigError, _models, _parameter_names
 

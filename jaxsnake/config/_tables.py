@@ -21,7 +21,8 @@ from .._schema import (
 from ..control import AbstractController
 from ..environment import Environment
 from ..friction import AbstractFriction
-from ..gaits import AbstractGait, HeadingControl, PathFollowing
+from ..gaits import AbstractGait
+from ..guidance import HeadingControl, PathFollowing
 from ..robot import SnakeRobot
 
 

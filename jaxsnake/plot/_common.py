@@ -23,7 +23,8 @@ from .._schema import config_models
 from ..control import AbstractController
 from ..environment import Environment
 from ..friction import AbstractFriction
-from ..gaits import AbstractGait, HeadingControl, PathFollowing, as_gait
+from ..gaits import AbstractGait, as_gait
+from ..guidance import HeadingControl, PathFollowing
 from ..robot import SnakeRobot
 
 __all__ = ["new_figure", "save_figure"]
