@@ -105,20 +105,18 @@ from . import _checkpoints
 from ._checkpoints import OUTPUTS
 from ._checks import as_count, check_finite
 from ._engine import (
-    DEFAULT_CHUNK_SIZE,
-    SolveOptions,
     as_initial_states,
     check_controller,
     check_robot,
     check_times,
     integrate,
     integrate_single,
-    resolve_options,
 )
 from ._files import remove_stale_temporaries
 from ._memory import check_rollouts_fit
 from ._parameters import batch_size, parameter_leaves, take_rollouts
 from ._simulate import default_chunk_size
+from ._solve_options import DEFAULT_CHUNK_SIZE, SolveOptions, resolve_options
 from ._timescales import rate_order, reference_rates
 from ._trajectory import Trajectory
 from .control import AbstractController
