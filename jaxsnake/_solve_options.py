@@ -74,6 +74,10 @@ def engine_layout(solver: diffrax.AbstractSolver) -> EngineLayout:
     )
 
 
+def _as_step_budget(value):
+    return None if value is None else as_count("max_steps", value)
+
+
 class SolveOptions(eqx.Module):
     """How a rollout is integrated: the one options object of `simulate`, `sweep`,
     `optimise_gait`, `fit_friction` and `periodic_orbit`, as Diffrax bundles its
@@ -108,7 +112,8 @@ class SolveOptions(eqx.Module):
     solver: diffrax.AbstractSolver | None = None
     rtol: float | Array | None = None
     atol: float | Array | None = None
-    max_steps: int | None = eqx.field(static=True, default=None)
+    # Checked as it is set: a step budget is static, and must be a plain integer.
+    max_steps: int | None = eqx.field(static=True, default=None, converter=_as_step_budget)
     adjoint: diffrax.AbstractAdjoint | None = None
     dt0: float | Array | None = None
 

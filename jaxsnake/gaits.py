@@ -296,12 +296,3 @@ def as_gait(gait) -> AbstractGait:
         f"gait must be a jaxsnake gait or a callable of time, got {type(gait).__name__}"
     )
 
-
-def __getattr__(name):
-    # The steering gaits of `jaxsnake.guidance`, found from here too for code that imports
-    # them with the other gaits (lazily: guidance imports this module).
-    if name in ("HeadingControl", "PathFollowing", "cross_track_error"):
-        from . import guidance
-
-        return getattr(guidance, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

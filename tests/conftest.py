@@ -75,9 +75,36 @@ def pytest_terminal_summary(terminalreporter, config):
         )
 
 
-# Modules that take longest, started first so that no worker is left with one at the end:
-# the notebooks run in kernels of their own, two at a time.
-LONGEST_FIRST = ("test_notebooks.py",)
+# The modules in the order the workers take them: the longest first, so that no worker is
+# left with a long one at the end (longest-processing-time first; pyproject.toml's
+# `--no-loadscope-reorder` keeps this order, which xdist would otherwise replace with one by
+# the number of tests). The notebooks run in kernels of their own, two at a time. The order
+# is that of the modules' measured times on two cores; the shorter rest follow.
+LONGEST_FIRST = (
+    "test_notebooks.py",
+    "test_simulate.py",
+    "test_sweep.py",
+    "test_periodic.py",
+    "test_time_stepping.py",
+    "test_batched_simulate.py",
+    "test_environment.py",
+    "test_torque_scheme.py",
+    "test_torque_stepping.py",
+    "test_large_robots.py",
+    "test_cli_misuse.py",
+    "test_optimise_gait.py",
+    "test_extending.py",
+    "test_dynamics.py",
+    "test_gradients.py",
+    "test_optimise_sqp.py",
+    "test_problems.py",
+    "test_cli.py",
+    "test_fit.py",
+    "test_joint_space.py",
+    "test_plot.py",
+    "test_faults.py",
+    "test_path_following.py",
+)
 
 
 def pytest_collection_modifyitems(config, items):
