@@ -21,7 +21,6 @@ Modelling, Mechatronics, and Control* (Springer 2013), chapter 2, as pure functi
 """
 
 from . import checks as checks
-from ._engine import SolveOptions as SolveOptions
 from ._fit import FitResult as FitResult
 from ._fit import fit_friction as fit_friction
 from ._grid_sweep import grid_sweep as grid_sweep
@@ -43,6 +42,7 @@ from ._periodic import PeriodicOrbit as PeriodicOrbit
 from ._periodic import periodic_orbit as periodic_orbit
 from ._schema import Parameter as Parameter
 from ._simulate import simulate as simulate
+from ._solve_options import SolveOptions as SolveOptions
 from ._solver_rules import SolverRefusal as SolverRefusal
 from ._solver_rules import default_solver as default_solver
 from ._sweep import sweep as sweep

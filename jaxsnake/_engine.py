@@ -1,11 +1,10 @@
-r"""The rollout engine: solver options, batch axes and the integration of the closed loop.
+r"""The rollout engine: checked inputs, batch axes and the integration of the closed loop.
 
 Every rollout in jaxsnake — `simulate`, `sweep`, `optimise_gait`, `fit_friction` — is set
 up and integrated here, and nowhere else:
 
-- `resolve_options` (from `jaxsnake._solve_options`) turns the user's `SolveOptions`, or
-  its keyword shortcuts, into checked ones, with `default_solver` (the one table of
-  solver rules, `jaxsnake._solver_rules`) filling in the solver;
+- the options come in checked, from `jaxsnake._solve_options.resolve_options` (with
+  the solver from the one table of solver rules, `jaxsnake._solver_rules`);
 - `check_times` and `initial_state` check the horizon, the save times and the state;
 - `add_batch_axis`, `drop_batch_axis` and `broadcast_batch_axis` move a pytree of
   parameters between one rollout and a batch;
@@ -50,20 +49,7 @@ from ._checks import (
     check_shape,
 )
 from ._schema import supports_batch_minor
-from ._solve_options import (
-    DEFAULT_ATOL,
-    DEFAULT_CHUNK_SIZE,
-    DEFAULT_MAX_STEPS,
-    DEFAULT_RTOL,
-    SOLVE_FIELDS,
-    EngineLayout,
-    SolveOptions,
-    _constant_steps,
-    engine_layout,
-    resolve_options,
-    solve_options,
-)
-from ._solver_rules import default_solver
+from ._solve_options import SolveOptions, _constant_steps, engine_layout
 from ._step_terms import contact_impulse_size
 from ._trajectory import Trajectory
 from .control import AbstractController, joint_state
@@ -71,29 +57,17 @@ from .gaits import AbstractGait
 from .kinematics import DENSE_PRODUCT_MAX_LINKS
 from .robot import SnakeRobot
 
-# The options are re-exported: every rollout of jaxsnake is set up through this module.
 __all__ = [
-    "DEFAULT_ATOL",
-    "DEFAULT_CHUNK_SIZE",
-    "DEFAULT_MAX_STEPS",
-    "DEFAULT_RTOL",
-    "SOLVE_FIELDS",
-    "EngineLayout",
-    "SolveOptions",
     "add_batch_axis",
     "as_initial_states",
     "broadcast_batch_axis",
     "check_controller",
     "check_robot",
     "check_times",
-    "default_solver",
     "drop_batch_axis",
-    "engine_layout",
     "initial_state",
     "integrate",
     "integrate_single",
-    "resolve_options",
-    "solve_options",
     "supports_batch_minor",
 ]
 

@@ -23,8 +23,9 @@ import optax
 from jaxtyping import Array
 
 from ._checks import refuse_non_numeric
-from ._engine import SolveOptions, broadcast_batch_axis, solve_options
+from ._engine import broadcast_batch_axis
 from ._optimise.rollout import Rollout, make_rollout, strongly_typed
+from ._solve_options import SolveOptions, solve_options
 from ._trajectory import Trajectory
 from .control import AbstractController
 from .friction import (

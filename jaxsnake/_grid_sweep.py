@@ -13,18 +13,18 @@ import jax
 import numpy as np
 
 from ._checks import refuse_non_numeric
-from ._engine import (
+from ._engine import check_times
+from ._files import atomic_path
+from ._parameters import ROOTS, declared_parameter, parameter_leaves, resolve_parameter_name
+from ._reprs import stable_repr
+from ._solve_options import (
     DEFAULT_ATOL,
     DEFAULT_MAX_STEPS,
     DEFAULT_RTOL,
     SOLVE_FIELDS,
-    check_times,
-    default_solver,
     solve_options,
 )
-from ._files import atomic_path
-from ._parameters import ROOTS, declared_parameter, parameter_leaves, resolve_parameter_name
-from ._reprs import stable_repr
+from ._solver_rules import default_solver
 from ._sweep import sweep
 from .control import AbstractController
 from .gaits import as_gait

@@ -10,19 +10,17 @@ import jax.numpy as jnp
 
 from ._checks import as_count, as_float_array, check_finite
 from ._engine import (
-    SolveOptions,
     as_initial_states,
     check_controller,
     check_robot,
     check_times,
-    engine_layout,
     initial_state,
     integrate,
     integrate_single,
-    resolve_options,
 )
 from ._memory import check_rollouts_fit
 from ._parameters import ROOTS, batched_parameters, path_name
+from ._solve_options import SolveOptions, engine_layout, resolve_options
 from ._timescales import rate_order, reference_rates
 from ._trajectory import PER_ROLLOUT_FIELDS, Trajectory
 from .control import AbstractController

@@ -21,7 +21,8 @@ from helpers import assert_close
 
 import jaxsnake as js
 from jaxsnake import AverageForwardVelocity
-from jaxsnake._engine import integrate, resolve_options
+from jaxsnake._engine import integrate
+from jaxsnake._solve_options import resolve_options
 
 N = 5
 T1 = 10.0

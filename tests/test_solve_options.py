@@ -10,9 +10,9 @@ import pytest
 
 import jaxsnake as js
 from jaxsnake import _fit
-from jaxsnake._engine import resolve_options, solve_options
 from jaxsnake._optimise import gait as optimise_module
 from jaxsnake._optimise.rollout import make_rollout
+from jaxsnake._solve_options import resolve_options, solve_options
 
 ROBOT = js.SnakeRobot(3, 0.07, 1.0, js.ViscousFriction(1.0, 10.0))
 GAIT = js.LateralUndulation(0.4, 2.0, 0.6)

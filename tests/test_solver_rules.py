@@ -17,7 +17,7 @@ import pytest
 import jaxsnake as js
 from jaxsnake import _solver_rules as rules
 from jaxsnake import config as C
-from jaxsnake._engine import resolve_options
+from jaxsnake._solve_options import resolve_options
 from jaxsnake.control import joint_state
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -240,7 +240,7 @@ class _ConstantStepHeun(diffrax.Heun):
 
 
 def test_a_solver_declares_its_layout_to_the_engine_instead_of_being_recognised():
-    from jaxsnake._engine import EngineLayout, engine_layout
+    from jaxsnake._solve_options import EngineLayout, engine_layout
 
     assert engine_layout(diffrax.Tsit5()) == EngineLayout()
     moreau = engine_layout(MOREAU())

@@ -463,7 +463,7 @@ def test_a_rigid_slide_does_no_joint_work():
 
 
 def test_the_step_budget_covers_a_long_horizon_at_a_constant_step():
-    from jaxsnake._engine import DEFAULT_MAX_STEPS, resolve_options
+    from jaxsnake._solve_options import DEFAULT_MAX_STEPS, resolve_options
 
     robot = robot_with(jaxsnake.CoulombFriction(0.1, 1.0))
     options = resolve_options(robot, CONTROLLER, horizon=(0.0, 200.0))

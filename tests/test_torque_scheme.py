@@ -17,6 +17,7 @@ import pytest
 
 import jaxsnake as js
 from jaxsnake import _engine
+from jaxsnake._solve_options import resolve_options
 from jaxsnake._torque_scheme import ClosedLoopRosenbrock, _ClosedLoopJacobian
 
 N = 5
@@ -117,7 +118,7 @@ def test_the_solver_is_explicit_to_the_engine():
     """Not a `diffrax.AbstractImplicitSolver`, so the engine keeps the shared batch."""
     solver = ClosedLoopRosenbrock()
     assert not isinstance(solver, diffrax.AbstractImplicitSolver)
-    options = _engine.resolve_options(_robot(), js.TorquePD(5.0, 0.5), solver=solver)
+    options = resolve_options(_robot(), js.TorquePD(5.0, 0.5), solver=solver)
     assert not options.is_implicit
 
 

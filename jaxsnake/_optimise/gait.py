@@ -39,7 +39,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from .._engine import SolveOptions, solve_options
+from .._solve_options import SolveOptions, solve_options
 from ..control import AbstractController
 from ..gaits import AbstractGait
 from ..robot import SnakeRobot

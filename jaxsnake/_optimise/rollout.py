@@ -14,14 +14,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array
 
-from .._engine import (
-    SolveOptions,
-    broadcast_batch_axis,
-    check_times,
-    initial_state,
-    integrate,
-    resolve_options,
-)
+from .._engine import broadcast_batch_axis, check_times, initial_state, integrate
+from .._solve_options import SolveOptions, resolve_options
 from .._trajectory import Trajectory
 from ..control import AbstractController
 from ..gaits import AbstractGait

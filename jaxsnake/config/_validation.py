@@ -304,7 +304,7 @@ def _check_size(robot, controller, simulation: Mapping) -> None:
     """Refuse, naming the key to change, a case that the solver rules refuse
     (`jaxsnake._solver_rules`: the same decision as the rollout's, read from the same
     table, in the configuration's words), and a rollout that cannot fit in memory."""
-    from .._engine import resolve_options
+    from .._solve_options import resolve_options
     from .._solver_rules import SolverRefusal
 
     solver = _solver(simulation["solver"])
