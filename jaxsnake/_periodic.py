@@ -49,6 +49,7 @@ multipliers are those of the piece the orbit lies on.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from typing import NamedTuple
 
@@ -61,6 +62,7 @@ from jaxtyping import Array, Float
 
 from ._engine import check_controller, check_robot
 from ._simulate import simulate
+from ._solve_options import SolveOptions, solve_options
 from .control import AbstractController
 from .gaits import AbstractGait
 from .guidance import HeadingControl, PathFollowing
@@ -70,6 +72,8 @@ from .robot import SnakeRobot
 __all__ = ["PeriodicOrbit", "periodic_orbit", "reduced_state", "state_of_reduced"]
 
 DEFAULT_SETTLE_PERIODS = 4
+# The period map's tolerances when the options leave them out.
+DEFAULT_SOLVE_RTOL, DEFAULT_SOLVE_ATOL = 1e-10, 1e-12
 
 
 class PeriodicOrbit(eqx.Module):
@@ -291,9 +295,10 @@ def periodic_orbit(
     rtol: float = 1e-9,
     atol: float = 1e-9,
     max_newton_steps: int = 20,
+    options: SolveOptions | None = None,
     solver: diffrax.AbstractSolver | None = None,
-    solve_rtol: float = 1e-10,
-    solve_atol: float = 1e-12,
+    solve_rtol: float | None = None,
+    solve_atol: float | None = None,
     dt0=None,
     max_steps: int | None = None,
 ) -> PeriodicOrbit:
@@ -305,12 +310,14 @@ def periodic_orbit(
     $\mathbf P(\mathbf r) = \mathbf r$ for the reduced state (see `jaxsnake._periodic`).
 
     **Arguments:** the robot, a periodic gait (one of time alone, or one steered by
-    `HeadingControl` or by `PathFollowing` on a straight path), and a controller; `x0`, the state to settle from; `settle_periods`, the periods
-    simulated before Newton starts (0 starts from `x0` itself); `rtol`, `atol`, Newton's
-    tolerances on the reduced state; `max_newton_steps`; `solver`, `solve_rtol`,
-    `solve_atol`, `dt0`, `max_steps`: how each period is integrated (as `jaxsnake.simulate`;
-    tight tolerances by default, since Newton converges only as far as the map is
-    accurate; `MoreauTimeStepping` takes `dt0` instead).
+    `HeadingControl` or by `PathFollowing` on a straight path), and a controller; `x0`,
+    the state to settle from; `settle_periods`, the periods simulated before Newton starts
+    (0 starts from `x0` itself); `rtol`, `atol`, Newton's tolerances on the reduced state;
+    `max_newton_steps`; `options`, a `SolveOptions` for how each period is integrated, or
+    its shortcuts `solver`, `solve_rtol`, `solve_atol`, `dt0`, `max_steps` (not both; as
+    for `jaxsnake.simulate`, with tighter tolerances by default, 1e-10 and 1e-12, since
+    Newton converges only as far as the map is accurate; `MoreauTimeStepping` takes `dt0`
+    instead; the adjoint is forward mode, for the Jacobian).
 
     **Returns:** a `PeriodicOrbit`.
 
@@ -335,12 +342,29 @@ def periodic_orbit(
             f"gait must be periodic with a finite period, got a period of {float(period)} s "
             "(a zero angular frequency?)"
         )
-    options = dict(solver=solver, rtol=solve_rtol, atol=solve_atol, dt0=dt0, max_steps=max_steps)
+    shortcuts = dict(solver=solver, solve_rtol=solve_rtol, solve_atol=solve_atol, dt0=dt0,
+                     max_steps=max_steps)  # fmt: skip
+    given = [name for name, value in shortcuts.items() if value is not None]
+    if options is not None and given:
+        raise TypeError(
+            "give the period's solve options either as options= or as keywords, not both: "
+            f"got options and {', '.join(given)}"
+        )
+    options = solve_options(
+        options, solver=solver, rtol=solve_rtol, atol=solve_atol, dt0=dt0, max_steps=max_steps
+    )
+    # Tight by default: Newton converges only as far as the period map is accurate.
+    options = dataclasses.replace(
+        options,
+        rtol=DEFAULT_SOLVE_RTOL if options.rtol is None else options.rtol,
+        atol=DEFAULT_SOLVE_ATOL if options.atol is None else options.atol,
+    )
 
     def one_period(x, adjoint=None):
+        with_adjoint = options if adjoint is None else dataclasses.replace(options, adjoint=adjoint)
         trajectory = simulate(
             robot, gait, controller, period, x0=x, ts=jnp.stack([0.0 * period, period]),
-            adjoint=adjoint, **options,
+            options=with_adjoint,
         )  # fmt: skip
         return trajectory
 
@@ -352,7 +376,7 @@ def periodic_orbit(
     if settle_periods:
         settled = simulate(
             robot, gait, controller, settle_periods * period, x0=x,
-            ts=jnp.asarray([settle_periods * period]), **options,
+            ts=jnp.asarray([settle_periods * period]), options=options,
         )  # fmt: skip
         x = settled.x[-1]
     r0 = reduction.reduce(x)

@@ -4,6 +4,7 @@ shortcuts, the calling function's own default tolerances, and misuse refused by 
 from __future__ import annotations
 
 import diffrax
+import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -77,3 +78,11 @@ def test_a_grid_sweep_records_the_options_it_ran_with(tmp_path):
     dataset = js.grid_sweep(ROBOT, GAIT, CONTROLLER, 0.5, grid, options=TIGHT)
     assert (dataset.attrs["rtol"], dataset.attrs["atol"]) == (1e-9, 1e-11)
     assert dataset.attrs["max_steps"] == 4096 and dataset.attrs["solver"] == "Dopri8"
+
+
+def test_periodic_orbit_takes_the_options_too():
+    with pytest.raises(TypeError, match="not both: got options and solve_rtol"):
+        js.periodic_orbit(ROBOT, GAIT, CONTROLLER, options=TIGHT, solve_rtol=1e-8)
+    # The options reach the period's rollouts: a budget of two steps cannot settle.
+    with pytest.raises(eqx.EquinoxRuntimeError, match="maximum number of solver steps"):
+        js.periodic_orbit(ROBOT, GAIT, CONTROLLER, options=js.SolveOptions(max_steps=2))
