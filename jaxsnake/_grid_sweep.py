@@ -222,8 +222,6 @@ def grid_sweep(
     # The options the sweep ran with, recorded with the dataset (defaults filled in).
     shortcuts = {k: sweep_kwargs.get(k) for k in SOLVE_FIELDS}
     chosen = solve_options(sweep_kwargs.get("options"), **shortcuts)
-    options = {k: getattr(chosen, k) for k in ("rtol", "atol", "max_steps")}
-    options = {k: v for k, v in options.items() if v is not None}
     solver = chosen.solver or default_solver(*trees[::2])
     labels = {path: "swept" for path in paths}
     if follow_inertia:
@@ -233,9 +231,9 @@ def grid_sweep(
         t1=t1,
         window=window,
         window_start=t_start,
-        rtol=float(options.get("rtol", DEFAULT_RTOL)),
-        atol=float(options.get("atol", DEFAULT_ATOL)),
-        max_steps=int(options.get("max_steps") or DEFAULT_MAX_STEPS),
+        rtol=float(DEFAULT_RTOL if chosen.rtol is None else chosen.rtol),
+        atol=float(DEFAULT_ATOL if chosen.atol is None else chosen.atol),
+        max_steps=chosen.max_steps or DEFAULT_MAX_STEPS,
         solver=type(solver).__name__,
         grid_paths=json.dumps(dict(zip(dims, paths, strict=True))),
         inertia_follows_geometry=int(follow_inertia),

@@ -342,17 +342,10 @@ def periodic_orbit(
             f"gait must be periodic with a finite period, got a period of {float(period)} s "
             "(a zero angular frequency?)"
         )
-    shortcuts = dict(solver=solver, solve_rtol=solve_rtol, solve_atol=solve_atol, dt0=dt0,
-                     max_steps=max_steps)  # fmt: skip
-    given = [name for name, value in shortcuts.items() if value is not None]
-    if options is not None and given:
-        raise TypeError(
-            "give the period's solve options either as options= or as keywords, not both: "
-            f"got options and {', '.join(given)}"
-        )
     options = solve_options(
-        options, solver=solver, rtol=solve_rtol, atol=solve_atol, dt0=dt0, max_steps=max_steps
-    )
+        options, names={"rtol": "solve_rtol", "atol": "solve_atol"},
+        solver=solver, rtol=solve_rtol, atol=solve_atol, dt0=dt0, max_steps=max_steps,
+    )  # fmt: skip
     # Tight by default: Newton converges only as far as the period map is accurate.
     options = dataclasses.replace(
         options,
@@ -387,16 +380,18 @@ def periodic_orbit(
     # from one compiled program that every Newton step and the multipliers share.
     def period_map_and_ends(r):
         trajectory = one_period(reduction.lift(r), adjoint=forward)
+        reduced = reduction.reduce(trajectory.x[-1])
         ends = (trajectory.x[-1], trajectory.work[-1], trajectory.absolute_work[-1])
-        return reduction.reduce(trajectory.x[-1]), (ends, trajectory.success)
+        return reduced, (reduced, ends, trajectory.success)
 
     evaluate = eqx.filter_jit(jax.jacfwd(period_map_and_ends, has_aux=True))
 
     def map_at(r):
-        jacobian, (ends, success) = evaluate(r)
+        """P(r), its Jacobian, and the rollout's ends."""
+        jacobian, (reduced, ends, success) = evaluate(r)
         if not bool(success):
             raise RuntimeError("periodic_orbit: the rollout over one period failed")
-        return np.asarray(ends[0]), np.asarray(jacobian), ends
+        return np.asarray(reduced), np.asarray(jacobian), ends
 
     # Newton on P(r) - r = 0, with optimistix.Newton's test: the step and the residual both
     # within atol + rtol |r| in every component. Written here rather than through
@@ -408,8 +403,8 @@ def periodic_orbit(
     converged, newton_steps = False, 0
     while newton_steps < max_newton_steps:
         newton_steps += 1
-        end, jacobian, _ = map_at(r)
-        residual = np.asarray(reduction.reduce(jnp.asarray(end))) - r
+        mapped, jacobian, _ = map_at(r)
+        residual = mapped - r
         step = np.linalg.solve(jacobian - np.eye(r.size), -residual)
         scale = atol + rtol * np.abs(r)
         r = r + step
@@ -427,10 +422,10 @@ def periodic_orbit(
         )
     r = jnp.asarray(r)
     state = reduction.lift(r)
-    _, jacobian, (end, work, absolute_work) = map_at(r)
+    mapped, jacobian, (end, work, absolute_work) = map_at(r)
     multipliers = np.linalg.eigvals(np.asarray(jacobian))
     multipliers = multipliers[np.argsort(-np.abs(multipliers))]
-    end_residual = jnp.max(jnp.abs(reduction.reduce(end) - r))
+    end_residual = jnp.max(jnp.abs(jnp.asarray(mapped) - r))
     if not bool(jnp.isfinite(end_residual)):
         raise RuntimeError("periodic_orbit: the period map is not finite at the orbit")
     return PeriodicOrbit(

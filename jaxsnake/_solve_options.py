@@ -125,9 +125,13 @@ class SolveOptions(eqx.Module):
 SOLVE_FIELDS = ("solver", "rtol", "atol", "max_steps", "adjoint", "dt0")
 
 
-def solve_options(options: SolveOptions | None = None, **shortcuts) -> SolveOptions:
+def solve_options(
+    options: SolveOptions | None = None, *, names: dict[str, str] | None = None, **shortcuts
+) -> SolveOptions:
     """`options`, or the `SolveOptions` that the keyword shortcuts (`solver`, `rtol`,
-    `atol`, `max_steps`, `adjoint`, `dt0`; None for not given) describe.
+    `atol`, `max_steps`, `adjoint`, `dt0`; None for not given) describe. `names` maps a
+    field to the caller's own name for its shortcut (`{"rtol": "solve_rtol"}`), for the
+    messages.
 
     **Raises:** `TypeError` for `options` that is not a `SolveOptions`, for an unknown
     shortcut, and for shortcuts given beside `options` (naming them).
@@ -141,9 +145,10 @@ def solve_options(options: SolveOptions | None = None, **shortcuts) -> SolveOpti
     if not isinstance(options, SolveOptions):
         raise TypeError(f"options must be a jaxsnake.SolveOptions, got {type(options).__name__}")
     if given:
+        named = [(names or {}).get(name, name) for name in given]
         raise TypeError(
             "give the solve options either as options= or as keywords, not both: got "
-            f"options and {', '.join(given)}"
+            f"options and {', '.join(named)}"
         )
     return options
 
