@@ -127,5 +127,6 @@ nav:
       - Gait optimisation: benchmarks/optimisation.md
       - Tuning on Coulomb ground: benchmarks/coulomb-tuning.md
       - Gait optimisation on Coulomb ground: benchmarks/optimisation-coulomb.md
+      - Steady objectives: benchmarks/steady-objectives.md
   - Developers:
       - Architecture and extending: architecture.md

@@ -35,6 +35,9 @@ from ._optimise import JointAngleLimit as JointAngleLimit
 from ._optimise import MeanPowerLimit as MeanPowerLimit
 from ._optimise import Objective as Objective
 from ._optimise import OptimisationResult as OptimisationResult
+from ._optimise import SteadyCostOfTransport as SteadyCostOfTransport
+from ._optimise import SteadyPowerLimit as SteadyPowerLimit
+from ._optimise import SteadyVelocity as SteadyVelocity
 from ._optimise import TorqueLimit as TorqueLimit
 from ._optimise import benchmark_problem as benchmark_problem
 from ._optimise import optimise_gait as optimise_gait

@@ -60,16 +60,27 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from ._engine import check_controller, check_robot
+from ._engine import add_batch_axis, check_controller, check_robot, drop_batch_axis, integrate
 from ._simulate import simulate
-from ._solve_options import SolveOptions, solve_options
+from ._solve_options import SolveOptions, resolve_options, solve_options
+from ._trajectory import STANDARD_GRAVITY, Trajectory
 from .control import AbstractController
 from .gaits import AbstractGait
 from .guidance import HeadingControl, PathFollowing
 from .kinematics import _t_matrix
 from .robot import SnakeRobot
 
-__all__ = ["PeriodicOrbit", "periodic_orbit", "reduced_state", "state_of_reduced"]
+__all__ = [
+    "PeriodicOrbit",
+    "check_reducible",
+    "heading_frame_displacement",
+    "one_period",
+    "period_map",
+    "periodic_orbit",
+    "reduced_state",
+    "reduction_of",
+    "state_of_reduced",
+]
 
 DEFAULT_SETTLE_PERIODS = 4
 # The period map's tolerances when the options leave them out.
@@ -138,7 +149,7 @@ class PeriodicOrbit(eqx.Module):
         """The steady mean net actuator power (W): over a period, what friction dissipates."""
         return self.work / self.period
 
-    def cost_of_transport(self, gravity: float = 9.80665) -> Array:
+    def cost_of_transport(self, gravity: float = STANDARD_GRAVITY) -> Array:
         r"""$E / (Nmg\,d)$ over one period: absolute work per weight and distance."""
         distance = jnp.linalg.norm(self.displacement[:2])
         return self.absolute_work / (self.robot.total_mass * gravity * distance)
@@ -152,13 +163,30 @@ class PeriodicOrbit(eqx.Module):
     def is_stable(self) -> Array:
         return self.spectral_radius < 1.0
 
+    def settling_periods(self, tolerance: float = 1e-6) -> float:
+        r"""The periods a plain rollout started near the orbit takes to come within
+        `tolerance` of it (relative to its first distance): $\lceil\log(\text{tolerance})
+        / \log\rho\rceil$ with $\rho$ the spectral radius, by which the distance shrinks
+        each period; `inf` for an orbit that is not stable. A gait that settles in a few
+        periods is measured as well by a rollout of a few periods as by the orbit; one
+        that settles in hundreds is where finding the orbit directly pays.
+        """
+        if not (0.0 < tolerance < 1.0):
+            raise ValueError(f"tolerance must lie in (0, 1), got {tolerance!r}")
+        radius = float(self.spectral_radius)
+        if radius >= 1.0:
+            return float("inf")
+        if radius <= 0.0:
+            return 1.0
+        return float(max(1.0, np.ceil(np.log(tolerance) / np.log(radius))))
+
 
 def _rotation(angle, v):
     c, s = jnp.cos(angle), jnp.sin(angle)
     return jnp.stack([c * v[0] - s * v[1], s * v[0] + c * v[1]])
 
 
-def _displacement(n, start, end):
+def heading_frame_displacement(n, start, end):
     """The CM's displacement in the heading frame at `start`, and the turn."""
     heading = jnp.mean(start[:n])
     shift = _rotation(-heading, end[n : n + 2] - start[n : n + 2])
@@ -201,9 +229,7 @@ class _Reduction(NamedTuple):
 
 def _planar(robot: SnakeRobot) -> _Reduction:
     """Turns and shifts of the plane (gaits of time alone): (2N+1) numbers."""
-    return _Reduction(
-        lambda x: reduced_state(robot, x), lambda r: state_of_reduced(robot, r)
-    )
+    return _Reduction(lambda x: reduced_state(robot, x), lambda r: state_of_reduced(robot, r))
 
 
 def _shifts(robot: SnakeRobot) -> _Reduction:
@@ -237,8 +263,10 @@ def _shifts_along(robot: SnakeRobot, start, direction) -> _Reduction:
     return _Reduction(reduce, lift)
 
 
-def _reduction(robot: SnakeRobot, gait) -> _Reduction:
-    """The reduction the ground and the gait allow, or a ValueError that says why none."""
+def check_reducible(robot: SnakeRobot, gait) -> None:
+    """A ValueError that says why, unless the ground and the gait have a symmetry that
+    `reduction_of` reduces by (open, level ground; a periodic gait of time alone, or one
+    steered by `HeadingControl` or by `PathFollowing` on a straight path)."""
     environment = robot.environment
     if environment is not None:
         if environment.has_obstacles:
@@ -264,8 +292,6 @@ def _reduction(robot: SnakeRobot, gait) -> _Reduction:
             f"gait {type(gait).__name__} steers a steering gait ({type(inner).__name__}): "
             "periodic_orbit takes one level of steering"
         )
-    if isinstance(gait, HeadingControl):
-        return _shifts(robot)
     if isinstance(gait, PathFollowing):
         waypoints = np.asarray(gait.waypoints)
         if waypoints.shape != (2, 2):
@@ -273,16 +299,65 @@ def _reduction(robot: SnakeRobot, gait) -> _Reduction:
                 "periodic_orbit follows a straight path: PathFollowing with two waypoints "
                 f"(one segment, an infinite line), got waypoints of shape {waypoints.shape}"
             )
-        start = jnp.asarray(waypoints[0])
-        direction = jnp.asarray(waypoints[1] - waypoints[0])
-        return _shifts_along(robot, start, direction / jnp.linalg.norm(direction))
-    if inner is not None:
+    elif inner is not None and not isinstance(gait, HeadingControl):
         raise ValueError(
             f"gait {type(gait).__name__} steers by the state in a way periodic_orbit does "
             "not reduce: it takes gaits of time alone, HeadingControl, and PathFollowing on "
             "a straight path"
         )
+
+
+def reduction_of(robot: SnakeRobot, gait) -> _Reduction:
+    """The reduction by the symmetry that the gait leaves (after `check_reducible`); traceable,
+    so that the gait's leaves may be traced (the steady objectives optimise them)."""
+    if isinstance(gait, HeadingControl):
+        return _shifts(robot)
+    if isinstance(gait, PathFollowing):
+        waypoints = jnp.asarray(gait.waypoints)
+        direction = waypoints[1] - waypoints[0]
+        return _shifts_along(robot, waypoints[0], direction / jnp.linalg.norm(direction))
     return _planar(robot)
+
+
+def one_period(robot, gait, controller, x, options: SolveOptions, periods=1) -> Trajectory:
+    """`periods` gait periods from the state `x` at t = 0, saved at both ends (one rollout,
+    unbatched); the period may be traced. `options` are resolved (`resolve_options`), with
+    a step budget that covers the horizon."""
+    t1 = periods * gait.period
+    ts = jnp.stack([0.0 * t1, t1])
+    trajectory = integrate(
+        add_batch_axis(robot), add_batch_axis(gait), add_batch_axis(controller), x[None],
+        jnp.zeros((), x.dtype), t1, ts, options, throw=False,
+    )  # fmt: skip
+    return drop_batch_axis(trajectory)
+
+
+def period_map(robot, gait, controller, options: SolveOptions) -> Callable:
+    """The one-period map of the reduced state, `r -> P(r)` (traceable)."""
+    reduction = reduction_of(robot, gait)
+
+    def mapped(r):
+        return reduction.reduce(
+            one_period(robot, gait, controller, reduction.lift(r), options).x[-1]
+        )
+
+    return mapped
+
+
+@eqx.filter_jit
+def _map_jacobian_and_ends(r, robot, gait, controller, options):
+    """The period map at `r`, its Jacobian (forward mode, one tangent a component of `r`)
+    and the rollout's end state, net and absolute work and success: one compiled program,
+    shared by every Newton step, the multipliers, and later calls of the same shapes."""
+    reduction = reduction_of(robot, gait)
+
+    def map_and_ends(r):
+        trajectory = one_period(robot, gait, controller, reduction.lift(r), options)
+        reduced = reduction.reduce(trajectory.x[-1])
+        ends = (trajectory.x[-1], trajectory.work[-1], trajectory.absolute_work[-1])
+        return reduced, (reduced, ends, trajectory.success)
+
+    return jax.jacfwd(map_and_ends, has_aux=True)(r)
 
 
 def periodic_orbit(
@@ -329,7 +404,8 @@ def periodic_orbit(
     """
     robot = check_robot(robot)
     controller = check_controller(controller)
-    reduction = _reduction(robot, gait)
+    check_reducible(robot, gait)
+    reduction = reduction_of(robot, gait)
     if not (isinstance(settle_periods, int) and settle_periods >= 0):
         raise ValueError(f"settle_periods must be a non-negative integer, got {settle_periods!r}")
     if not (isinstance(max_newton_steps, int) and max_newton_steps > 0):
@@ -353,14 +429,6 @@ def periodic_orbit(
         atol=DEFAULT_SOLVE_ATOL if options.atol is None else options.atol,
     )
 
-    def one_period(x, adjoint=None):
-        with_adjoint = options if adjoint is None else dataclasses.replace(options, adjoint=adjoint)
-        trajectory = simulate(
-            robot, gait, controller, period, x0=x, ts=jnp.stack([0.0 * period, period]),
-            options=with_adjoint,
-        )  # fmt: skip
-        return trajectory
-
     # The start: settle from x0 (a multiple of the period, so the phase is the orbit's).
     n = robot.n_links
     x = jnp.zeros(2 * n + 4) if x0 is None else jnp.asarray(x0, float)
@@ -374,21 +442,17 @@ def periodic_orbit(
         x = settled.x[-1]
     r0 = reduction.reduce(x)
 
-    forward = diffrax.ForwardMode()
-
-    # The period map, its Jacobian (forward mode, 2N+1 directions) and the rollout's ends,
-    # from one compiled program that every Newton step and the multipliers share.
-    def period_map_and_ends(r):
-        trajectory = one_period(reduction.lift(r), adjoint=forward)
-        reduced = reduction.reduce(trajectory.x[-1])
-        ends = (trajectory.x[-1], trajectory.work[-1], trajectory.absolute_work[-1])
-        return reduced, (reduced, ends, trajectory.success)
-
-    evaluate = eqx.filter_jit(jax.jacfwd(period_map_and_ends, has_aux=True))
+    # The period map, its Jacobian (forward mode, 2N+1 directions) and the rollout's ends.
+    map_options = resolve_options(
+        robot, controller, dataclasses.replace(options, adjoint=diffrax.ForwardMode()),
+        horizon=(0.0, float(period)),
+    )  # fmt: skip
 
     def map_at(r):
         """P(r), its Jacobian, and the rollout's ends."""
-        jacobian, (reduced, ends, success) = evaluate(r)
+        jacobian, (reduced, ends, success) = _map_jacobian_and_ends(
+            jnp.asarray(r), robot, gait, controller, map_options
+        )
         if not bool(success):
             raise RuntimeError("periodic_orbit: the rollout over one period failed")
         return np.asarray(reduced), np.asarray(jacobian), ends
@@ -432,7 +496,7 @@ def periodic_orbit(
         state=state,
         reduced=r,
         period=period,
-        displacement=_displacement(n, state, end),
+        displacement=heading_frame_displacement(n, state, end),
         work=work,
         absolute_work=absolute_work,
         multipliers=jnp.asarray(multipliers),

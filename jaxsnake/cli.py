@@ -1,4 +1,4 @@
-"""The `jaxsnake` command line: `demo`, `simulate`, `sweep`, `optimise` and `fit`.
+"""The `jaxsnake` command line: `demo`, `simulate`, `sweep`, `optimise`, `fit` and `orbit`.
 
 Each command lives in `jaxsnake/commands/<name>.py` and provides `HELP` (one line),
 `add_arguments(parser)` and `run(args) -> int`; what they share is in
@@ -30,7 +30,7 @@ from .commands._common import CommandLineError, RunError, failure_reason, is_run
 
 __all__ = ["COMMANDS", "CommandLineError", "RunError", "build_parser", "main"]
 
-COMMANDS = ("demo", "simulate", "sweep", "optimise", "fit")
+COMMANDS = ("demo", "simulate", "sweep", "optimise", "fit", "orbit")
 
 EPILOG = (
     "Exit status: 0 on success, 1 when a run fails (a rollout, an optimisation or a fit that "

@@ -2,6 +2,7 @@
 one message naming the key, exit code 2, with nothing half-written left behind, however
 the command line is started."""
 
+import json
 import os
 import shutil
 import subprocess
@@ -20,7 +21,7 @@ from jaxsnake import config as C
 from jaxsnake.commands import _common
 from jaxsnake.commands import sweep as sweep_command
 
-COMMANDS = ("demo", "simulate", "sweep", "optimise", "fit")
+COMMANDS = ("demo", "simulate", "sweep", "optimise", "fit", "orbit")
 
 
 def tiny_config(**simulation):
@@ -287,3 +288,40 @@ def test_sweep_pictures_for_one_or_more_dimensions(dims, tmp_path, capsys):
             assert image.format == "PNG" and image.size[0] > 250
     if len(dims) > 2:
         assert "at the first values of the others (kp = 0.2)" in capsys.readouterr().out
+
+
+def test_orbit_reports_the_periodic_orbit_of_a_configured_gait(tmp_path, capsys):
+    config = tiny_config()
+    path = write_toml(tmp_path / "run.toml", config)
+    out = tmp_path / "orbit"
+    assert cli.main(["orbit", "--config", path, "--out", str(out), "--dpi", "50"]) == 0
+    assert sorted(os.listdir(out)) == ["config.toml", "multipliers.png", "orbit.json"]
+    summary = json.loads((out / "orbit.json").read_text())
+    robot, gait, controller, _ = C.build(config)
+    orbit = jaxsnake.periodic_orbit(robot, gait, controller)
+    assert summary["forward_velocity_m_per_s"] == pytest.approx(
+        float(orbit.forward_velocity), rel=1e-9
+    )
+    assert summary["forward_velocity_m_per_s"] > 0
+    assert summary["stable"] and summary["spectral_radius"] == pytest.approx(
+        float(orbit.spectral_radius)
+    )
+    moduli = summary["multiplier_moduli"]
+    assert len(moduli) == 2 * 3 + 1 and moduli == sorted(moduli, reverse=True)
+    # a rollout from near the orbit shrinks its distance by the spectral radius a period
+    assert summary["spectral_radius"] ** summary["settling_periods_to_1e-6"] <= 1e-6
+    assert Image.open(out / "multipliers.png").size[0] > 100
+    assert "largest multiplier" in capsys.readouterr().out
+
+
+def test_orbit_on_ground_without_the_plane_symmetry_is_a_usage_error(tmp_path, capsys):
+    config = tiny_config()
+    config["environment"] = {"slope": 0.1}
+    path = write_toml(tmp_path / "slope.toml", config)
+    out = tmp_path / "orbit"
+    assert cli.main(["orbit", "--config", path, "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(
+        "jaxsnake orbit: error: periodic_orbit needs level ground"
+    )
+    assert not out.exists()

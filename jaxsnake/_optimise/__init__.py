@@ -7,6 +7,7 @@
 - `rollout`: the batched rollout the optimisers differentiate, on the shared engine.
 - `gait`: `optimise_gait` and what it returns.
 - `problems`: the benchmark problems and the metrics of one rollout.
+- `steady`: the steady terms, read on the periodic orbit, and their rollout.
 
 Friction identification, which differentiates the same rollout, is `jaxsnake._fit`.
 """
@@ -29,3 +30,6 @@ from .objectives import Objective as Objective
 from .problems import BENCHMARK_PROBLEMS as BENCHMARK_PROBLEMS
 from .problems import benchmark_problem as benchmark_problem
 from .problems import rollout_metrics as rollout_metrics
+from .steady import SteadyCostOfTransport as SteadyCostOfTransport
+from .steady import SteadyPowerLimit as SteadyPowerLimit
+from .steady import SteadyVelocity as SteadyVelocity

@@ -49,6 +49,7 @@ from .constraints import AbstractConstraint
 from .objectives import AbstractObjective
 from .rollout import check_terms, evaluate_terms, make_rollout, save_times, strongly_typed
 from .sqp import optimise_sqp
+from .steady import is_steady, make_steady_rollout
 
 __all__ = ["OptimisationHistory", "OptimisationResult", "optimise_gait"]
 
@@ -98,6 +99,19 @@ def _gait_value_and_grad(
     grad_norm = jnp.sqrt(squared) if grads else jnp.zeros((batch,), f.dtype)
     return f, g, success, grads, grad_norm, _from_unconstrained(spec, z, frozen)
 
+
+
+def steady_terms(objective, constraints) -> bool:
+    """Whether the terms are read on the periodic orbit (all of them) or over windows of a
+    rollout (none of them); a ValueError for a mixture."""
+    flags = {is_steady(term) for term in (objective, *constraints)}
+    if len(flags) > 1:
+        raise ValueError(
+            "the objective and the constraints must all be steady (SteadyVelocity, "
+            "SteadyPowerLimit, ...: read on the periodic orbit) or all read over windows of "
+            "a rollout (AverageSpeed, MeanPowerLimit, ...), not a mixture"
+        )
+    return flags.pop()
 
 
 def _expand(mask, a):
@@ -279,20 +293,22 @@ def optimise_gait(
     spec, values = _make_spec(gait, bounds)
     if all(mode == "frozen" for mode in spec.modes):
         raise ValueError("every gait leaf is frozen: nothing to optimise")
-    grid, t_end = save_times((objective, *constraints), t1, ts)
     dtype = values[0].dtype
     shortcuts = dict(solver=solver, rtol=rtol, atol=atol, max_steps=max_steps, adjoint=adjoint)
-    rollout = make_rollout(
-        robot,
-        controller,
-        x0,
-        starts,
-        0.0,
-        t_end,
-        jnp.asarray(grid, dtype),
-        solve_options(options, dt0=dt0, **shortcuts),
-        default_tolerances=DEFAULT_TOLERANCES,
-    )
+    options = solve_options(options, dt0=dt0, **shortcuts)
+    if steady_terms(objective, constraints):
+        if t1 is not None or ts is not None:
+            raise ValueError(
+                "steady objectives and constraints read one period on the periodic orbit: "
+                "t1 and ts do not apply"
+            )
+        rollout = make_steady_rollout(robot, gait, controller, x0, starts, options)
+    else:
+        grid, t_end = save_times((objective, *constraints), t1, ts)
+        rollout = make_rollout(
+            robot, controller, x0, starts, 0.0, t_end, jnp.asarray(grid, dtype), options,
+            default_tolerances=DEFAULT_TOLERANCES,
+        )  # fmt: skip
 
     start_leaves = _draw_starts(spec, values, starts, key)
     if method == "slsqp":

@@ -137,7 +137,7 @@ def optimise_sqp(spec, values, rollout, objective, constraints, steps, progress,
             raise _Stop
         x = np.clip(np.asarray(x, float), lower, upper)
         f_g, jacobian, success, leaves = _terms_and_jacobian(
-            jnp.asarray(x, rollout.ts.dtype),
+            jnp.asarray(x, rollout.x0.dtype),
             spec,
             spans,
             values,

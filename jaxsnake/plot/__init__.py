@@ -21,6 +21,7 @@ Angles are shown in degrees, times in s, lengths in m, torques in N m and powers
 | `animate` | a GIF or MP4 of a rollout |
 | `plot_sweep_heatmap`, `plot_sweep_line` | a `jaxsnake.grid_sweep` dataset |
 | `plot_history` | the iterates of `jaxsnake.optimise_gait` |
+| `plot_multipliers` | a `jaxsnake.PeriodicOrbit`'s Floquet multipliers with the unit circle |
 | `plot_fit` | observed positions against a `jaxsnake.fit_friction` result |
 | `plot_stick_slip` | which links stick, along or across, over time (exact Coulomb, (2.17)) |
 | `stick_masks`, `stick_fractions` | the stick states as arrays; each link's fraction stuck |
@@ -41,6 +42,7 @@ from ._contacts import plot_contact_forces as plot_contact_forces
 from ._environment import draw_environment as draw_environment
 from ._optimisation import plot_fit as plot_fit
 from ._optimisation import plot_history as plot_history
+from ._orbit import plot_multipliers as plot_multipliers
 from ._rollout import plot_joint_tracking as plot_joint_tracking
 from ._rollout import plot_path as plot_path
 from ._rollout import plot_torques_and_power as plot_torques_and_power
