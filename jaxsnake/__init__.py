@@ -12,6 +12,7 @@ Modelling, Mechatronics, and Control* (Springer 2013), chapter 2, as pure functi
 | `MoreauTimeStepping` | (2.17)–(2.19) under (2.44)–(2.45), exact stick and slip |
 | `Environment` | slopes, pegs and walls beyond the chapter's level plane |
 | `periodic_orbit` | a steady gait as the fixed point of the one-period map, with its Floquet multipliers |
+| `periodic_orbits` | the orbits of a batch of gaits in one compiled program (stability maps) |
 | `link_positions`, `link_velocities` | (2.11), (2.12)–(2.14) |
 | `heading`, `forward_velocity` | (2.2), (2.5) |
 | `friction_forces` | (2.16) |
@@ -41,6 +42,7 @@ from ._optimise import SteadyVelocity as SteadyVelocity
 from ._optimise import TorqueLimit as TorqueLimit
 from ._optimise import benchmark_problem as benchmark_problem
 from ._optimise import optimise_gait as optimise_gait
+from ._orbit_batch import periodic_orbits as periodic_orbits
 from ._periodic import PeriodicOrbit as PeriodicOrbit
 from ._periodic import periodic_orbit as periodic_orbit
 from ._schema import Parameter as Parameter

@@ -51,7 +51,6 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable
-from typing import NamedTuple
 
 import diffrax
 import equinox as eqx
@@ -61,25 +60,20 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from ._engine import add_batch_axis, check_controller, check_robot, drop_batch_axis, integrate
+from ._reductions import check_reducible, heading_frame_displacement, reduction_of
 from ._simulate import simulate
 from ._solve_options import SolveOptions, resolve_options, solve_options
 from ._trajectory import STANDARD_GRAVITY, Trajectory
 from .control import AbstractController
 from .gaits import AbstractGait
-from .guidance import HeadingControl, PathFollowing
-from .kinematics import _t_matrix
 from .robot import SnakeRobot
 
 __all__ = [
     "PeriodicOrbit",
-    "check_reducible",
-    "heading_frame_displacement",
+    "map_jacobian_and_ends",
     "one_period",
     "period_map",
     "periodic_orbit",
-    "reduced_state",
-    "reduction_of",
-    "state_of_reduced",
 ]
 
 DEFAULT_SETTLE_PERIODS = 4
@@ -109,7 +103,13 @@ class PeriodicOrbit(eqx.Module):
     - `jacobian`: that Jacobian, square in the size of `reduced`.
     - `residual`: $\\max|\\mathbf P(\\mathbf r) - \\mathbf r|$ at the returned state.
     - `newton_steps`: Newton's steps.
+    - `converged`: whether Newton's method found the orbit (always, from `periodic_orbit`,
+      which raises otherwise; per gait from `periodic_orbits`, whose other fields are NaN
+      where it did not).
     - `robot`: the robot (for the per-weight measures).
+
+    From `periodic_orbits` every field but `robot` leads with the batch of gaits, and so
+    does every measure below.
     """
 
     state: Float[Array, " 2*n+4"]
@@ -122,22 +122,23 @@ class PeriodicOrbit(eqx.Module):
     jacobian: Float[Array, "2*n+1 2*n+1"]
     residual: Float[Array, ""]
     newton_steps: Array
+    converged: Array
     robot: SnakeRobot
 
     @property
     def forward_velocity(self) -> Array:
         """The steady average velocity along the heading at the period's start (m/s)."""
-        return self.displacement[0] / self.period
+        return self.displacement[..., 0] / self.period
 
     @property
     def lateral_velocity(self) -> Array:
         """The steady average drift across it (m/s)."""
-        return self.displacement[1] / self.period
+        return self.displacement[..., 1] / self.period
 
     @property
     def turning_rate(self) -> Array:
         """The steady turning rate of the heading (rad/s)."""
-        return self.displacement[2] / self.period
+        return self.displacement[..., 2] / self.period
 
     @property
     def mean_power(self) -> Array:
@@ -151,13 +152,13 @@ class PeriodicOrbit(eqx.Module):
 
     def cost_of_transport(self, gravity: float = STANDARD_GRAVITY) -> Array:
         r"""$E / (Nmg\,d)$ over one period: absolute work per weight and distance."""
-        distance = jnp.linalg.norm(self.displacement[:2])
+        distance = jnp.linalg.norm(self.displacement[..., :2], axis=-1)
         return self.absolute_work / (self.robot.total_mass * gravity * distance)
 
     @property
     def spectral_radius(self) -> Array:
         """The largest multiplier's modulus: below 1, the orbit is exponentially stable."""
-        return jnp.max(jnp.abs(self.multipliers))
+        return jnp.max(jnp.abs(self.multipliers), axis=-1)
 
     @property
     def is_stable(self) -> Array:
@@ -173,150 +174,14 @@ class PeriodicOrbit(eqx.Module):
         """
         if not (0.0 < tolerance < 1.0):
             raise ValueError(f"tolerance must lie in (0, 1), got {tolerance!r}")
+        if np.ndim(self.spectral_radius):
+            raise ValueError("settling_periods is for one orbit; index a batch of orbits first")
         radius = float(self.spectral_radius)
         if radius >= 1.0:
             return float("inf")
         if radius <= 0.0:
             return 1.0
         return float(max(1.0, np.ceil(np.log(tolerance) / np.log(radius))))
-
-
-def _rotation(angle, v):
-    c, s = jnp.cos(angle), jnp.sin(angle)
-    return jnp.stack([c * v[0] - s * v[1], s * v[0] + c * v[1]])
-
-
-def heading_frame_displacement(n, start, end):
-    """The CM's displacement in the heading frame at `start`, and the turn."""
-    heading = jnp.mean(start[:n])
-    shift = _rotation(-heading, end[n : n + 2] - start[n : n + 2])
-    return jnp.concatenate([shift, (jnp.mean(end[:n]) - heading)[None]])
-
-
-def reduced_state(robot: SnakeRobot, x: Float[Array, " 2*n+4"]) -> Float[Array, " 2*n+1"]:
-    r"""The reduced state $(\phi, \dot\phi, \mathbf R(-\bar\theta)\dot{\mathbf p},
-    \dot{\bar\theta})$ of a state (2.35): what the dynamics on open, level ground see."""
-    n = robot.n_links
-    theta, theta_dot, p_dot = x[:n], x[n + 2 : 2 * n + 2], x[2 * n + 2 :]
-    heading = jnp.mean(theta)
-    return jnp.concatenate(
-        [
-            theta[:-1] - theta[1:],
-            theta_dot[:-1] - theta_dot[1:],
-            _rotation(-heading, p_dot),
-            jnp.mean(theta_dot, keepdims=True),
-        ]
-    )
-
-
-def state_of_reduced(robot: SnakeRobot, r: Float[Array, " 2*n+1"]) -> Float[Array, " 2*n+4"]:
-    """The state (2.35) with heading 0 and the CM at the origin whose reduced state is `r`."""
-    n = robot.n_links
-    t_inverse = jnp.asarray(np.linalg.inv(_t_matrix(n)), r.dtype)
-    phi, phi_dot = r[: n - 1], r[n - 1 : 2 * n - 2]
-    p_dot, heading_rate = r[2 * n - 2 : 2 * n], r[2 * n :]
-    theta = t_inverse @ jnp.concatenate([phi, jnp.zeros(1, r.dtype)])
-    theta_dot = t_inverse @ jnp.concatenate([phi_dot, heading_rate])
-    return jnp.concatenate([theta, jnp.zeros(2, r.dtype), theta_dot, p_dot])
-
-
-class _Reduction(NamedTuple):
-    """How a gait's symmetry reduces the state: `reduce(x) -> r`, `lift(r) -> x`."""
-
-    reduce: Callable
-    lift: Callable
-
-
-def _planar(robot: SnakeRobot) -> _Reduction:
-    """Turns and shifts of the plane (gaits of time alone): (2N+1) numbers."""
-    return _Reduction(lambda x: reduced_state(robot, x), lambda r: state_of_reduced(robot, r))
-
-
-def _shifts(robot: SnakeRobot) -> _Reduction:
-    """Shifts of the plane alone (`HeadingControl`, which sees the heading): the angles,
-    the rates and the CM velocity, (2N+2) numbers; lifted with the CM at the origin."""
-    n = robot.n_links
-
-    def reduce(x):
-        return jnp.concatenate([x[:n], x[n + 2 :]])
-
-    def lift(r):
-        return jnp.concatenate([r[:n], jnp.zeros(2, r.dtype), r[n:]])
-
-    return _Reduction(reduce, lift)
-
-
-def _shifts_along(robot: SnakeRobot, start, direction) -> _Reduction:
-    """Shifts along a straight path (`PathFollowing` on one segment, an infinite line):
-    the angles, the signed cross-track offset of the CM, the rates and the CM velocity,
-    (2N+3) numbers; lifted with the CM's projection on the path at its first waypoint."""
-    n = robot.n_links
-    normal = jnp.stack([-direction[1], direction[0]])  # to the left of the path
-
-    def reduce(x):
-        offset = jnp.dot(x[n : n + 2] - start, normal)
-        return jnp.concatenate([x[:n], offset[None], x[n + 2 :]])
-
-    def lift(r):
-        return jnp.concatenate([r[:n], start + r[n] * normal, r[n + 1 :]])
-
-    return _Reduction(reduce, lift)
-
-
-def check_reducible(robot: SnakeRobot, gait) -> None:
-    """A ValueError that says why, unless the ground and the gait have a symmetry that
-    `reduction_of` reduces by (open, level ground; a periodic gait of time alone, or one
-    steered by `HeadingControl` or by `PathFollowing` on a straight path)."""
-    environment = robot.environment
-    if environment is not None:
-        if environment.has_obstacles:
-            raise ValueError(
-                "periodic_orbit needs open ground: obstacles (pegs, walls) break the plane's "
-                "symmetry, so there is no reduced state; simulate a long rollout instead"
-            )
-        slope = np.asarray(environment.slope)
-        if np.any(slope != 0):
-            raise ValueError(
-                "periodic_orbit needs level ground: a slope (environment.slope = "
-                f"{slope}) pulls in one direction, which breaks the plane's rotation "
-                "symmetry; simulate a long rollout instead"
-            )
-    if not isinstance(gait, AbstractGait) or gait.period is None:
-        raise ValueError(
-            "gait must be a periodic gait (one with a period, such as LateralUndulation or "
-            f"JointGait), got {type(gait).__name__}"
-        )
-    inner = getattr(gait, "gait", None)
-    if inner is not None and hasattr(inner, "gait"):
-        raise ValueError(
-            f"gait {type(gait).__name__} steers a steering gait ({type(inner).__name__}): "
-            "periodic_orbit takes one level of steering"
-        )
-    if isinstance(gait, PathFollowing):
-        waypoints = np.asarray(gait.waypoints)
-        if waypoints.shape != (2, 2):
-            raise ValueError(
-                "periodic_orbit follows a straight path: PathFollowing with two waypoints "
-                f"(one segment, an infinite line), got waypoints of shape {waypoints.shape}"
-            )
-    elif inner is not None and not isinstance(gait, HeadingControl):
-        raise ValueError(
-            f"gait {type(gait).__name__} steers by the state in a way periodic_orbit does "
-            "not reduce: it takes gaits of time alone, HeadingControl, and PathFollowing on "
-            "a straight path"
-        )
-
-
-def reduction_of(robot: SnakeRobot, gait) -> _Reduction:
-    """The reduction by the symmetry that the gait leaves (after `check_reducible`); traceable,
-    so that the gait's leaves may be traced (the steady objectives optimise them)."""
-    if isinstance(gait, HeadingControl):
-        return _shifts(robot)
-    if isinstance(gait, PathFollowing):
-        waypoints = jnp.asarray(gait.waypoints)
-        direction = waypoints[1] - waypoints[0]
-        return _shifts_along(robot, waypoints[0], direction / jnp.linalg.norm(direction))
-    return _planar(robot)
 
 
 def one_period(robot, gait, controller, x, options: SolveOptions, periods=1) -> Trajectory:
@@ -344,11 +209,9 @@ def period_map(robot, gait, controller, options: SolveOptions) -> Callable:
     return mapped
 
 
-@eqx.filter_jit
-def _map_jacobian_and_ends(r, robot, gait, controller, options):
+def map_jacobian_and_ends(r, robot, gait, controller, options):
     """The period map at `r`, its Jacobian (forward mode, one tangent a component of `r`)
-    and the rollout's end state, net and absolute work and success: one compiled program,
-    shared by every Newton step, the multipliers, and later calls of the same shapes."""
+    and the rollout's end state, net and absolute work and success (traceable)."""
     reduction = reduction_of(robot, gait)
 
     def map_and_ends(r):
@@ -358,6 +221,11 @@ def _map_jacobian_and_ends(r, robot, gait, controller, options):
         return reduced, (reduced, ends, trajectory.success)
 
     return jax.jacfwd(map_and_ends, has_aux=True)(r)
+
+
+# One compiled program, shared by every Newton step, the multipliers, and later calls of
+# the same shapes.
+_map_jacobian_and_ends = eqx.filter_jit(map_jacobian_and_ends)
 
 
 def periodic_orbit(
@@ -503,5 +371,6 @@ def periodic_orbit(
         jacobian=jacobian,
         residual=end_residual,
         newton_steps=jnp.asarray(newton_steps),
+        converged=jnp.asarray(True),
         robot=robot,
     )

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 import jaxsnake as js
-from jaxsnake._periodic import reduced_state, state_of_reduced
+from jaxsnake._reductions import reduced_state, state_of_reduced
 
 N = 5
 GAIT = js.LateralUndulation(0.4, 2.0, 0.6)
@@ -224,3 +224,26 @@ def test_ground_and_gaits_without_the_symmetry_are_refused(robot, gait, match):
 def test_newton_that_does_not_converge_says_so():
     with pytest.raises(RuntimeError, match="did not converge"):
         js.periodic_orbit(_robot(), GAIT, CONTROLLER, settle_periods=0, max_newton_steps=1)
+
+
+def test_a_batch_of_orbits_is_each_orbit_found_alone():
+    """`periodic_orbits`, Newton inside one vmapped program, against `periodic_orbit`'s
+    Newton on the host, gait by gait."""
+    robot = _robot()
+    amplitudes, shifts = np.array([0.3, 0.5]), np.array([0.6, 0.8])
+    gaits = js.LateralUndulation(amplitudes, np.full(2, 2.0), shifts, np.zeros(2))
+    batch = js.periodic_orbits(robot, gaits, CONTROLLER)
+    assert np.all(np.asarray(batch.converged))
+    for k in range(2):
+        alone = js.periodic_orbit(
+            robot, js.LateralUndulation(amplitudes[k], 2.0, shifts[k]), CONTROLLER
+        )
+        np.testing.assert_allclose(batch.reduced[k], alone.reduced, rtol=1e-8, atol=1e-10)
+        np.testing.assert_allclose(batch.forward_velocity[k], alone.forward_velocity, rtol=1e-9)
+        np.testing.assert_allclose(batch.spectral_radius[k], alone.spectral_radius, rtol=1e-6)
+        by_size = lambda m: np.sort_complex(np.round(np.asarray(m), 8))
+        np.testing.assert_allclose(
+            by_size(batch.multipliers[k]), by_size(alone.multipliers), atol=1e-6
+        )
+    with pytest.raises(ValueError, match="every array leaf leading with the same batch size"):
+        js.periodic_orbits(robot, js.LateralUndulation(amplitudes, 2.0, 0.6), CONTROLLER)

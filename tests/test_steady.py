@@ -11,6 +11,8 @@ net power meets its limit.
 
 from __future__ import annotations
 
+import dataclasses
+
 import diffrax
 import equinox as eqx
 import jax
@@ -28,17 +30,20 @@ GAIT = js.LateralUndulation(0.4, 2.0, 0.6)
 CONTROLLER = js.LinearisingPD(20.0, 5.0)
 TERMS = (js.SteadyVelocity(), -js.SteadyCostOfTransport())
 POWER = js.SteadyPowerLimit(1.0, absolute=False)
+# Tsit5 rather than the default Dopri8: a program of 7 stages rather than 13 compiles in
+# about half the time, and the checks are of the fixed point's derivative, not the solver.
+OPTIONS = js.SolveOptions(solver=diffrax.Tsit5())
 
 
 def _orbit(gait):
-    return js.periodic_orbit(ROBOT, gait, CONTROLLER)
+    return js.periodic_orbit(ROBOT, gait, CONTROLLER, options=OPTIONS)
 
 
 @pytest.fixture(scope="module")
 def steady_terms():
     """The steady velocity (with its reverse-mode gradient), cost of transport and net
     power of a gait, through one jitted rollout."""
-    rollout = make_steady_rollout(ROBOT, GAIT, CONTROLLER, None, 1, js.SolveOptions())
+    rollout = make_steady_rollout(ROBOT, GAIT, CONTROLLER, None, 1, OPTIONS)
 
     @eqx.filter_jit
     def velocity_and_grad(gait):
@@ -101,7 +106,7 @@ def test_slsqp_on_steady_terms_stops_where_the_orbit_power_meets_its_limit():
         },
         steps=15,
         method="slsqp",
-        adjoint=diffrax.ForwardMode(),
+        options=dataclasses.replace(OPTIONS, adjoint=diffrax.ForwardMode()),
     )
     assert result.feasible
     np.testing.assert_allclose(float(result.gait.amplitude), 0.3, atol=2e-3)
@@ -138,7 +143,7 @@ def test_steady_terms_need_ground_with_the_plane_symmetry():
 
 
 def test_a_differentiated_robot_is_refused_by_name():
-    rollout = make_steady_rollout(ROBOT, GAIT, CONTROLLER, None, 1, js.SolveOptions())
+    rollout = make_steady_rollout(ROBOT, GAIT, CONTROLLER, None, 1, OPTIONS)
 
     def velocity(robot):
         trajectory = rollout(add_batch_axis(GAIT), robot)

@@ -49,7 +49,7 @@ from .constraints import AbstractConstraint
 from .objectives import AbstractObjective
 from .rollout import check_terms, evaluate_terms, make_rollout, save_times, strongly_typed
 from .sqp import optimise_sqp
-from .steady import is_steady, make_steady_rollout
+from .steady import make_steady_rollout, steady_terms
 
 __all__ = ["OptimisationHistory", "OptimisationResult", "optimise_gait"]
 
@@ -98,20 +98,6 @@ def _gait_value_and_grad(
     squared = sum(jnp.sum(a.reshape(batch, -1) ** 2, axis=1) for a in grads)
     grad_norm = jnp.sqrt(squared) if grads else jnp.zeros((batch,), f.dtype)
     return f, g, success, grads, grad_norm, _from_unconstrained(spec, z, frozen)
-
-
-
-def steady_terms(objective, constraints) -> bool:
-    """Whether the terms are read on the periodic orbit (all of them) or over windows of a
-    rollout (none of them); a ValueError for a mixture."""
-    flags = {is_steady(term) for term in (objective, *constraints)}
-    if len(flags) > 1:
-        raise ValueError(
-            "the objective and the constraints must all be steady (SteadyVelocity, "
-            "SteadyPowerLimit, ...: read on the periodic orbit) or all read over windows of "
-            "a rollout (AverageSpeed, MeanPowerLimit, ...), not a mixture"
-        )
-    return flags.pop()
 
 
 def _expand(mask, a):

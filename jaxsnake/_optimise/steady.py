@@ -8,20 +8,10 @@ $\mathbf r^*(\vartheta) = \mathbf P(\mathbf r^*, \vartheta)$ of the one-period m
 reduced state (`jaxsnake._periodic`; $\vartheta$ the gait's parameters) by Newton's
 method from the state after a few periods from rest, and integrates one period from it.
 
-**The gradient.** The fixed point's derivative is that of the implicit function theorem,
-
-$$\frac{\partial\mathbf r^*}{\partial\vartheta} = (\mathbf I - \mathbf J)^{-1}
-\frac{\partial\mathbf P}{\partial\vartheta}, \qquad \mathbf J =
-\frac{\partial\mathbf P}{\partial\mathbf r}\Big|_{\mathbf r^*},$$
-
-with $\mathbf J$ the Jacobian Newton's last step already computed (forward mode through
-one period) and $\partial\mathbf P/\partial\vartheta$ one more forward-mode Jacobian, one
-tangent a gait parameter. Only the linear map $\dot\vartheta \mapsto (\mathbf I -
-\mathbf J)^{-1}(\partial\mathbf P/\partial\vartheta)\,\dot\vartheta$ meets the tangents,
-so JAX transposes it: the steady terms serve reverse mode (`jax.grad`, Adam, SLSQP's
-`jax.jacrev`) and forward mode alike, whatever adjoint the period's own rollout uses. The
-path to the fixed point (the settling periods, Newton's iterates) carries no gradient, as
-it should: the orbit does not depend on where Newton started.
+**The gradient** goes through the fixed point by the implicit function theorem
+(`jaxsnake._fixed_point`), so the steady terms serve reverse mode (`jax.grad`, Adam,
+SLSQP's `jax.jacrev`) and forward mode alike, whatever adjoint the measured period's
+rollout uses; the settling periods and Newton's iterates carry no gradient.
 
 **The cost.** An evaluation integrates `SETTLE_PERIODS` periods, then one period with
 $2N+1$ tangents per Newton step (a warm start from the settled state converges in one or
@@ -40,18 +30,13 @@ import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import jax.tree_util as jtu
 from jaxtyping import Array, Float
 
 from .._checks import as_float_array, check_positive, check_scalar
-from .._engine import initial_state
-from .._periodic import (
-    check_reducible,
-    heading_frame_displacement,
-    one_period,
-    period_map,
-    reduction_of,
-)
+from .._engine import add_batch_axis, drop_batch_axis, initial_state
+from .._fixed_point import FixedPointSetup, fixed_point
+from .._periodic import one_period
+from .._reductions import check_reducible, heading_frame_displacement, reduction_of
 from .._solve_options import SolveOptions, resolve_options
 from .._trajectory import STANDARD_GRAVITY, Trajectory
 from ..control import AbstractController
@@ -66,6 +51,7 @@ __all__ = [
     "SteadyVelocity",
     "is_steady",
     "make_steady_rollout",
+    "steady_terms",
 ]
 
 # Periods simulated from rest before Newton starts, and Newton's test: its step and its
@@ -104,6 +90,19 @@ def is_steady(term) -> bool:
     if isinstance(term, _ScaledObjective):
         return is_steady(term.term)
     return bool(getattr(term, "steady", False))
+
+
+def steady_terms(objective, constraints) -> bool:
+    """Whether the terms are read on the periodic orbit (all of them) or over windows of a
+    rollout (none of them); a ValueError for a mixture."""
+    flags = {is_steady(term) for term in (objective, *constraints)}
+    if len(flags) > 1:
+        raise ValueError(
+            "the objective and the constraints must all be steady (SteadyVelocity, "
+            "SteadyPowerLimit, ...: read on the periodic orbit) or all read over windows of "
+            "a rollout (AverageSpeed, MeanPowerLimit, ...), not a mixture"
+        )
+    return flags.pop()
 
 
 def _period_of(trajectory: Trajectory) -> Array:
@@ -169,76 +168,6 @@ class SteadyPowerLimit(_SteadyTerm, AbstractConstraint):
         return self.max_power
 
 
-class _OrbitSetup(eqx.Module):
-    """What the fixed point's solve holds fixed: the period map's options (forward mode)."""
-
-    options: SolveOptions
-
-
-def _newton(gait, r0, robot, controller, setup):
-    """The fixed point of the period map from `r0` (NaN if Newton fails) and the map's
-    Jacobian at Newton's last iterate."""
-    mapped_by = period_map(robot, gait, controller, setup.options)
-    map_and_jacobian = jax.jacfwd(lambda r: (mapped_by(r),) * 2, has_aux=True)
-    eye = jnp.eye(r0.size, dtype=r0.dtype)
-
-    def searching(carry):
-        r, _, steps, done = carry
-        return ~done & (steps < MAX_NEWTON_STEPS) & jnp.all(jnp.isfinite(r))
-
-    def newton_step(carry):
-        r, _, steps, _ = carry
-        jacobian, mapped = map_and_jacobian(r)
-        residual = mapped - r
-        step = jnp.linalg.solve(jacobian - eye, -residual)
-        scale = NEWTON_TOLERANCE * (1.0 + jnp.abs(r))
-        done = jnp.all(jnp.abs(step) < scale) & jnp.all(jnp.abs(residual) < scale)
-        return r + step, jacobian, steps + 1, done
-
-    start = (r0, jnp.zeros_like(eye), jnp.zeros((), int), jnp.zeros((), bool))
-    r, jacobian, _, done = jax.lax.while_loop(searching, newton_step, start)
-    done = done & jnp.all(jnp.isfinite(r))
-    return jnp.where(done, r, jnp.nan), jacobian
-
-
-@eqx.filter_custom_jvp
-def _fixed_point(gait, r0, robot, controller, *, setup):
-    return _newton(gait, r0, robot, controller, setup)[0]
-
-
-@_fixed_point.def_jvp
-def _fixed_point_jvp(primals, tangents, *, setup):
-    gait, r0, robot, controller = primals
-    gait_tangent, _, robot_tangent, controller_tangent = tangents
-    if jtu.tree_leaves((robot_tangent, controller_tangent)):
-        raise ValueError(
-            "the steady terms differentiate with respect to the gait only, not the robot "
-            "or the controller"
-        )
-    r, jacobian = _newton(gait, r0, robot, controller, setup)
-    leaves, treedef = jtu.tree_flatten(gait)
-    tangent_leaves = jtu.tree_leaves(gait_tangent, is_leaf=lambda t: t is None)
-    moving = [k for k, t in enumerate(tangent_leaves) if t is not None]
-    if not moving:
-        return r, None
-
-    def map_of(selected):
-        replaced = list(leaves)
-        for k, leaf in zip(moving, selected, strict=True):
-            replaced[k] = leaf
-        moved = jtu.tree_unflatten(treedef, replaced)
-        return period_map(robot, moved, controller, setup.options)(r)
-
-    # dP/dθ (one forward tangent a gait parameter), then the linear map of the tangents.
-    by_gait = jax.jacfwd(map_of)([leaves[k] for k in moving])
-    driven = sum(
-        jnp.tensordot(block, tangent_leaves[k], axes=jnp.ndim(tangent_leaves[k]))
-        for block, k in zip(by_gait, moving, strict=True)
-    )
-    eye = jnp.eye(r.size, dtype=r.dtype)
-    return r, jnp.linalg.solve(eye - jacobian, driven)
-
-
 class SteadyRollout(eqx.Module):
     """One period on each start gait's periodic orbit, batched over the starts: what the
     optimisers call in place of `Rollout` when the terms are steady (`is_steady`).
@@ -259,18 +188,21 @@ class SteadyRollout(eqx.Module):
 
     def __call__(self, gait, robot: SnakeRobot | None = None) -> Trajectory:
         robot = self.robot if robot is None else robot
-        setup = _OrbitSetup(self.map_options)
+        setup = FixedPointSetup(self.map_options, NEWTON_TOLERANCE, MAX_NEWTON_STEPS)
 
         def one_start(gait, x0):
             reduction = reduction_of(robot, gait)
             frozen = jax.lax.stop_gradient(gait)
             settled = one_period(robot, frozen, self.controller, x0, self.options, SETTLE_PERIODS)
             r0 = jax.lax.stop_gradient(reduction.reduce(settled.x[-1]))
-            r = _fixed_point(gait, r0, robot, self.controller, setup=setup)
+            r = fixed_point(gait, r0, robot, self.controller, setup=setup)
             trajectory = one_period(robot, gait, self.controller, reduction.lift(r), self.options)
             found = settled.success & jnp.all(jnp.isfinite(r))
             return eqx.tree_at(lambda t: t.success, trajectory, trajectory.success & found)
 
+        if self.batch == 1:
+            # One start: no vmap, whose tracing of the solves would cost more than it saves.
+            return add_batch_axis(one_start(drop_batch_axis(gait), self.x0[0]))
         return eqx.filter_vmap(one_start)(gait, self.x0)
 
 

@@ -1,0 +1,228 @@
+r"""Steady objectives against fixed horizons: G3 and G19 tuned on the periodic orbit.
+
+The problems are `jaxsnake.benchmark_problem("G3")` and `("G19")`: maximise the average
+speed over [10, 20] s of a 20-s rollout from rest, with the mean absolute actuator power
+over that window at most 1 W. Each is solved by `optimise_gait` (Adam under the augmented
+Lagrangian, the budgets of `optimisation.py`: 150 gradient evaluations for G3, 200 for
+G19) from the problem's initial gait with three formulations of the same goal:
+
+- ``20 s``: the problem as it is;
+- ``steady``: `SteadyVelocity()` with `SteadyPowerLimit(1.0)`, read on the gait's
+  periodic orbit and differentiated through its fixed point
+  (`jaxsnake._optimise.steady`);
+- ``window h``: the windowed objective on shorter rollouts, `AverageSpeed(h/2, h)` with
+  the power over [h/2, h], for each h of `HORIZONS`.
+
+Every optimum found is then measured the same way, on its periodic orbit
+(`jaxsnake.periodic_orbit`): its steady forward velocity and mean power. The table gives
+each formulation's optimum, its distance from the steady optimum, its evaluations and its
+wall time (compilation included: each is the first call of its own shapes), and marks
+the shortest window whose optimum lies within 0.1 % of the 20-s one.
+
+Writes `benchmarks/results/steady-objectives.{json,md}` (``--quick``: G3 only, two
+windows and four evaluations, ``*-quick.*``), atomically.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+if __package__ in (None, ""):
+    sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import numpy as np  # noqa: E402
+
+import jaxsnake  # noqa: E402
+from benchmarks._util import (  # noqa: E402
+    atomic_write_json,
+    atomic_write_text,
+    log,
+    machine_info,
+    markdown_table,
+)
+
+RESULTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
+FULL = dict(problems=("G3", "G19"), horizons=(6.0, 8.0, 10.0, 14.0), steps={"G3": 150, "G19": 200})
+QUICK = dict(problems=("G3",), horizons=(6.0, 10.0), steps={"G3": 4, "G19": 4})
+WITHIN = 1e-3
+
+
+def formulations(name, horizons):
+    """(label, objective, constraints, horizon) of every formulation of problem `name`."""
+    _, _, _, objective, (power,), _ = jaxsnake.benchmark_problem(name)
+    limit, absolute = float(power.max_power), power.absolute
+    out = [("20 s", objective, (power,), 20.0)]
+    out.append(
+        (
+            "steady",
+            jaxsnake.SteadyVelocity(),
+            (jaxsnake.SteadyPowerLimit(limit, absolute=absolute),),
+            None,
+        )
+    )
+    for h in horizons:
+        window = (h / 2, h)
+        out.append((
+            f"window {h:g} s",
+            jaxsnake.AverageSpeed(*window),
+            (jaxsnake.MeanPowerLimit(limit, *window, absolute=absolute),),
+            h,
+        ))  # fmt: skip
+    return out, (limit, absolute)
+
+
+def speed_at_limit(robot, gait, controller, limit, absolute):
+    """The orbit's speed once the gait's amplitudes are scaled until its steady power is
+    exactly `limit`: the optimum's speed on the power boundary, whichever objective found
+    it (a windowed objective's optimum may lie off the boundary on the orbit)."""
+    import equinox as eqx
+    import scipy.optimize
+
+    name = "amplitude" if isinstance(gait, jaxsnake.LateralUndulation) else "amplitudes"
+    base = np.asarray(getattr(gait, name))
+
+    def scaled(factor):
+        return eqx.tree_at(lambda g: getattr(g, name), gait, base * factor)
+
+    def excess(factor):
+        orbit = jaxsnake.periodic_orbit(robot, scaled(factor), controller)
+        power = orbit.mean_power if absolute else orbit.mean_net_power
+        return float(power) - limit
+
+    factor = scipy.optimize.brentq(excess, 0.8, 1.2, xtol=1e-10)
+    return float(jaxsnake.periodic_orbit(robot, scaled(factor), controller).forward_velocity)
+
+
+def run(name, label, objective, constraints, steps, limit, absolute):
+    robot, gait, controller, _, _, bounds = jaxsnake.benchmark_problem(name)
+    start = time.perf_counter()
+    result = jaxsnake.optimise_gait(
+        robot, gait, controller, objective, constraints=constraints, bounds=bounds,
+        steps=steps,
+    )  # fmt: skip
+    wall = time.perf_counter() - start
+    orbit = jaxsnake.periodic_orbit(robot, result.gait, controller)
+    at_limit = speed_at_limit(robot, result.gait, controller, limit, absolute)
+    return dict(
+        problem=name,
+        formulation=label,
+        evaluations=int(result.history.steps),
+        wall_s=wall,
+        reported=result.objective,
+        feasible=bool(result.feasible),
+        steady_speed=float(orbit.forward_velocity),
+        steady_power=float(orbit.mean_power),
+        spectral_radius=float(orbit.spectral_radius),
+        speed_at_limit=at_limit,
+        gait={k: np.asarray(v).tolist() for k, v in vars(result.gait).items()},
+        limit=limit,
+    )
+
+
+def report(rows, settings, machine) -> str:
+    lines = [
+        "# Steady objectives against fixed horizons (G3, G19)",
+        "",
+        f"Machine: {machine['cpu_model']}, {machine['cpus_usable']} CPUs usable, JAX "
+        f"{machine['jax']}, float64. Adam from each problem's initial gait (150 steps for G3, "
+        "200 for G19). Every optimum is measured on its periodic orbit: its steady speed and "
+        "power, and its speed on the power boundary (its amplitudes scaled until the orbit's "
+        "power is the limit). Wall time is the optimisation's, compilation included.",
+        "",
+    ]
+    for name in settings["problems"]:
+        mine = [r for r in rows if r["problem"] == name]
+        steady = next(r for r in mine if r["formulation"] == "steady")
+        table = []
+        for r in mine:
+            gap = (r["speed_at_limit"] - steady["speed_at_limit"]) / steady["speed_at_limit"]
+            table.append([
+                r["formulation"], f"{r['reported']:.6f}", f"{r['steady_speed']:.6f}",
+                f"{r['steady_power']:.4f}", f"{r['speed_at_limit']:.6f}", f"{100 * gap:+.3f} %",
+                str(r["evaluations"]), f"{r['wall_s']:.1f}",
+            ])  # fmt: skip
+        lines += [f"## {name}", ""]
+        lines.append(markdown_table(
+            ["formulation", "its objective at its optimum (m/s)", "orbit: speed (m/s)",
+             "orbit: power (W)", "orbit: speed at the power limit (m/s)",
+             "vs the steady optimum", "evaluations", "wall (s)"],
+            table,
+        ))  # fmt: skip
+        lines.append("")
+        windowed = [r for r in mine if r["formulation"] != "steady"]
+        powers = [r["steady_power"] for r in windowed]
+        gaps = [
+            100 * (r["speed_at_limit"] - steady["speed_at_limit"]) / steady["speed_at_limit"]
+            for r in windowed
+        ]
+        twenty = next(r for r in mine if r["formulation"] == "20 s")
+        lines += [
+            f"- On their orbits the windowed optima draw {min(powers):.4f}–{max(powers):.4f} W "
+            f"against the limit of {steady['limit']:g} W. A window that is not a whole number "
+            "of periods weighs the phases of the gait unequally (and a short one starts "
+            "before the transient has died out), and the optimiser exploits that.",
+            f"- Brought onto the power boundary, they run {-max(gaps):.2f}–{-min(gaps):.2f} % "
+            "slower than the steady optimum; the 20-s optimum, "
+            f"{-100 * (twenty['speed_at_limit'] - steady['speed_at_limit']) / steady['speed_at_limit']:.2f} % slower.",
+            f"- The steady objective's run took {steady['wall_s'] / twenty['wall_s']:.2f}x the 20-s "
+            "objective's wall time.",
+            "",
+        ]  # fmt: skip
+    return "\n".join(lines)
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--problems", nargs="*", default=None)
+    parser.add_argument(
+        "--report", action="store_true", help="rewrite the Markdown from the JSON of the last run"
+    )
+    args = parser.parse_args(argv)
+    if args.report:
+        suffix = "-quick" if args.quick else ""
+        with open(os.path.join(RESULTS, f"steady-objectives{suffix}.json")) as file:
+            saved = json.load(file)
+        for row in saved["rows"]:
+            row.setdefault("limit", 1.0)  # every problem here limits the power to 1 W
+        text = report(saved["rows"], saved["settings"], saved["machine"])
+        atomic_write_text(os.path.join(RESULTS, f"steady-objectives{suffix}.md"), text)
+        return
+    settings = dict(QUICK if args.quick else FULL)
+    if args.problems:
+        settings["problems"] = tuple(args.problems)
+    rows = []
+    for name in settings["problems"]:
+        terms, (limit, absolute) = formulations(name, settings["horizons"])
+        for label, objective, constraints, _ in terms:
+            log(f"{name} {label}")
+            row = run(name, label, objective, constraints, settings["steps"][name], limit, absolute)
+            log(
+                f"  -> {row['steady_speed']:.6f} m/s, {row['evaluations']} evaluations, {row['wall_s']:.1f} s"
+            )
+            rows.append(row)
+    machine = machine_info()
+    suffix = "-quick" if args.quick else ""
+    atomic_write_json(
+        os.path.join(RESULTS, f"steady-objectives{suffix}.json"),
+        dict(
+            machine=machine,
+            settings={k: (list(v) if isinstance(v, tuple) else v) for k, v in settings.items()},
+            rows=rows,
+        ),
+    )
+    atomic_write_text(
+        os.path.join(RESULTS, f"steady-objectives{suffix}.md"), report(rows, settings, machine)
+    )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,113 @@
+r"""The fixed point of a gait's period map inside a compiled program, and its derivative.
+
+`newton_fixed_point` runs Newton's method on $\mathbf P(\mathbf r) - \mathbf r = 0$ for
+the reduced state (`jaxsnake._reductions`) as a `lax.while_loop`, each step one period
+with $2N+1$ forward-mode tangents (`jaxsnake._periodic.period_map`), so that it can be
+vmapped over a batch of gaits (`jaxsnake.periodic_orbits`) and sit inside an objective
+(`jaxsnake._optimise.steady`).
+
+`fixed_point` is that solve, differentiable in the gait. Its derivative is that of the
+implicit function theorem,
+
+$$\frac{\partial\mathbf r^*}{\partial\vartheta} = (\mathbf I - \mathbf J)^{-1}
+\frac{\partial\mathbf P}{\partial\vartheta}, \qquad \mathbf J =
+\frac{\partial\mathbf P}{\partial\mathbf r}\Big|_{\mathbf r^*},$$
+
+with $\mathbf J$ the Jacobian Newton's last step already computed and
+$\partial\mathbf P/\partial\vartheta$ one more forward-mode Jacobian, one tangent per
+entry of each differentiated gait leaf. Only the linear map $\dot\vartheta \mapsto
+(\mathbf I - \mathbf J)^{-1}(\partial\mathbf P/\partial\vartheta)\,\dot\vartheta$ meets
+the tangents, so JAX transposes it: reverse mode works as well as forward mode, whatever
+adjoint the rest of the program uses. The path to the fixed point (Newton's iterates, and
+wherever its start came from) carries no gradient: the orbit does not depend on it.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import jax.tree_util as jtu
+
+from ._periodic import period_map
+from ._solve_options import SolveOptions
+
+__all__ = ["FixedPointSetup", "fixed_point", "newton_fixed_point"]
+
+
+class FixedPointSetup(eqx.Module):
+    """What the fixed point's solve holds fixed: the period map's options (with a
+    forward-mode adjoint, for the Jacobian), Newton's tolerance and its step budget."""
+
+    options: SolveOptions
+    tolerance: float = eqx.field(static=True)
+    max_steps: int = eqx.field(static=True)
+
+
+def newton_fixed_point(gait, r0, robot, controller, setup: FixedPointSetup):
+    """The fixed point of the period map from `r0`, NaN if Newton's method does not find
+    it within `setup.max_steps` steps (its test: the step and the residual within
+    `setup.tolerance` (1 + |r|) in every component), the map's Jacobian at Newton's last
+    iterate, and the steps taken. Traceable: the loop is a `lax.while_loop`."""
+    mapped_by = period_map(robot, gait, controller, setup.options)
+    map_and_jacobian = jax.jacfwd(lambda r: (mapped_by(r),) * 2, has_aux=True)
+    eye = jnp.eye(r0.size, dtype=r0.dtype)
+
+    def searching(carry):
+        r, _, steps, done = carry
+        return ~done & (steps < setup.max_steps) & jnp.all(jnp.isfinite(r))
+
+    def newton_step(carry):
+        r, _, steps, _ = carry
+        jacobian, mapped = map_and_jacobian(r)
+        residual = mapped - r
+        step = jnp.linalg.solve(jacobian - eye, -residual)
+        scale = setup.tolerance * (1.0 + jnp.abs(r))
+        done = jnp.all(jnp.abs(step) < scale) & jnp.all(jnp.abs(residual) < scale)
+        return r + step, jacobian, steps + 1, done
+
+    start = (r0, jnp.zeros_like(eye), jnp.zeros((), int), jnp.zeros((), bool))
+    r, jacobian, steps, done = jax.lax.while_loop(searching, newton_step, start)
+    done = done & jnp.all(jnp.isfinite(r))
+    return jnp.where(done, r, jnp.nan), jacobian, steps
+
+
+@eqx.filter_custom_jvp
+def fixed_point(gait, r0, robot, controller, *, setup: FixedPointSetup):
+    r"""`newton_fixed_point`'s fixed point, differentiable in the gait by the implicit
+    function theorem: $\dot{\mathbf r}^* = (\mathbf I - \mathbf J)^{-1}
+    (\partial\mathbf P/\partial\vartheta)\,\dot\vartheta$ (module docstring)."""
+    return newton_fixed_point(gait, r0, robot, controller, setup)[0]
+
+
+@fixed_point.def_jvp
+def _fixed_point_jvp(primals, tangents, *, setup):
+    gait, r0, robot, controller = primals
+    gait_tangent, _, robot_tangent, controller_tangent = tangents
+    if jtu.tree_leaves((robot_tangent, controller_tangent)):
+        raise ValueError(
+            "the steady terms differentiate with respect to the gait only, not the robot "
+            "or the controller"
+        )
+    r, jacobian, _ = newton_fixed_point(gait, r0, robot, controller, setup)
+    leaves, treedef = jtu.tree_flatten(gait)
+    tangent_leaves = jtu.tree_leaves(gait_tangent, is_leaf=lambda t: t is None)
+    moving = [k for k, t in enumerate(tangent_leaves) if t is not None]
+    if not moving:
+        return r, None
+
+    def map_of(selected):
+        replaced = list(leaves)
+        for k, leaf in zip(moving, selected, strict=True):
+            replaced[k] = leaf
+        moved = jtu.tree_unflatten(treedef, replaced)
+        return period_map(robot, moved, controller, setup.options)(r)
+
+    # dP/dθ (one forward tangent a gait parameter), then the linear map of the tangents.
+    by_gait = jax.jacfwd(map_of)([leaves[k] for k in moving])
+    driven = sum(
+        jnp.tensordot(block, tangent_leaves[k], axes=jnp.ndim(tangent_leaves[k]))
+        for block, k in zip(by_gait, moving, strict=True)
+    )
+    eye = jnp.eye(r.size, dtype=r.dtype)
+    return r, jnp.linalg.solve(eye - jacobian, driven)
