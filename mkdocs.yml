@@ -128,5 +128,6 @@ nav:
       - Tuning on Coulomb ground: benchmarks/coulomb-tuning.md
       - Gait optimisation on Coulomb ground: benchmarks/optimisation-coulomb.md
       - Steady objectives: benchmarks/steady-objectives.md
+      - Stability map: benchmarks/stability-map.md
   - Developers:
       - Architecture and extending: architecture.md

@@ -40,6 +40,12 @@ if "--xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
     fallback = f"{flags} {QUICK_COMPILE_FLAGS[0]}".strip()
     os.environ["XLA_FLAGS"] = quick if _xla_accepts(quick) else fallback
 
+# The compiled programs' debug locations without the Python tracebacks of every operation:
+# lowering writes less, and the tests' programs (and results) are otherwise the same. An
+# error still names its cause; only the locations in XLA's dumps are shorter.
+os.environ.setdefault("JAX_INCLUDE_FULL_TRACEBACKS_IN_LOCATIONS", "false")
+os.environ.setdefault("JAX_TRACEBACK_IN_LOCATIONS_LIMIT", "0")
+
 import jax  # noqa: E402
 import pytest  # noqa: E402
 
@@ -85,6 +91,7 @@ LONGEST_FIRST = (
     "test_simulate.py",
     "test_sweep.py",
     "test_periodic.py",
+    "test_steady.py",
     "test_time_stepping.py",
     "test_batched_simulate.py",
     "test_environment.py",
