@@ -121,7 +121,7 @@ def report(maps, machine) -> str:
          "wall, second call (s)"],
         rows,
     ))  # fmt: skip
-    lines += ["", "![stability map](stability-map.png)", ""]
+    lines += ["", "The maps are in `stability-map.png` beside this file.", ""]
     return "\n".join(lines)
 
 

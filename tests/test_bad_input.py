@@ -385,6 +385,16 @@ CONSTRUCTORS = {
             ("JointAngleLimit", js.JointAngleLimit, "max_angle"),
         ]
     },
+    "SteadyCostOfTransport": (
+        js.SteadyCostOfTransport,
+        dict(absolute=True, gravity=9.81),
+        dict(absolute=NOT_A_MODEL, gravity=bad_value("positive")),
+    ),
+    "SteadyPowerLimit": (
+        js.SteadyPowerLimit,
+        dict(max_power=1.0, absolute=False),
+        dict(max_power=st.one_of(bad_value("positive"), st.just([1.0, 2.0])), absolute=NOT_A_MODEL),
+    ),
     "AugmentedLagrangian": (
         js.AugmentedLagrangian,
         dict(weight=10.0, growth=2.0, max_weight=1e3, update_every=10, margin=1e-3, width=0.1),
@@ -403,7 +413,8 @@ CONSTRUCTORS = {
 def test_every_public_model_is_in_the_corpus():
     """A new public model with constructor arguments must join the corpus."""
     models = (js.AbstractFriction, js.AbstractGait, js.AbstractController)
-    skipped = {"CallableGait"}  # wraps any function: nothing to check
+    # CallableGait wraps any function, SteadyVelocity takes no argument: nothing to check
+    skipped = {"CallableGait", "SteadyVelocity"}
     public = {
         name
         for name, value in vars(js).items()

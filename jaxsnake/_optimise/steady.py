@@ -131,8 +131,16 @@ class SteadyCostOfTransport(_SteadyTerm, AbstractObjective):
     (see `MeanPowerLimit`); `gravity` (m/s²).
     """
 
-    absolute: bool = eqx.field(static=True, default=True)
-    gravity: float = eqx.field(static=True, default=STANDARD_GRAVITY)
+    absolute: bool = eqx.field(static=True)
+    gravity: float = eqx.field(static=True)
+
+    def __init__(self, *, absolute=True, gravity=STANDARD_GRAVITY):
+        if not isinstance(absolute, bool):
+            raise TypeError(f"absolute must be True or False, got {absolute!r}")
+        checked = as_float_array("gravity", gravity)
+        check_scalar("gravity", checked)
+        check_positive("gravity", checked)
+        self.absolute, self.gravity = absolute, float(checked)
 
     def __call__(self, trajectory):
         work = trajectory.absolute_work if self.absolute else trajectory.work
