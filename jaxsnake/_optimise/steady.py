@@ -30,6 +30,7 @@ import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
 from .._checks import as_float_array, check_positive, check_scalar
@@ -135,12 +136,12 @@ class SteadyCostOfTransport(_SteadyTerm, AbstractObjective):
     gravity: float = eqx.field(static=True)
 
     def __init__(self, *, absolute=True, gravity=STANDARD_GRAVITY):
-        if not isinstance(absolute, bool):
+        if not isinstance(absolute, (bool, np.bool_)):
             raise TypeError(f"absolute must be True or False, got {absolute!r}")
         checked = as_float_array("gravity", gravity)
         check_scalar("gravity", checked)
         check_positive("gravity", checked)
-        self.absolute, self.gravity = absolute, float(checked)
+        self.absolute, self.gravity = bool(absolute), float(checked)
 
     def __call__(self, trajectory):
         work = trajectory.absolute_work if self.absolute else trajectory.work
@@ -159,9 +160,9 @@ class SteadyPowerLimit(_SteadyTerm, AbstractConstraint):
 
     def __init__(self, max_power, *, absolute=True):
         self.max_power = as_float_array("max_power", max_power)
-        if not isinstance(absolute, bool):
+        if not isinstance(absolute, (bool, np.bool_)):
             raise TypeError(f"absolute must be True or False, got {absolute!r}")
-        self.absolute = absolute
+        self.absolute = bool(absolute)
 
     def __check_init__(self):
         check_scalar("max_power", self.max_power)
