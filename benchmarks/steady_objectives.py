@@ -50,8 +50,16 @@ from benchmarks._util import (  # noqa: E402
 )
 
 RESULTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
-FULL = dict(problems=("G3", "G19"), horizons=(6.0, 8.0, 10.0, 14.0), steps={"G3": 150, "G19": 200})
-QUICK = dict(problems=("G3",), horizons=(6.0, 10.0), steps={"G3": 4, "G19": 4})
+FULL = dict(
+    problems=("G3", "G19", "G3C"),
+    horizons=(6.0, 8.0, 10.0, 14.0),
+    steps={"G3": 150, "G19": 200, "G3C": 40},
+)
+QUICK = dict(problems=("G3",), horizons=(6.0, 10.0), steps={"G3": 4, "G19": 4, "G3C": 3})
+# Adam on viscous ground; SLSQP on exact Coulomb ground, where Adam overshoots the power
+# boundary (`coulomb_tuning.py`). The shorter windows are run on viscous ground only.
+METHODS = {"G3": "adam", "G19": "adam", "G3C": "slsqp"}
+WINDOWS_ON = ("G3", "G19")
 WITHIN = 1e-3
 
 
@@ -68,7 +76,7 @@ def formulations(name, horizons):
             None,
         )
     )
-    for h in horizons:
+    for h in horizons if name in WINDOWS_ON else ():
         window = (h / 2, h)
         out.append((
             f"window {h:g} s",
@@ -97,16 +105,20 @@ def speed_at_limit(robot, gait, controller, limit, absolute):
         power = orbit.mean_power if absolute else orbit.mean_net_power
         return float(power) - limit
 
-    factor = scipy.optimize.brentq(excess, 0.8, 1.2, xtol=1e-10)
+    try:
+        factor = scipy.optimize.brentq(excess, 0.8, 1.2, xtol=1e-10)
+    except ValueError:  # the power does not cross the limit within +-20 % of the amplitude
+        return None
     return float(jaxsnake.periodic_orbit(robot, scaled(factor), controller).forward_velocity)
 
 
 def run(name, label, objective, constraints, steps, limit, absolute):
+    """One optimisation by the problem's method, its optimum measured on its orbit."""
     robot, gait, controller, _, _, bounds = jaxsnake.benchmark_problem(name)
     start = time.perf_counter()
     result = jaxsnake.optimise_gait(
         robot, gait, controller, objective, constraints=constraints, bounds=bounds,
-        steps=steps,
+        steps=steps, method=METHODS[name],
     )  # fmt: skip
     wall = time.perf_counter() - start
     orbit = jaxsnake.periodic_orbit(robot, result.gait, controller)
@@ -127,26 +139,40 @@ def run(name, label, objective, constraints, steps, limit, absolute):
     )
 
 
+def _gap(row, steady):
+    """`row`'s speed on the power boundary relative to the steady optimum's (%), or None."""
+    if row["speed_at_limit"] is None or steady["speed_at_limit"] is None:
+        return None
+    return 100 * (row["speed_at_limit"] - steady["speed_at_limit"]) / steady["speed_at_limit"]
+
+
+def _cell(value, spec):
+    return "–" if value is None else format(value, spec)
+
+
 def report(rows, settings, machine) -> str:
     lines = [
-        "# Steady objectives against fixed horizons (G3, G19)",
+        "# Steady objectives against fixed horizons (G3, G19, G3C)",
         "",
         f"Machine: {machine['cpu_model']}, {machine['cpus_usable']} CPUs usable, JAX "
-        f"{machine['jax']}, float64. Adam from each problem's initial gait (150 steps for G3, "
-        "200 for G19). Every optimum is measured on its periodic orbit: its steady speed and "
-        "power, and its speed on the power boundary (its amplitudes scaled until the orbit's "
-        "power is the limit). Wall time is the optimisation's, compilation included.",
+        f"{machine['jax']}, float64. From each problem's initial gait: Adam on viscous ground "
+        "(150 steps for G3, 200 for G19), SLSQP on exact Coulomb ground (G3C, 40 evaluations, "
+        "net power at most 5 W). Every optimum is measured on its periodic orbit: its steady "
+        "speed and power, and its speed on the power boundary (its amplitudes scaled until "
+        "the orbit's power is the limit; – where the power does not reach it within 20 % of "
+        "the amplitude). Wall time is the optimisation's, compilation included.",
         "",
     ]
-    for name in settings["problems"]:
+    problems = [p for p in settings["problems"] if any(r["problem"] == p for r in rows)]
+    for name in problems:
         mine = [r for r in rows if r["problem"] == name]
         steady = next(r for r in mine if r["formulation"] == "steady")
         table = []
         for r in mine:
-            gap = (r["speed_at_limit"] - steady["speed_at_limit"]) / steady["speed_at_limit"]
             table.append([
                 r["formulation"], f"{r['reported']:.6f}", f"{r['steady_speed']:.6f}",
-                f"{r['steady_power']:.4f}", f"{r['speed_at_limit']:.6f}", f"{100 * gap:+.3f} %",
+                f"{r['steady_power']:.4f}", _cell(r["speed_at_limit"], ".6f"),
+                _cell(_gap(r, steady), "+.3f") + ("" if _gap(r, steady) is None else " %"),
                 str(r["evaluations"]), f"{r['wall_s']:.1f}",
             ])  # fmt: skip
         lines += [f"## {name}", ""]
@@ -159,23 +185,24 @@ def report(rows, settings, machine) -> str:
         lines.append("")
         windowed = [r for r in mine if r["formulation"] != "steady"]
         powers = [r["steady_power"] for r in windowed]
-        gaps = [
-            100 * (r["speed_at_limit"] - steady["speed_at_limit"]) / steady["speed_at_limit"]
-            for r in windowed
-        ]
+        gaps = [g for g in (_gap(r, steady) for r in windowed) if g is not None]
         twenty = next(r for r in mine if r["formulation"] == "20 s")
-        lines += [
+        lines.append(
             f"- On their orbits the windowed optima draw {min(powers):.4f}–{max(powers):.4f} W "
             f"against the limit of {steady['limit']:g} W. A window that is not a whole number "
             "of periods weighs the phases of the gait unequally (and a short one starts "
-            "before the transient has died out), and the optimiser exploits that.",
-            f"- Brought onto the power boundary, they run {-max(gaps):.2f}–{-min(gaps):.2f} % "
-            "slower than the steady optimum; the 20-s optimum, "
-            f"{-100 * (twenty['speed_at_limit'] - steady['speed_at_limit']) / steady['speed_at_limit']:.2f} % slower.",
-            f"- The steady objective's run took {steady['wall_s'] / twenty['wall_s']:.2f}x the 20-s "
-            "objective's wall time.",
+            "before the transient has died out), and the optimiser exploits that."
+        )
+        if gaps:
+            lines.append(
+                f"- Brought onto the power boundary, they run {-max(gaps):.2f}–{-min(gaps):.2f} % "
+                "slower than the steady optimum."
+            )
+        lines += [
+            f"- The steady objective's run took {steady['wall_s'] / twenty['wall_s']:.2f}x the "
+            "20-s objective's wall time.",
             "",
-        ]  # fmt: skip
+        ]
     return "\n".join(lines)
 
 
@@ -191,8 +218,6 @@ def main(argv=None):
         suffix = "-quick" if args.quick else ""
         with open(os.path.join(RESULTS, f"steady-objectives{suffix}.json")) as file:
             saved = json.load(file)
-        for row in saved["rows"]:
-            row.setdefault("limit", 1.0)  # every problem here limits the power to 1 W
         text = report(saved["rows"], saved["settings"], saved["machine"])
         atomic_write_text(os.path.join(RESULTS, f"steady-objectives{suffix}.md"), text)
         return
@@ -211,6 +236,15 @@ def main(argv=None):
             rows.append(row)
     machine = machine_info()
     suffix = "-quick" if args.quick else ""
+    path = os.path.join(RESULTS, f"steady-objectives{suffix}.json")
+    if args.problems and os.path.exists(path):
+        # A run of some problems keeps the last run's rows of the others.
+        with open(path) as file:
+            kept = [r for r in json.load(file)["rows"] if r["problem"] not in settings["problems"]]
+        rows = kept + rows
+        settings["problems"] = tuple(
+            dict.fromkeys([*(FULL["problems"]), *(r["problem"] for r in rows)])
+        )
     atomic_write_json(
         os.path.join(RESULTS, f"steady-objectives{suffix}.json"),
         dict(
