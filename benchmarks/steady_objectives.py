@@ -107,9 +107,12 @@ def speed_at_limit(robot, gait, controller, limit, absolute):
 
     try:
         factor = scipy.optimize.brentq(excess, 0.8, 1.2, xtol=1e-10)
+        return float(jaxsnake.periodic_orbit(robot, scaled(factor), controller).forward_velocity)
     except ValueError:  # the power does not cross the limit within +-20 % of the amplitude
         return None
-    return float(jaxsnake.periodic_orbit(robot, scaled(factor), controller).forward_velocity)
+    except RuntimeError as error:  # Newton finds no orbit at a scaled gait (exact ground)
+        log(f"  no speed at the limit: {error}")
+        return None
 
 
 def run(name, label, objective, constraints, steps, limit, absolute):
@@ -121,8 +124,6 @@ def run(name, label, objective, constraints, steps, limit, absolute):
         steps=steps, method=METHODS[name],
     )  # fmt: skip
     wall = time.perf_counter() - start
-    orbit = jaxsnake.periodic_orbit(robot, result.gait, controller)
-    at_limit = speed_at_limit(robot, result.gait, controller, limit, absolute)
     return dict(
         problem=name,
         formulation=label,
@@ -130,12 +131,22 @@ def run(name, label, objective, constraints, steps, limit, absolute):
         wall_s=wall,
         reported=result.objective,
         feasible=bool(result.feasible),
-        steady_speed=float(orbit.forward_velocity),
-        steady_power=float(orbit.mean_power),
-        spectral_radius=float(orbit.spectral_radius),
-        speed_at_limit=at_limit,
         gait={k: np.asarray(v).tolist() for k, v in vars(result.gait).items()},
         limit=limit,
+        **measure_on_orbit(name, result.gait, limit, absolute),
+    )
+
+
+def measure_on_orbit(name, gait, limit, absolute):
+    """The orbit's speed and the power the problem limits (absolute or net), its spectral
+    radius, and its speed on the power boundary."""
+    robot, _, controller, _, _, _ = jaxsnake.benchmark_problem(name)
+    orbit = jaxsnake.periodic_orbit(robot, gait, controller)
+    return dict(
+        steady_speed=float(orbit.forward_velocity),
+        steady_power=float(orbit.mean_power if absolute else orbit.mean_net_power),
+        spectral_radius=float(orbit.spectral_radius),
+        speed_at_limit=speed_at_limit(robot, gait, controller, limit, absolute),
     )
 
 
@@ -158,9 +169,9 @@ def report(rows, settings, machine) -> str:
         f"{machine['jax']}, float64. From each problem's initial gait: Adam on viscous ground "
         "(150 steps for G3, 200 for G19), SLSQP on exact Coulomb ground (G3C, 40 evaluations, "
         "net power at most 5 W). Every optimum is measured on its periodic orbit: its steady "
-        "speed and power, and its speed on the power boundary (its amplitudes scaled until "
+        "speed and the power its problem limits (absolute for G3 and G19, net for G3C), and its speed on the power boundary (its amplitudes scaled until "
         "the orbit's power is the limit; – where the power does not reach it within 20 % of "
-        "the amplitude). Wall time is the optimisation's, compilation included.",
+        "the amplitude, or where Newton's method finds no orbit at a scaled gait). Wall time is the optimisation's, compilation included.",
         "",
     ]
     problems = [p for p in settings["problems"] if any(r["problem"] == p for r in rows)]
@@ -178,7 +189,7 @@ def report(rows, settings, machine) -> str:
         lines += [f"## {name}", ""]
         lines.append(markdown_table(
             ["formulation", "its objective at its optimum (m/s)", "orbit: speed (m/s)",
-             "orbit: power (W)", "orbit: speed at the power limit (m/s)",
+             "orbit: limited power (W)", "orbit: speed at the power limit (m/s)",
              "vs the steady optimum", "evaluations", "wall (s)"],
             table,
         ))  # fmt: skip
@@ -187,12 +198,24 @@ def report(rows, settings, machine) -> str:
         powers = [r["steady_power"] for r in windowed]
         gaps = [g for g in (_gap(r, steady) for r in windowed) if g is not None]
         twenty = next(r for r in mine if r["formulation"] == "20 s")
-        lines.append(
-            f"- On their orbits the windowed optima draw {min(powers):.4f}–{max(powers):.4f} W "
-            f"against the limit of {steady['limit']:g} W. A window that is not a whole number "
-            "of periods weighs the phases of the gait unequally (and a short one starts "
-            "before the transient has died out), and the optimiser exploits that."
-        )
+        drawn = f"On their orbits the windowed optima draw {min(powers):.4f}–{max(powers):.4f} W"
+        if max(powers) > steady["limit"]:
+            lines.append(
+                f"- {drawn} against the limit of {steady['limit']:g} W. A window that is not a "
+                "whole number of periods weighs the phases of the gait unequally (and a short "
+                "one starts before the transient has died out), and the optimiser exploits that."
+            )
+        else:
+            lines.append(f"- {drawn}: within the limit of {steady['limit']:g} W.")
+        if steady["evaluations"] < settings["steps"][name]:
+            lines.append(
+                f"- The steady run stopped after {steady['evaluations']} of its "
+                f"{settings['steps'][name]} evaluations: SLSQP stops at a failed evaluation, "
+                "and one gait's orbit was not found (Newton's method on the exact scheme's "
+                "piecewise-smooth period map)."
+                if METHODS[name] == "slsqp"
+                else f"- The steady run took {steady['evaluations']} evaluations."
+            )
         if gaps:
             lines.append(
                 f"- Brought onto the power boundary, they run {-max(gaps):.2f}–{-min(gaps):.2f} % "
@@ -213,7 +236,24 @@ def main(argv=None):
     parser.add_argument(
         "--report", action="store_true", help="rewrite the Markdown from the JSON of the last run"
     )
+    parser.add_argument(
+        "--remeasure",
+        action="store_true",
+        help="measure the last run's optima on their orbits again (the optimisations are kept)",
+    )
     args = parser.parse_args(argv)
+    if args.remeasure:
+        path = os.path.join(RESULTS, f"steady-objectives{'-quick' if args.quick else ''}.json")
+        with open(path) as file:
+            saved = json.load(file)
+        for row in saved["rows"]:
+            if args.problems and row["problem"] not in args.problems:
+                continue
+            _, _, _, _, (power,), _ = jaxsnake.benchmark_problem(row["problem"])
+            gait = type(jaxsnake.benchmark_problem(row["problem"])[1])(**row["gait"])
+            row.update(measure_on_orbit(row["problem"], gait, row["limit"], power.absolute))
+        atomic_write_json(path, saved)
+        args.report = True
     if args.report:
         suffix = "-quick" if args.quick else ""
         with open(os.path.join(RESULTS, f"steady-objectives{suffix}.json")) as file:

@@ -25,6 +25,7 @@ from ._periodic import (
     DEFAULT_SOLVE_ATOL,
     DEFAULT_SOLVE_RTOL,
     PeriodicOrbit,
+    check_newton_settings,
     map_jacobian_and_ends,
     one_period,
 )
@@ -110,10 +111,7 @@ def periodic_orbits(
             f"got leaves of shapes {sorted({tuple(leaf.shape) for leaf in leaves})}"
         )
     check_reducible(robot, drop_batch_axis(gaits))
-    if not (isinstance(settle_periods, int) and settle_periods >= 0):
-        raise ValueError(f"settle_periods must be a non-negative integer, got {settle_periods!r}")
-    if not (isinstance(max_newton_steps, int) and max_newton_steps > 0):
-        raise ValueError(f"max_newton_steps must be a positive integer, got {max_newton_steps!r}")
+    check_newton_settings(settle_periods, max_newton_steps)
     if not (0.0 < float(tolerance) < 1.0):
         raise ValueError(f"tolerance must lie in (0, 1), got {tolerance!r}")
     periods = np.asarray(gaits.period, float)

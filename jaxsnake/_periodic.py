@@ -70,6 +70,7 @@ from .robot import SnakeRobot
 
 __all__ = [
     "PeriodicOrbit",
+    "check_newton_settings",
     "map_jacobian_and_ends",
     "one_period",
     "period_map",
@@ -228,6 +229,15 @@ def map_jacobian_and_ends(r, robot, gait, controller, options):
 _map_jacobian_and_ends = eqx.filter_jit(map_jacobian_and_ends)
 
 
+def check_newton_settings(settle_periods, max_newton_steps) -> None:
+    """ValueErrors naming `settle_periods` (a non-negative integer) or `max_newton_steps`
+    (a positive one)."""
+    if not (isinstance(settle_periods, int) and settle_periods >= 0):
+        raise ValueError(f"settle_periods must be a non-negative integer, got {settle_periods!r}")
+    if not (isinstance(max_newton_steps, int) and max_newton_steps > 0):
+        raise ValueError(f"max_newton_steps must be a positive integer, got {max_newton_steps!r}")
+
+
 def periodic_orbit(
     robot: SnakeRobot,
     gait: AbstractGait,
@@ -274,10 +284,7 @@ def periodic_orbit(
     controller = check_controller(controller)
     check_reducible(robot, gait)
     reduction = reduction_of(robot, gait)
-    if not (isinstance(settle_periods, int) and settle_periods >= 0):
-        raise ValueError(f"settle_periods must be a non-negative integer, got {settle_periods!r}")
-    if not (isinstance(max_newton_steps, int) and max_newton_steps > 0):
-        raise ValueError(f"max_newton_steps must be a positive integer, got {max_newton_steps!r}")
+    check_newton_settings(settle_periods, max_newton_steps)
     period = jnp.asarray(gait.period, float)
     if period.ndim != 0:
         raise ValueError("periodic_orbit takes one gait, not a batch: its period must be a scalar")
