@@ -58,9 +58,7 @@ def refuse_non_numeric(name: str, value) -> None:
     """Raise `TypeError` naming `name` unless `value` holds only numbers (see
     `_holds_only_numbers`); traced values always pass."""
     if not is_traced(value) and not _holds_only_numbers(value):
-        raise TypeError(
-            f"{name} must be a number or an array of numbers, got {_describe(value)}"
-        )
+        raise TypeError(f"{name} must be a number or an array of numbers, got {_describe(value)}")
 
 
 def _describe(value) -> str:
@@ -175,6 +173,14 @@ def as_count(name: str, value, minimum: int = 1, maximum: int | None = None) -> 
     if count > maximum:
         raise ValueError(f"{name} must be at most {maximum}, got {value!r}")
     return count
+
+
+def as_flag(name: str, value) -> bool:
+    """`value` as a Python bool: True or False (NumPy's booleans too), else a TypeError
+    naming `name`."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise TypeError(f"{name} must be True or False, got {value!r}")
+    return bool(value)
 
 
 def as_positive_float(name: str, value) -> float:

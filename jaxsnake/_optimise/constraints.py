@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from .._checks import as_count, as_float_array, check_finite, check_positive, check_scalar
+from .._checks import as_count, as_flag, as_float_array, check_finite, check_positive, check_scalar
 from .._trajectory import Trajectory
 from .objectives import _time, _times, _window
 
@@ -134,9 +134,7 @@ class MeanPowerLimit(AbstractConstraint):
     def __init__(self, max_power, t_start, t_end, *, absolute=True):
         self.max_power = as_float_array("max_power", max_power)
         self.t_start, self.t_end = _window(t_start, t_end)
-        if not isinstance(absolute, (bool, np.bool_)):
-            raise TypeError(f"absolute must be True or False, got {absolute!r}")
-        self.absolute = bool(absolute)
+        self.absolute = as_flag("absolute", absolute)
 
     def __check_init__(self):
         check_scalar("max_power", self.max_power)

@@ -30,10 +30,9 @@ import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import numpy as np
 from jaxtyping import Array, Float
 
-from .._checks import as_float_array, check_positive, check_scalar
+from .._checks import as_flag, as_float_array, check_positive, check_scalar
 from .._engine import add_batch_axis, drop_batch_axis, initial_state
 from .._fixed_point import FixedPointSetup, fixed_point
 from .._periodic import one_period
@@ -136,12 +135,10 @@ class SteadyCostOfTransport(_SteadyTerm, AbstractObjective):
     gravity: float = eqx.field(static=True)
 
     def __init__(self, *, absolute=True, gravity=STANDARD_GRAVITY):
-        if not isinstance(absolute, (bool, np.bool_)):
-            raise TypeError(f"absolute must be True or False, got {absolute!r}")
         checked = as_float_array("gravity", gravity)
         check_scalar("gravity", checked)
         check_positive("gravity", checked)
-        self.absolute, self.gravity = bool(absolute), float(checked)
+        self.absolute, self.gravity = as_flag("absolute", absolute), float(checked)
 
     def __call__(self, trajectory):
         work = trajectory.absolute_work if self.absolute else trajectory.work
@@ -160,9 +157,7 @@ class SteadyPowerLimit(_SteadyTerm, AbstractConstraint):
 
     def __init__(self, max_power, *, absolute=True):
         self.max_power = as_float_array("max_power", max_power)
-        if not isinstance(absolute, (bool, np.bool_)):
-            raise TypeError(f"absolute must be True or False, got {absolute!r}")
-        self.absolute = bool(absolute)
+        self.absolute = as_flag("absolute", absolute)
 
     def __check_init__(self):
         check_scalar("max_power", self.max_power)
