@@ -3,15 +3,20 @@ r"""Friction identification through the rollout: `fit_friction`.
 The friction law's coefficients are fitted by least squares on the observed positions
 (CM and/or link positions), through a differentiated rollout of (2.35) as in
 `optimise_gait` (`jaxsnake._optimise.gait` on gradients through the solve). The fit is in
-the logarithms of the coefficients, so they stay positive. Its Gauss–Newton standard
-errors come from one forward-mode Jacobian (`diffrax.ForwardMode` with `jax.jacfwd`),
-which pays off for a handful of parameters and many outputs.
+the logarithms of the coefficients, so they stay positive.
+
+By default the fit is Levenberg–Marquardt's: each step takes the residual and its Jacobian
+in the coefficients from one forward-mode rollout (`diffrax.ForwardMode` with
+`jax.jacfwd`, a tangent per coefficient), which pays off for a handful of coefficients and
+many observed positions. The same compiled program gives the Gauss–Newton standard errors
+at the end. Any optax optimiser may be given instead; it steps on the gradient of the mean
+squared residual, taken in reverse mode.
 """
 
 from __future__ import annotations
 
-import functools
 import math
+import warnings
 from collections.abc import Mapping
 
 import diffrax
@@ -161,15 +166,17 @@ def _fit_step(log_c, opt_state, problem: _FitProblem, optimizer, uses_value: boo
 
 
 @eqx.filter_jit
-def _fit_jacobian(coefficients, problem: _FitProblem):
-    """The residual, its forward-mode Jacobian in the coefficients, and the trajectory."""
+def _fit_linearisation(log_c, problem: _FitProblem):
+    """The residual at the coefficients exp(`log_c`), its forward-mode Jacobian in `log_c`,
+    and the trajectory. A failed rollout's residual is NaN."""
 
-    def residual(c):
-        trajectory = problem.trajectory(c)
+    def residual(lc):
+        trajectory = problem.trajectory(jnp.exp(lc))
         r = _predicted(trajectory, problem.with_cm, problem.with_links) - problem.target
+        r = jnp.where(trajectory.success, r, jnp.nan)
         return r, (r, trajectory)
 
-    jac, (r, trajectory) = jax.jacfwd(residual, has_aux=True)(coefficients)
+    jac, (r, trajectory) = jax.jacfwd(residual, has_aux=True)(log_c)
     return r, jac, trajectory
 
 
@@ -178,10 +185,66 @@ def _fit_trajectory(coefficients, problem: _FitProblem):
     return problem.trajectory(coefficients)
 
 
-@functools.cache
-def _default_fit_optimizer() -> optax.GradientTransformationExtraArgs:
-    # one object, so that fits of the same shape reuse one compilation of `_fit_step`
-    return optax.lbfgs()
+# Levenberg–Marquardt's damping (Marquardt's scaling by diag(J^T J), Nielsen's update):
+# the first damping, and the damping past which no step can make progress.
+INITIAL_DAMPING = 1e-3
+MAX_DAMPING = 1e16
+
+
+class _Linearisation(eqx.Module):
+    """The residual r, the Jacobian J and half the squared residual at one point."""
+
+    log_c: np.ndarray
+    residual: np.ndarray
+    jacobian: np.ndarray
+    trajectory: Trajectory
+
+    @property
+    def cost(self) -> float:
+        cost = 0.5 * float(self.residual @ self.residual)
+        return cost if math.isfinite(cost) and np.all(np.isfinite(self.jacobian)) else math.inf
+
+
+def _linearise(log_c, problem: _FitProblem) -> _Linearisation:
+    r, jac, trajectory = _fit_linearisation(jnp.asarray(log_c), problem)
+    return _Linearisation(np.asarray(log_c, float), np.asarray(r), np.asarray(jac), trajectory)
+
+
+def _levenberg_marquardt(
+    start: _Linearisation, problem: _FitProblem, steps: int, xtol: float, record
+):
+    """Levenberg–Marquardt from `start` (already evaluated, the first of the `steps`
+    evaluations): each step solves (JᵀJ + λ diag JᵀJ) δ = −Jᵀr, takes δ when the cost
+    falls (Nielsen's gain ratio then sets λ) and raises λ when it does not (or the rollout
+    fails there). `record(point)` is called with the accepted point after every
+    evaluation. Stops once an accepted step moves no log-coefficient by more than `xtol`,
+    or once λ can no longer give a step. Returns the last accepted point."""
+    point, damping, growth = start, INITIAL_DAMPING, 2.0
+    record(point)
+    for _ in range(steps - 1):
+        gradient = point.jacobian.T @ point.residual
+        curvature = point.jacobian.T @ point.jacobian
+        scale = np.maximum(np.diag(curvature), np.finfo(float).tiny)
+        try:
+            step = np.linalg.solve(curvature + damping * np.diag(scale), -gradient)
+        except np.linalg.LinAlgError:
+            step = np.full_like(gradient, np.nan)
+        trial = _linearise(point.log_c + step, problem) if np.all(np.isfinite(step)) else None
+        predicted = 0.5 * float(step @ (damping * scale * step - gradient))
+        gain = (
+            (point.cost - trial.cost) / predicted if trial is not None and predicted > 0 else -1.0
+        )
+        if gain > 0:
+            point, damping, growth = trial, damping * max(1 / 3, 1 - (2 * gain - 1) ** 3), 2.0
+            record(point)
+            if np.max(np.abs(step)) <= xtol:
+                break
+        else:
+            damping, growth = damping * growth, 2 * growth
+            record(point)
+            if damping > MAX_DAMPING:
+                break
+    return point
 
 
 def _takes_value(optimizer, opt_state) -> bool:
@@ -228,6 +291,28 @@ class FitResult(eqx.Module):
     trajectory: Trajectory
 
 
+def _optax_fit(problem: _FitProblem, optimizer, log_c, steps: int, xtol: float, record, failed):
+    """Steps of an optax `optimizer` from `log_c` on the mean squared residual, its gradient
+    in reverse mode; `record(rms, log_c)` after each. Returns (the best RMS, its log c)."""
+    opt_state = strongly_typed(optimizer.init(log_c))
+    uses_value = _takes_value(optimizer, opt_state)
+    best = (math.inf, log_c)
+    for _ in range(steps):
+        value, new_log_c, opt_state = _fit_step(log_c, opt_state, problem, optimizer, uses_value)
+        value = float(value)
+        if not math.isfinite(value):
+            raise failed(log_c)
+        rms = math.sqrt(value)
+        record(rms, log_c)
+        if rms < best[0]:
+            best = (rms, log_c)
+        change = float(jnp.max(jnp.abs(new_log_c - log_c)))
+        log_c = new_log_c
+        if not math.isfinite(change) or change <= xtol:
+            break
+    return best
+
+
 def fit_friction(
     robot: SnakeRobot,
     gait: AbstractGait,
@@ -258,16 +343,20 @@ def fit_friction(
     Minimises the mean squared position residual
     $\frac1m\sum_k |\hat{\mathbf r}_k(c) - \mathbf r_k|^2$ over the observed positions
     $\mathbf r_k$ (CM positions $\mathbf p(t)$, and/or link positions (2.11)) in the
-    logarithms of the coefficients $c$ (so they stay positive), by a gradient-based optax
-    optimiser, the gradient taken through the rollout in reverse mode. The friction law's
+    logarithms of the coefficients $c$ (so they stay positive). The friction law's
     class, its gravity and its smoothing are those of `robot.friction` (or `initial`);
     see `friction_coefficients` for which coefficients are fitted.
 
-    The default optimiser is `optax.lbfgs()` (limited-memory BFGS with a zoom line
-    search): the loss is a narrow curved valley, the overall friction scale being much
-    less observable than the ratio $c_n/c_t$ that propels the robot, and the curvature
-    information L-BFGS builds from successive gradients crosses it in far fewer steps
-    than Adam's diagonal scaling can.
+    By default the fit is Levenberg–Marquardt's: each step solves
+    $(J^TJ + \lambda\,\mathrm{diag}\,J^TJ)\,\delta = -J^T r$ with the residual $r$ and its
+    Jacobian $J$ from one forward-mode rollout (a tangent per coefficient), keeps $\delta$
+    when the residual falls (the damping $\lambda$ then falls by Nielsen's rule) and raises
+    $\lambda$ when it does not. The loss is a narrow curved valley, the overall friction
+    scale being much less observable than the ratio $c_n/c_t$ that propels the robot; the
+    Gauss–Newton curvature $J^TJ$ spans it from the first step. The same compiled
+    Jacobian gives the standard errors, so a fit compiles one program. An optax optimiser
+    (`optimizer=optax.lbfgs()`, `optax.adam(0.05)`) steps on the gradient of the loss
+    instead, taken in reverse mode with `adjoint`.
 
     **Arguments:**
 
@@ -277,18 +366,25 @@ def fit_friction(
       positions as `(X, Y)` each (T, N) or one (T, N, 2) array; for `"both"` the pair
       `(cm, links)`.
     - `observe`: which positions were observed.
-    - `steps`: the most optimiser steps.
-    - `optimizer`: an optax optimiser (e.g. `optax.adam(0.05)`); default `optax.lbfgs()`.
+    - `steps`: the most steps: rollouts with their Jacobian for Levenberg–Marquardt (a
+      rejected trial counts as one), optimiser steps for an optax optimiser.
+    - `optimizer`: None for Levenberg–Marquardt, or an optax optimiser.
     - `initial`: the first guess, a friction law of the robot's class or `{name: value}`;
       default the robot's own coefficients.
     - `xtol`: stop once a step changes no log-coefficient by more than this.
-    - `standard_errors`: also compute the Gauss–Newton standard errors (one forward-mode
-      Jacobian with `diffrax.ForwardMode`).
+    - `standard_errors`: also compute the Gauss–Newton standard errors (from the last
+      step's Jacobian under Levenberg–Marquardt; one more forward-mode Jacobian after an
+      optax optimiser).
     - `progress`: show a tqdm progress bar.
     - `x0`, `t0`, and `options` or its shortcuts `solver`, `rtol`, `atol`, `max_steps`,
       `adjoint`, `dt0`: the rollout, as for `jaxsnake.simulate` (tolerances tighter by
       default, 1e-8 and 1e-10, so the solver's error stays well below the observations'
-      noise).
+      noise). The Jacobians are taken in forward mode (`diffrax.ForwardMode`) whatever
+      `adjoint` is: it applies to an optax optimiser's gradient.
+
+    **History:** under Levenberg–Marquardt `history` has a row per rollout, the point
+    accepted so far, so that its RMS never rises; under an optax optimiser, a row per
+    step, the point the step started from.
 
     **Returns:** a `FitResult`.
     """
@@ -351,66 +447,91 @@ def fit_friction(
     )
     problem = _FitProblem(rollout, gait, target, names, cm is not None, links is not None)
 
-    optimizer = _default_fit_optimizer() if optimizer is None else optimizer
-    if not isinstance(optimizer, optax.GradientTransformation):
+    if optimizer is not None and not isinstance(optimizer, optax.GradientTransformation):
         raise TypeError(f"optimizer must be an optax GradientTransformation, got {optimizer!r}")
     log_c = jnp.log(jnp.asarray([start[n] for n in names], dtype))
-    opt_state = strongly_typed(optimizer.init(log_c))
-    uses_value = _takes_value(optimizer, opt_state)
+    # Forward mode for the Jacobians (Levenberg–Marquardt's and the standard errors').
+    forward = eqx.tree_at(lambda p: p.rollout.options.adjoint, problem, diffrax.ForwardMode())
+
+    def named(log_c):
+        return dict(zip(names, np.exp(np.asarray(log_c)).tolist(), strict=True))
+
+    def failed(log_c):
+        return RuntimeError(
+            f"fit_friction: the rollout failed at coefficients {named(log_c)}; "
+            "try a closer initial guess or another optimizer"
+        )
+
+    def not_differentiable(log_c):
+        return ValueError(
+            "fit_friction: the rollout is finite but its forward-mode Jacobian in the "
+            f"coefficients is not, at {named(log_c)}: the derivative of "
+            f"{type(friction).__name__} is NaN or infinite somewhere on the rollout (the usual "
+            "cause is jnp.sqrt(v_t**2 + v_n**2) at rest); write the friction law with a "
+            "finite derivative there, or pass optimizer=optax.lbfgs() to fit by the "
+            "reverse-mode gradient"
+        )
 
     rms_rows, coefficient_rows = [], []
-    best = (np.inf, log_c)
     bar = None
     if progress:
         from tqdm.auto import tqdm
 
         bar = tqdm(total=steps, desc="fit", unit="step")
+
+    def record(rms, log_c):
+        rms_rows.append(rms)
+        coefficient_rows.append(np.exp(np.asarray(log_c)))
+        if bar is not None:
+            bar.set_postfix(rms=f"{rms:.3g}")
+            bar.update(1)
+
+    size = int(target.size)
+    point = None
     try:
-        for _ in range(steps):
-            value, new_log_c, opt_state = _fit_step(
-                log_c, opt_state, problem, optimizer, uses_value
+        if optimizer is None:
+            first = _linearise(log_c, forward)
+            if not math.isfinite(first.cost):
+                if np.all(np.isfinite(first.residual)):
+                    raise not_differentiable(log_c)
+                raise failed(log_c)
+            point = _levenberg_marquardt(
+                first, forward, steps, xtol, lambda p: record(math.sqrt(2 * p.cost / size), p.log_c)
             )
-            value = float(value)
-            if not math.isfinite(value):
-                raise RuntimeError(
-                    "fit_friction: the rollout failed at coefficients "
-                    f"{dict(zip(names, np.exp(np.asarray(log_c)).tolist(), strict=True))}; "
-                    "try a closer initial guess or another optimizer"
-                )
-            rms = math.sqrt(value)
-            rms_rows.append(rms)
-            coefficient_rows.append(np.exp(np.asarray(log_c)))
-            if rms < best[0]:
-                best = (rms, log_c)
-            if bar is not None:
-                bar.set_postfix(rms=f"{rms:.3g}")
-                bar.update(1)
-            change = float(jnp.max(jnp.abs(new_log_c - log_c)))
-            log_c = new_log_c
-            if not math.isfinite(change):
-                break
-            if change <= xtol:
-                break
+            rms, log_c = math.sqrt(2 * point.cost / size), jnp.asarray(point.log_c, dtype)
+        else:
+            rms, log_c = _optax_fit(problem, optimizer, log_c, steps, xtol, record, failed)
     finally:
         if bar is not None:
             bar.close()
 
-    rms, log_c = best
     coefficients = jnp.exp(log_c)
     fitted = _with_coefficients(robot.friction, names, tuple(coefficients))
     errors = None
     if standard_errors:
-        forward = eqx.tree_at(lambda p: p.rollout.options.adjoint, problem, diffrax.ForwardMode())
-        r, jac, trajectory = _fit_jacobian(coefficients, forward)
-        r, jac = np.asarray(r), np.asarray(jac)
+        if point is None:
+            point = _linearise(log_c, forward)
+        # The Jacobian in the coefficients c from that in log c: dr/dc = dr/dlog c / c.
+        r, jac = point.residual, point.jacobian / np.exp(point.log_c)
         sigma2 = float(r @ r) / max(r.size - len(names), 1)
-        try:
-            covariance = sigma2 * np.linalg.inv(jac.T @ jac)
-            errors = {n: float(np.sqrt(max(covariance[i, i], 0.0))) for i, n in enumerate(names)}
-        except np.linalg.LinAlgError:
-            errors = {n: math.inf for n in names}
-    else:
-        trajectory = _fit_trajectory(coefficients, problem)
+        if not np.all(np.isfinite(jac)):
+            # Only after an optax fit (Levenberg–Marquardt accepts finite Jacobians only):
+            # the fit stands, and the standard errors say they could not be computed.
+            warnings.warn(
+                f"{not_differentiable(log_c)}; its standard errors are NaN",
+                RuntimeWarning,
+                stacklevel=2,
+            )
+            errors = {n: math.nan for n in names}
+        else:
+            try:
+                covariance = sigma2 * np.linalg.inv(jac.T @ jac)
+                errors = {
+                    n: float(np.sqrt(max(covariance[i, i], 0.0))) for i, n in enumerate(names)
+                }
+            except np.linalg.LinAlgError:
+                errors = {n: math.inf for n in names}
+    trajectory = point.trajectory if point is not None else _fit_trajectory(coefficients, problem)
     return FitResult(
         friction=fitted,
         robot=eqx.tree_at(lambda r: r.friction, robot, fitted),

@@ -78,8 +78,9 @@ print(
 # ## The fit
 #
 # The first guess is isotropic, $c_t = c_n$ = 3 N s/m: a surface on which the robot
-# could not move at all (Sect. 2.5.3). `fit_friction` steps with optax's L-BFGS by
-# default, and stops once a step no longer changes the coefficients.
+# could not move at all (Sect. 2.5.3). `fit_friction` takes Levenberg–Marquardt steps by
+# default, each from the residuals and their forward-mode Jacobian in the coefficients, and
+# stops once a step no longer changes the coefficients.
 
 # %%
 robot_guess = js.SnakeRobot(10, 0.07, 1.0, js.ViscousFriction(ct=3.0, cn=3.0))

@@ -13,6 +13,7 @@ from typing import ClassVar
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from jaxtyping import Array, Float
 
 import jaxsnake as js
@@ -40,7 +41,11 @@ class QuadraticDrag(js.AbstractFriction):
         check_nonnegative("c", self.c)
 
     def link_frame_force(self, mass, v_t, v_n):
-        speed = jnp.sqrt(v_t**2 + v_n**2)
+        # |v| with a finite derivative at rest (the robot starts there): the derivative of
+        # jnp.sqrt at 0 is infinite, and a forward-mode tangent through it is then NaN.
+        squared = v_t**2 + v_n**2
+        moving = squared > 0
+        speed = jnp.where(moving, jnp.sqrt(jnp.where(moving, squared, 1.0)), 0.0)
         return -self.c * speed * v_t, -self.c * speed * v_n
 
 
@@ -119,4 +124,24 @@ def test_a_new_friction_law_is_fitted_by_its_declared_coefficients():
     guess = js.SnakeRobot(5, 0.1, 0.5, QuadraticDrag(1.5))
     result = js.fit_friction(guess, gait, controller, ts, observed.position, steps=60)
     assert set(result.coefficients) == {"c"}
-    np.testing.assert_allclose(result.coefficients["c"], 3.0, rtol=1e-3)
+    # Noise-free observations: the coefficient to the rollouts' accuracy.
+    np.testing.assert_allclose(result.coefficients["c"], 3.0, rtol=1e-5)
+    assert result.rms < 1e-6 and np.isfinite(result.standard_errors["c"])
+
+
+class NaiveQuadraticDrag(QuadraticDrag):
+    """The same law with |v| as jnp.sqrt(v_t**2 + v_n**2): its derivative is infinite at
+    rest, where every rollout starts, so a forward-mode tangent through it is NaN."""
+
+    def link_frame_force(self, mass, v_t, v_n):
+        speed = jnp.sqrt(v_t**2 + v_n**2)
+        return -self.c * speed * v_t, -self.c * speed * v_n
+
+
+def test_a_law_without_a_derivative_at_rest_is_refused_by_the_fit_with_its_cause():
+    gait, controller = js.LateralUndulation(0.5, 2.0, 0.6), js.LinearisingPD(20.0, 5.0)
+    ts = jnp.linspace(0.0, 1.0, 5)
+    guess = js.SnakeRobot(3, 0.1, 0.5, NaiveQuadraticDrag(1.5))
+    observed = np.zeros((5, 2))
+    with pytest.raises(ValueError, match="NaiveQuadraticDrag.*jnp.sqrt.*optax.lbfgs"):
+        js.fit_friction(guess, gait, controller, ts, observed, steps=3)

@@ -8,6 +8,7 @@ import os
 import tomllib
 
 import numpy as np
+import optax
 import pytest
 from PIL import Image
 
@@ -53,6 +54,26 @@ def test_fit_recovers_viscous_coefficients(fitted):
     assert 0.85 * NOISE < fitted.rms < 1.15 * NOISE
     assert fitted.history.rms[0] > 10 * fitted.rms
     assert fitted.history.coefficients[0] == pytest.approx([2.0, 5.0])
+
+
+def test_levenberg_marquardt_and_an_optax_optimiser_reach_one_optimum(observations, fitted):
+    # The default (Levenberg–Marquardt, forward-mode Jacobians) against optax's L-BFGS on
+    # the reverse-mode gradient of the same loss: two routes, one least-squares optimum.
+    assert fitted.history.rms.size < 40  # stopped by xtol, not by the step budget
+    assert np.all(np.diff(fitted.history.rms) <= 0)  # each row is the point accepted so far
+    robot, gait, controller = fit_problem(2.0, 5.0)
+    lbfgs = fit_friction(
+        robot, gait, controller, FIT_TS, observations, observe="links", steps=40,
+        optimizer=optax.lbfgs(),
+    )  # fmt: skip
+    for name in ("ct", "cn"):
+        assert lbfgs.coefficients[name] == pytest.approx(fitted.coefficients[name], rel=1e-6)
+        assert lbfgs.standard_errors[name] == pytest.approx(fitted.standard_errors[name], rel=1e-4)
+    assert lbfgs.rms == pytest.approx(fitted.rms, rel=1e-9)
+    with pytest.raises(TypeError, match="optimizer"):
+        fit_friction(
+            robot, gait, controller, FIT_TS, observations, observe="links", optimizer="lbfgs"
+        )
 
 
 def test_fit_standard_errors_cover_the_error(fitted):
