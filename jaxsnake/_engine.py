@@ -175,9 +175,16 @@ def broadcast_batch_axis(tree, batch: int):
 # ----------------------------------------------------------------------------------------
 
 
+@eqx.filter_jit
 def _closed_loop(robot, gait, controller, t, x):
     """(x_dot, u, power, |power|) at time t: of one rollout, or of a batch in the
-    batch-minor layout (batch axes trailing) when the gait and controller allow it."""
+    batch-minor layout (batch axes trailing) when the gait and controller allow it.
+
+    Compiled as a function of its own: a rollout evaluates the closed loop at several
+    places (the initial step's choice, the solver's stages, the torques at the save times),
+    and JAX then traces it once per shape rather than at each of them; XLA inlines it, so the
+    program it runs is the same.
+    """
     reference = gait.reference(t, robot, x)
     x_dot, u = controller.closed_loop(robot, x, reference)
     _, phi_dot = joint_state(robot, x)

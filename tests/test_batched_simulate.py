@@ -126,8 +126,15 @@ def test_a_large_batch_runs_in_chunks_grouped_by_gait_rate():
     gait = js.LateralUndulation(amplitudes, omegas, 0.6)
     chunked = js.simulate(robot, gait, controller, T1, ts=TS, chunk_size=2)
     swept = js.sweep(robot, gait, controller, T1, ts=TS, chunk_size=2)
-    for name in ("x", "u", "work", "absolute_work", "success", "num_steps"):
-        np.testing.assert_allclose(getattr(chunked, name), getattr(swept, name), rtol=1e-12)
+    # The same steps, in two programs that XLA compiles each its own way: the step counts
+    # equal, the states equal to rounding as it accumulates over the steps (far inside the
+    # 1e-6 of the tolerances, which the comparison with `whole` below measures).
+    for name in ("success", "num_steps"):
+        np.testing.assert_array_equal(getattr(chunked, name), getattr(swept, name))
+    for name in ("x", "u", "work", "absolute_work"):
+        np.testing.assert_allclose(
+            getattr(chunked, name), getattr(swept, name), rtol=1e-9, atol=1e-12
+        )
     whole = js.simulate(robot, gait, controller, T1, ts=TS, **TIGHT)
     np.testing.assert_allclose(chunked.x, whole.x, rtol=0, atol=2e-6)
     # The gradient passes through the chunks.
