@@ -169,20 +169,7 @@ class MoreauTimeStepping(diffrax.AbstractSolver):
 
     def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
         del terms, made_jump
-        robot, gait, controller = args
-        step = moreau_step if shape_is_prescribed(controller) else torque_step
-        y1, warm_start, converged = step(
-            robot,
-            gait,
-            controller,
-            t0,
-            t1 - t0,
-            y0,
-            solver_state,
-            stick_velocity=self.stick_velocity,
-            max_iterations=self.max_iterations,
-            contacts_per_link=self.contacts_per_link,
-        )
+        y1, warm_start, converged = _one_step(self, args, t0, t1, y0, solver_state)
         result = diffrax.RESULTS.where(
             jnp.all(converged), diffrax.RESULTS.successful, diffrax.RESULTS.nonlinear_divergence
         )
@@ -190,6 +177,27 @@ class MoreauTimeStepping(diffrax.AbstractSolver):
 
     def func(self, terms, t0, y0, args):
         return terms.vf(t0, y0, args)
+
+
+@eqx.filter_jit
+def _one_step(solver: MoreauTimeStepping, args, t0, t1, y0, solver_state):
+    """The step of `MoreauTimeStepping.step`, compiled as a function of its own: Diffrax
+    traces a solver's step at several places (its loop's body, the checkpointed loop's
+    structure), and JAX then traces this once per shape."""
+    robot, gait, controller = args
+    step = moreau_step if shape_is_prescribed(controller) else torque_step
+    return step(
+        robot,
+        gait,
+        controller,
+        t0,
+        t1 - t0,
+        y0,
+        solver_state,
+        stick_velocity=solver.stick_velocity,
+        max_iterations=solver.max_iterations,
+        contacts_per_link=solver.contacts_per_link,
+    )
 
 
 def initial_solver_state(
@@ -208,5 +216,3 @@ def initial_solver_state(
         jnp.full((2 * n + joints + 2 * resolved * n,) + batch, 2, jnp.int32),
         jnp.zeros((every * n,) + batch, dtype),
     )
-
-

@@ -351,42 +351,50 @@ class ClosedLoopRosenbrock(diffrax.AbstractAdaptiveSolver):
 
     def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
         del solver_state, made_jump  # nothing carried between steps
-        tableau = TABLEAUS[self.method]
-        matrix_cls = _ClosedLoopJacobian if self.jacobian == "closed_loop" else _PDTorqueJacobian
-        h = terms.contr(t0, t1)
-        tau = tableau.gamma * h
-        f0, matrix = matrix_cls.linearise(terms.vf, t0, y0, args, tau)
-        # Stage 1 uses f(t0, y0) from the linearisation; the others run in one `lax.scan`
-        # over the stages, so that the vector field is traced (and compiled, and
-        # differentiated) once rather than once per stage.
-        stages = tableau.stages
-        first = matrix.solve(tau * f0, tau * h * float(tableau.d[0]))
-        increments = jnp.zeros((stages,) + y0.shape, y0.dtype).at[0].set(first)
-        coefficients = tuple(
-            jnp.asarray(c[1:], y0.dtype) for c in (tableau.a, tableau.C, tableau.c, tableau.d)
-        )
-
-        def stage(increments, stage_coefficients):
-            index, a, C, c, d = stage_coefficients
-            y = y0 + jnp.tensordot(a, increments, axes=1)
-            f = terms.vf(t0 + c * h, y, args)
-            rhs = f + jnp.tensordot(C, increments, axes=1) / h
-            increment = matrix.solve(tau * rhs, tau * h * d)
-            return increments.at[index].set(increment), None
-
-        indices = jnp.arange(1, stages)
-        increments, _ = jax.lax.scan(stage, increments, (indices,) + coefficients)
-        combine = lambda weights: jnp.tensordot(jnp.asarray(weights, y0.dtype), increments, axes=1)
-        y1 = y0 + combine(tableau.m)
-        y_error = combine(tableau.m_error)
-        if tableau.dense is not None:
-            dense = jnp.stack([combine(row) for row in tableau.dense])
-        else:  # cubic Hermite from the slopes at both ends
-            k0, k1 = h * f0, h * terms.vf(t1, y1, args)
-            change = y1 - y0
-            dense = jnp.stack([k0 - change, 2 * change - k0 - k1])
-        dense_info = dict(y0=y0, y1=y1, dense=dense)
-        return y1, y_error, dense_info, None, diffrax.RESULTS.successful
+        return _rosenbrock_step(self, terms, t0, t1, y0, args)
 
     def func(self, terms, t0, y0, args):
         return terms.vf(t0, y0, args)
+
+
+@eqx.filter_jit
+def _rosenbrock_step(solver: ClosedLoopRosenbrock, terms, t0, t1, y0, args):
+    """`ClosedLoopRosenbrock.step`, compiled as a function of its own: Diffrax traces a
+    solver's step at several places (its loop's body, the checkpointed loop's structure),
+    and JAX then traces this once per shape."""
+    tableau = TABLEAUS[solver.method]
+    matrix_cls = _ClosedLoopJacobian if solver.jacobian == "closed_loop" else _PDTorqueJacobian
+    h = terms.contr(t0, t1)
+    tau = tableau.gamma * h
+    f0, matrix = matrix_cls.linearise(terms.vf, t0, y0, args, tau)
+    # Stage 1 uses f(t0, y0) from the linearisation; the others run in one `lax.scan`
+    # over the stages, so that the vector field is traced (and compiled, and
+    # differentiated) once rather than once per stage.
+    stages = tableau.stages
+    first = matrix.solve(tau * f0, tau * h * float(tableau.d[0]))
+    increments = jnp.zeros((stages,) + y0.shape, y0.dtype).at[0].set(first)
+    coefficients = tuple(
+        jnp.asarray(c[1:], y0.dtype) for c in (tableau.a, tableau.C, tableau.c, tableau.d)
+    )
+
+    def stage(increments, stage_coefficients):
+        index, a, C, c, d = stage_coefficients
+        y = y0 + jnp.tensordot(a, increments, axes=1)
+        f = terms.vf(t0 + c * h, y, args)
+        rhs = f + jnp.tensordot(C, increments, axes=1) / h
+        increment = matrix.solve(tau * rhs, tau * h * d)
+        return increments.at[index].set(increment), None
+
+    indices = jnp.arange(1, stages)
+    increments, _ = jax.lax.scan(stage, increments, (indices,) + coefficients)
+    combine = lambda weights: jnp.tensordot(jnp.asarray(weights, y0.dtype), increments, axes=1)
+    y1 = y0 + combine(tableau.m)
+    y_error = combine(tableau.m_error)
+    if tableau.dense is not None:
+        dense = jnp.stack([combine(row) for row in tableau.dense])
+    else:  # cubic Hermite from the slopes at both ends
+        k0, k1 = h * f0, h * terms.vf(t1, y1, args)
+        change = y1 - y0
+        dense = jnp.stack([k0 - change, 2 * change - k0 - k1])
+    dense_info = dict(y0=y0, y1=y1, dense=dense)
+    return y1, y_error, dense_info, None, diffrax.RESULTS.successful

@@ -55,6 +55,13 @@ def sincos(x):
 
 @jax.custom_jvp
 def _sincos64(x):
+    return _sincos64_values(x)
+
+
+# Compiled as a function of its own: a rollout evaluates sin and cos at many places, and JAX
+# then traces the polynomials once per shape.
+@jax.jit
+def _sincos64_values(x):
     quadrant = jnp.round(x * (2 / np.pi))
     r = (x - quadrant * _PIO2_HIGH) - quadrant * _PIO2_LOW
     z = r * r
