@@ -263,12 +263,16 @@ def integrate(
     options: SolveOptions,
     *,
     throw: bool,
+    torques: bool = True,
 ) -> Trajectory:
     """Integrate B rollouts as one system; every array leaf of robot, gait and controller
     leads with B. Returns a batched `Trajectory`.
 
     With `throw`, a failed solve raises (`simulate`); otherwise it is reported in
-    `Trajectory.success` (`sweep`, the optimisers).
+    `Trajectory.success` (`sweep`, the optimisers). Without `torques`, the torques at the
+    save times are not evaluated (nor traced, nor differentiated) unless the solver
+    carries them, and `Trajectory.u` is NaN: for callers that read the states and the
+    work alone (the period map of `jaxsnake._periodic`).
     """
     size = 2 * robot.n_links + 4
     dtype = x0.dtype
@@ -322,6 +326,8 @@ def integrate(
     success = finite & (solution.result == diffrax.RESULTS.successful)
     if layout.carries_torques:
         us = ys[..., ys.shape[-1] - (robot.n_links - 1) :]
+    elif not torques:
+        us = jnp.full(xs.shape[:-1] + (robot.n_links - 1,), jnp.nan, dtype)
     else:
         us = eqx.filter_vmap(_torques_at_save_times, in_axes=(_MAPPED, _MAPPED, _MAPPED, None, 0))(
             robot, gait, controller, ts, xs

@@ -188,12 +188,13 @@ class PeriodicOrbit(eqx.Module):
 def one_period(robot, gait, controller, x, options: SolveOptions, periods=1) -> Trajectory:
     """`periods` gait periods from the state `x` at t = 0, saved at both ends (one rollout,
     unbatched); the period may be traced. `options` are resolved (`resolve_options`), with
-    a step budget that covers the horizon."""
+    a step budget that covers the horizon. Its states, work and success are read; its
+    torques `u` are not evaluated (NaN), unless the solver carries them."""
     t1 = periods * gait.period
     ts = jnp.stack([0.0 * t1, t1])
     trajectory = integrate(
         add_batch_axis(robot), add_batch_axis(gait), add_batch_axis(controller), x[None],
-        jnp.zeros((), x.dtype), t1, ts, options, throw=False,
+        jnp.zeros((), x.dtype), t1, ts, options, throw=False, torques=False,
     )  # fmt: skip
     return drop_batch_axis(trajectory)
 
