@@ -26,13 +26,7 @@ import sys
 if __package__ in (None, ""):
     sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from benchmarks._util import (  # noqa: E402
-    atomic_write_json,
-    atomic_write_text,
-    log,
-    machine_info,
-    markdown_table,
-)
+from benchmarks import _util as util  # noqa: E402
 
 RESULTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
 METHODS = ("levenberg-marquardt", "lbfgs")
@@ -74,7 +68,7 @@ print(json.dumps({
 
 
 def run(method: str) -> dict:
-    log(f"{method}: one fit in a fresh process, twice")
+    util.log(f"{method}: one fit in a fresh process, twice")
     result = subprocess.run(
         [sys.executable, "-c", ONE_FIT, method], capture_output=True, text=True, check=True
     )
@@ -111,7 +105,7 @@ def report(rows: list[dict], machine: dict) -> str:
             f"Machine: {machine['cpu_model']}, {machine['cpu_count']} cores, "
             f"JAX {machine['jax']}, float64. Each method in a fresh process of its own.",
             "",
-            markdown_table(
+            util.markdown_table(
                 [
                     "method",
                     "first fit, wall (s)",
@@ -136,13 +130,13 @@ def report(rows: list[dict], machine: dict) -> str:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.parse_args(argv)
-    machine = machine_info()
+    machine = util.machine_info()
     rows = [run(method) for method in METHODS]
-    atomic_write_json(
+    util.atomic_write_json(
         os.path.join(RESULTS, "friction-fit.json"), {"machine": machine, "rows": rows}
     )
     text = report(rows, machine)
-    atomic_write_text(os.path.join(RESULTS, "friction-fit.md"), text)
+    util.atomic_write_text(os.path.join(RESULTS, "friction-fit.md"), text)
     print(text)
     return 0
 
