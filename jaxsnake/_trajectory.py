@@ -48,14 +48,30 @@ PER_ROLLOUT_FIELDS = (
 )
 
 
-def _batchable(method):
-    """Let a per-rollout `Trajectory` method run on a batch by mapping over its leading axis."""
+def _as_arrays(tree):
+    # Python numbers (not flags) as arrays: a compiled measure then serves every window
+    # rather than compiling again for each new `t_start`.
+    is_number = lambda a: isinstance(a, (int, float)) and not isinstance(a, bool)
+    return jax.tree_util.tree_map(lambda a: jnp.asarray(a) if is_number(a) else a, tree)
 
-    @functools.wraps(method)
-    def wrapper(self, *args, **kwargs):
+
+def _batchable(method):
+    """Let a per-rollout `Trajectory` method run on a batch by mapping over its leading axis.
+
+    The method is compiled, one program per shape: called on the host, a measure is then
+    one XLA compilation rather than one per operation (a dozen, for a window's average),
+    and a call of a shape seen before compiles nothing.
+    """
+
+    @eqx.filter_jit
+    def compiled(self, args, kwargs):
         if self.x.ndim == 3:
             return jax.vmap(lambda trajectory: method(trajectory, *args, **kwargs))(self)
         return method(self, *args, **kwargs)
+
+    @functools.wraps(method)
+    def wrapper(self, *args, **kwargs):
+        return compiled(self, _as_arrays(args), _as_arrays(kwargs))
 
     return wrapper
 
