@@ -59,6 +59,11 @@ def newton_fixed_point(gait, r0, robot, controller, setup: FixedPointSetup):
 
     def newton_step(carry):
         r, _, steps, _ = carry
+        # Under `vmap` the loop steps every rollout of a batch until the last is done, the
+        # finished ones' steps discarded; one whose iterate is no longer finite is mapped
+        # from its start instead, since a rollout from a NaN state would reject every step
+        # up to its step budget.
+        r = jnp.where(jnp.all(jnp.isfinite(r)), r, r0)
         jacobian, mapped = map_and_jacobian(r)
         residual = mapped - r
         step = jnp.linalg.solve(jacobian - eye, -residual)

@@ -43,27 +43,33 @@ def _orbits(robot, gaits, controller, options, setup, settle_periods):
         x = jnp.zeros(2 * robot.n_links + 4)
         if settle_periods:
             x = one_period(robot, gait, controller, x, options, settle_periods).x[-1]
-        r, _, steps = newton_fixed_point(gait, reduction.reduce(x), robot, controller, setup)
+        start = reduction.reduce(x)
+        r, _, steps = newton_fixed_point(gait, start, robot, controller, setup)
+        found = jnp.all(jnp.isfinite(r))
+        # Where Newton found nothing (r is NaN) the map is evaluated at the start instead, and
+        # masked below: a rollout from a NaN state would reject every step up to the step
+        # budget, and under vmap the whole batch would wait for it.
         jacobian, (mapped, (end, work, absolute_work), success) = map_jacobian_and_ends(
-            r, robot, gait, controller, setup.options
+            jnp.where(found, r, start), robot, gait, controller, setup.options
         )
         multipliers = jnp.linalg.eigvals(jacobian)
         multipliers = multipliers[jnp.argsort(-jnp.abs(multipliers))]
         state = reduction.lift(r)
-        converged = jnp.all(jnp.isfinite(r)) & success
-        return dict(
+        converged = found & success
+        found = dict(
             state=state,
             reduced=r,
-            period=gait.period,
             displacement=heading_frame_displacement(robot.n_links, state, end),
             work=work,
             absolute_work=absolute_work,
             multipliers=multipliers,
             jacobian=jacobian,
             residual=jnp.max(jnp.abs(mapped - r)),
-            newton_steps=steps,
-            converged=converged,
         )
+        # What Newton found is NaN where it found no orbit (or the period's rollout failed
+        # there), so that no measure of a gait without an orbit reads as one.
+        found = {k: jnp.where(converged, v, jnp.nan) for k, v in found.items()}
+        return dict(found, period=gait.period, newton_steps=steps, converged=converged)
 
     return eqx.filter_vmap(one)(gaits)
 
@@ -91,8 +97,10 @@ def periodic_orbits(
 
     **Returns:** a `PeriodicOrbit` whose fields (but `robot`) lead with B, and so do its
     measures (`forward_velocity`, `spectral_radius`, ...). `converged` is False where
-    Newton did not find the orbit, or the period's rollout failed; the other fields are
-    NaN there, and only there.
+    Newton did not find the orbit within `max_newton_steps`, or the period's rollout
+    failed; there, and only there, what Newton finds (`state`, `reduced`, `displacement`,
+    `work`, `absolute_work`, `multipliers`, `jacobian`, `residual`) and the measures read
+    from it are NaN, while `period` and `newton_steps` keep their values.
 
     **Raises:** `ValueError` as `periodic_orbit` for ground or gaits without the plane's
     symmetry, and for gait leaves that do not share one leading batch axis.

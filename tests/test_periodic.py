@@ -247,3 +247,24 @@ def test_a_batch_of_orbits_is_each_orbit_found_alone():
         )
     with pytest.raises(ValueError, match="every array leaf leading with the same batch size"):
         js.periodic_orbits(robot, js.LateralUndulation(amplitudes, 2.0, 0.6), CONTROLLER)
+
+
+def test_a_batch_marks_the_gaits_whose_orbit_newton_did_not_find():
+    """From rest with one Newton step, a gait of zero amplitude has its orbit (rest maps to
+    rest) and an undulating one has not: the batch says so, and what Newton found is NaN
+    for that gait alone."""
+    gaits = js.LateralUndulation(
+        np.array([0.0, 0.5]), np.full(2, 2.0), np.full(2, 0.6), np.zeros(2)
+    )
+    batch = js.periodic_orbits(_robot(), gaits, CONTROLLER, settle_periods=0, max_newton_steps=1)
+    np.testing.assert_array_equal(batch.converged, [True, False])
+    np.testing.assert_array_equal(batch.newton_steps, [1, 1])
+    np.testing.assert_allclose(batch.period, 2 * np.pi / 2.0)
+    for name in ("state", "reduced", "displacement", "work", "absolute_work", "multipliers",
+                 "jacobian", "residual"):  # fmt: skip
+        value = np.asarray(getattr(batch, name))
+        assert np.all(np.isfinite(value[0])), name
+        assert np.all(np.isnan(value[1])), name
+    np.testing.assert_allclose(batch.reduced[0], 0.0, atol=1e-14)
+    assert np.isfinite(batch.spectral_radius[0]) and np.isnan(batch.spectral_radius[1])
+    assert np.isnan(batch.forward_velocity[1])
