@@ -248,14 +248,17 @@ def _levenberg_marquardt(
 
 
 def _takes_value(optimizer, opt_state) -> bool:
+    """Whether the optimiser keeps the loss and its gradient in its state (`optax.lbfgs`'s
+    line search does), and so takes `value`, `grad` and `value_fn`."""
     if not isinstance(optimizer, optax.GradientTransformationExtraArgs):
         return False
     try:
-        optax.tree_utils.tree_get(opt_state, "value")
-        optax.tree_utils.tree_get(opt_state, "grad")
+        # None where the state holds no such entry (optax's default), rather than an error.
+        value = optax.tree_utils.tree_get(opt_state, "value")
+        grad = optax.tree_utils.tree_get(opt_state, "grad")
     except (KeyError, ValueError):
         return False
-    return True
+    return value is not None and grad is not None
 
 
 class FitHistory(eqx.Module):

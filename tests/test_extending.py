@@ -13,6 +13,7 @@ from typing import ClassVar
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 import pytest
 from jaxtyping import Array, Float
 
@@ -145,3 +146,12 @@ def test_a_law_without_a_derivative_at_rest_is_refused_by_the_fit_with_its_cause
     observed = np.zeros((5, 2))
     with pytest.raises(ValueError, match="NaiveQuadraticDrag.*jnp.sqrt.*optax.lbfgs"):
         js.fit_friction(guess, gait, controller, ts, observed, steps=3)
+    # An optax optimiser steps on the reverse-mode gradient, which the NaN does not reach
+    # (it flows to the fixed start's cotangent): the fit stands, and its standard errors,
+    # from the forward-mode Jacobian, are NaN with a warning that says why.
+    with pytest.warns(RuntimeWarning, match="NaiveQuadraticDrag.*standard errors are NaN"):
+        fit = js.fit_friction(
+            guess, gait, controller, ts, observed, steps=2, optimizer=optax.sgd(1e-3)
+        )
+    assert np.isfinite(fit.rms) and np.isfinite(fit.coefficients["c"])
+    assert np.isnan(fit.standard_errors["c"])
