@@ -45,17 +45,17 @@ def _orbits(robot, gaits, controller, options, setup, settle_periods):
             x = one_period(robot, gait, controller, x, options, settle_periods).x[-1]
         start = reduction.reduce(x)
         r, _, steps = newton_fixed_point(gait, start, robot, controller, setup)
-        found = jnp.all(jnp.isfinite(r))
+        finite = jnp.all(jnp.isfinite(r))
         # Where Newton found nothing (r is NaN) the map is evaluated at the start instead, and
         # masked below: a rollout from a NaN state would reject every step up to the step
         # budget, and under vmap the whole batch would wait for it.
         jacobian, (mapped, (end, work, absolute_work), success) = map_jacobian_and_ends(
-            jnp.where(found, r, start), robot, gait, controller, setup.options
+            jnp.where(finite, r, start), robot, gait, controller, setup.options
         )
         multipliers = jnp.linalg.eigvals(jacobian)
         multipliers = multipliers[jnp.argsort(-jnp.abs(multipliers))]
         state = reduction.lift(r)
-        converged = found & success
+        converged = finite & success
         found = dict(
             state=state,
             reduced=r,
