@@ -175,51 +175,94 @@ def piecewise_impulse(
     **Returns:** `(impulse (n, *B), force (K, *B), modes (K, *B), converged (*B))`: the
     components' forces $-D_k'$ and pieces at the minimiser.
     """
-    component = jnp.arange(free.shape[0]).reshape((-1,) + (1,) * (free.ndim - 1))
-    n = len(jac)
-    diagonal = isinstance(metric, tuple)
-
-    def closures(jac, free, pieces, metric, momentum, h):
-        stiffness = -h * pieces.slope
-
-        def velocity(x):
-            return free + sum(jac[a] * x[a] for a in range(n))
-
-        def force(v, mode):
-            outer = pieces.outer_mean + mode.astype(v.dtype) * pieces.outer_half
-            return jnp.where(mode == 0, pieces.offset + pieces.slope * v, outer)
-
-        def mass(a, b):
-            if diagonal:
-                return metric[a] if a == b else 0.0
-            return metric[a, b]
-
-        def newton_step(x, v, mode):
-            f = force(v, mode)
-            k = jnp.where(mode == 0, stiffness, 0.0)
-            kj = [k * jac[a] for a in range(n)]
-            gradient = []
-            for a in range(n):
-                inertial = (
-                    metric[a] * x[a] if diagonal else sum(metric[a, b] * x[b] for b in range(n))
-                )
-                if momentum is not None:
-                    inertial = inertial - momentum[a]
-                gradient.append(inertial - h * jnp.sum(jac[a] * f, axis=0))
-            hessian = [
-                [mass(a, b) + jnp.sum(kj[a] * jac[b], axis=0) for b in range(a + 1)]
-                for a in range(n)
-            ]
-            return _solve_symmetric(hessian, [-g for g in gradient])
-
-        return velocity, force, newton_step
-
-    frozen = jax.lax.stop_gradient((jac, free, pieces, metric, momentum, h))
-    velocity, _, newton_step = closures(*frozen)
-    frozen_jac = frozen[0]
-    lo, hi = (
-        e if isinstance(e, float) else jax.lax.stop_gradient(e) for e in (pieces.lo, pieces.hi)
+    problem = StepProblem(jac, free, pieces, metric, momentum, h)
+    x, mode, converged = active_set_walk(
+        without_gradients(problem), warm_start, stick_velocity, iterations
     )
+    impulse, force = at_minimiser(problem, x, mode)
+    return impulse, force, mode, converged
+
+
+class StepProblem(eqx.Module):
+    r"""The step's convex problem
+    $\tfrac12\Delta\nu^T\mathbf M\Delta\nu - \Delta\nu^T\mathbf r
+    + h\sum_k D_k(a_k + \mathbf j_k\cdot\Delta\nu)$ (see `piecewise_impulse` for the
+    fields), with its component velocities, forces, gradient and Newton step."""
+
+    jac: tuple
+    free: Array
+    pieces: Pieces
+    metric: tuple | Array
+    momentum: Array | None
+    h: Array | float
+
+    @property
+    def n_unknowns(self) -> int:
+        return len(self.jac)
+
+    def velocity(self, x):
+        return self.free + sum(self.jac[a] * x[a] for a in range(self.n_unknowns))
+
+    def direction_velocity(self, d):
+        """The change of the component velocities along a change `d` of the unknowns."""
+        return sum(self.jac[a] * d[a] for a in range(self.n_unknowns))
+
+    def force(self, v, mode):
+        pieces = self.pieces
+        outer = pieces.outer_mean + mode.astype(v.dtype) * pieces.outer_half
+        return jnp.where(mode == 0, pieces.offset + pieces.slope * v, outer)
+
+    def classify(self, v):
+        lo, hi = self.pieces.lo, self.pieces.hi
+        return jnp.where(v >= hi, 1, jnp.where(v <= lo, -1, 0)).astype(jnp.int32)
+
+    def _mass(self, a, b):
+        if isinstance(self.metric, tuple):
+            return self.metric[a] if a == b else 0.0
+        return self.metric[a, b]
+
+    def gradient(self, x, f):
+        """The gradient in the unknowns at `x`, where the components' forces are `f`."""
+        n = self.n_unknowns
+        gradient = []
+        for a in range(n):
+            if isinstance(self.metric, tuple):
+                inertial = self.metric[a] * x[a]
+            else:
+                inertial = sum(self.metric[a, b] * x[b] for b in range(n))
+            if self.momentum is not None:
+                inertial = inertial - self.momentum[a]
+            gradient.append(inertial - self.h * jnp.sum(self.jac[a] * f, axis=0))
+        return gradient
+
+    def newton_step(self, x, v, mode):
+        """The Newton step of the quadratic on the pieces `mode`, from `x`."""
+        n = self.n_unknowns
+        gradient = self.gradient(x, self.force(v, mode))
+        k = jnp.where(mode == 0, -self.h * self.pieces.slope, 0.0)
+        kj = [k * self.jac[a] for a in range(n)]
+        hessian = [
+            [self._mass(a, b) + jnp.sum(kj[a] * self.jac[b], axis=0) for b in range(a + 1)]
+            for a in range(n)
+        ]
+        return _solve_symmetric(hessian, [-g for g in gradient])
+
+
+def without_gradients(tree):
+    """`tree` with its arrays cut from differentiation; its numbers (a sliding law's band
+    edges, a step) stay numbers, so that the walk compares with constants."""
+    return jax.tree_util.tree_map(
+        lambda a: a if isinstance(a, (int, float)) else jax.lax.stop_gradient(a), tree
+    )
+
+
+def active_set_walk(problem: StepProblem, warm_start, stick_velocity, iterations):
+    """The minimiser of a `StepProblem` (without gradients) and its pieces, by the active-set
+    walk, from `warm_start` (see `piecewise_impulse`): `(x (n, *B), modes (K, *B),
+    converged (*B))`."""
+    free = problem.free
+    component = jnp.arange(free.shape[0]).reshape((-1,) + (1,) * (free.ndim - 1))
+    lo, hi = problem.pieces.lo, problem.pieces.hi
 
     def tolerance(edge):
         if isinstance(edge, float):
@@ -227,9 +270,6 @@ def piecewise_impulse(
         return 1e-6 * stick_velocity + 1e-12 * jnp.where(jnp.isfinite(edge), jnp.abs(edge), 0.0)
 
     tol_lo, tol_hi = tolerance(lo), tolerance(hi)
-
-    def classify(v):
-        return jnp.where(v >= hi, 1, jnp.where(v <= lo, -1, 0)).astype(jnp.int32)
 
     def on_own_piece(v, mode):
         return jnp.where(
@@ -240,8 +280,8 @@ def piecewise_impulse(
 
     def walk(carry):
         i, x, v, mode, _ = carry
-        d = newton_step(x, v, mode)
-        q = sum(frozen_jac[a] * d[a] for a in range(n))
+        d = problem.newton_step(x, v, mode)
+        q = problem.direction_velocity(d)
         inverse_q = 1.0 / jnp.where(q == 0, 1.0, q)
         to_upper = (hi - v) * inverse_q
         to_lower = (lo - v) * inverse_q
@@ -268,7 +308,7 @@ def piecewise_impulse(
         # every component is classified by its velocity there and the walk goes on, from
         # its own piece, decreasing the function.
         ended = reached & jnp.all(on_own_piece(v, mode), axis=0)
-        mode = jnp.where(reached & ~ended, classify(v), mode)
+        mode = jnp.where(reached & ~ended, problem.classify(v), mode)
         return i + 1, x, v, mode, ended
 
     def running(carry):
@@ -279,34 +319,39 @@ def piecewise_impulse(
     # their middle piece (stuck, or a contact pressing) held there and the others
     # classified by their velocity.
     x0, modes0 = jax.lax.stop_gradient(warm_start)
-    v0 = velocity(x0)
-    mode0 = jnp.where(modes0 == 0, 0, classify(v0))
+    v0 = problem.velocity(x0)
+    mode0 = jnp.where(modes0 == 0, 0, problem.classify(v0))
     carry = (0, x0, v0, mode0, jnp.zeros(free.shape[1:], bool))
     # A rollout whose walk ended sits at the Newton point of its own piece: the minimiser.
     _, x, _, mode, converged = jax.lax.while_loop(running, walk, carry)
+    return x, mode, converged
 
-    # The minimiser's derivative is that of the optimality conditions on its piece: the
-    # derivative of one Newton step there, whose value is the minimiser itself (the step
-    # is zero). Taken only when differentiated, so a forward pass solves no extra system.
+
+def at_minimiser(problem: StepProblem, x, mode):
+    """The minimiser `x` (found without gradients, on the pieces `mode`) and the components'
+    forces there, with the derivative of the optimality conditions on that piece: the
+    derivative of one Newton step there, whose value is the minimiser itself (the step is
+    zero). Taken only when differentiated, so a forward pass solves no extra system.
+
+    **Returns:** `(impulse (n, *B), force (K, *B))`."""
+
     @jax.custom_jvp
-    def minimiser(x, mode, parameters):
+    def minimiser(x, mode, problem):
         return x
 
     @minimiser.defjvp
     def _(primals, tangents):
-        x, mode, parameters = primals
+        x, mode, problem = primals
 
-        def newton_point(parameters):
-            velocity, _, newton_step = closures(*parameters)
-            return x + newton_step(x, velocity(x), mode)
+        def newton_point(problem):
+            return x + problem.newton_step(x, problem.velocity(x), mode)
 
-        _, tangent = jax.jvp(newton_point, (parameters,), (tangents[2],))
+        _, tangent = jax.jvp(newton_point, (problem,), (tangents[2],))
         return x, tangent
 
-    parameters = (jac, free, _differentiable(pieces), metric, momentum, h)
-    impulse = minimiser(jax.lax.stop_gradient(x), mode, parameters)
-    velocity, force, _ = closures(jac, free, pieces, metric, momentum, h)
-    return impulse, force(velocity(impulse), mode), mode, converged
+    differentiable = eqx.tree_at(lambda p: p.pieces, problem, _differentiable(problem.pieces))
+    impulse = minimiser(jax.lax.stop_gradient(x), mode, differentiable)
+    return impulse, problem.force(problem.velocity(impulse), mode)
 
 
 def _differentiable(pieces: Pieces) -> Pieces:

@@ -8,9 +8,14 @@ from __future__ import annotations
 import equinox as eqx
 import jax.numpy as jnp
 
-from ._piecewise import _concatenate_pieces, piecewise_impulse
 from ._schema import supports_batch_minor
-from ._step_terms import contact_forces, contact_terms, ground_pieces, next_state
+from ._step_terms import (
+    contact_forces,
+    contact_terms,
+    ground_pieces,
+    next_state,
+    step_impulse,
+)
 from ._trig import sincos
 from .kinematics import cumulative_sum, k_products, k_transpose_products, v_products
 
@@ -113,7 +118,8 @@ def moreau_step(
         jnp.concatenate([s, c]),
     )
     free = jnp.concatenate([c * v_x + s * v_y, -s * v_x + c * v_y])
-    pieces = ground_pieces(robot, robot.normal_load_mass, s, stick_velocity)
+    ground = ground_pieces(robot, robot.normal_load_mass, s, stick_velocity)
+    pieces = None
     warm_impulse, warm_modes, warm_normal = warm_start
     if obstacles:
         contact = contact_terms(
@@ -140,12 +146,21 @@ def moreau_step(
             warm_modes = warm_modes.at[2 * n :].set(2)
         jac = tuple(jnp.concatenate([a, b]) for a, b in zip(jac, contact.jac, strict=True))
         free = jnp.concatenate([free, contact.free])
-        pieces = _concatenate_pieces(pieces, contact.pieces)
+        pieces = contact.pieces
     total_mass = n * m * jnp.ones_like(inertia)
     metric = (inertia, total_mass, total_mass)
     iterations = 4 * free.shape[0] + 32 if max_iterations is None else max_iterations
-    impulse, force, modes, converged = piecewise_impulse(
-        jac, free, pieces, metric, h, (warm_impulse, warm_modes), stick_velocity, iterations
+    impulse, force, modes, converged = step_impulse(
+        robot,
+        ground,
+        jac,
+        free,
+        pieces,
+        metric,
+        h,
+        (warm_impulse, warm_modes),
+        stick_velocity,
+        iterations,
     )
 
     # 4. The new velocities (`next_state` takes the configuration on from the midpoint).
@@ -182,5 +197,3 @@ def moreau_step(
         impulses,
     )
     return y_new, (impulse, modes, warm_normal), converged
-
-

@@ -214,10 +214,15 @@ class Requirement:
     summary: str
 
 
+# The friction laws the step takes, in words.
+TIME_STEPPING_FRICTION = (
+    "a friction law whose dissipation is convex (CoulombFriction, exact or smoothed; "
+    "DirectionalCoulombFriction, exact, or smoothed with its larger tangential coefficient "
+    "at most three times the smaller; ViscousFriction)"
+)
 OBSTACLES_NEED_TIME_STEPPING = (
     "obstacles (pegs, walls) are resolved by MoreauTimeStepping, which needs a linearising "
-    "or a torque controller and exact Coulomb friction (CoulombFriction or "
-    "DirectionalCoulombFriction without smoothing) or ViscousFriction; got {case}"
+    f"or a torque controller and {TIME_STEPPING_FRICTION}; got {{case}}"
 )
 
 
@@ -232,8 +237,20 @@ def _time_stepping_part(robot, controller) -> str:
     return "controller"
 
 
+def _not_monotone(robot) -> str:
+    """Why a smoothed law is not one the step takes, or nothing."""
+    friction = robot.friction
+    if getattr(friction, "smoothing", None) is None or friction.smooth_dissipative():
+        return ""
+    return (
+        " (its smoothed tangential force is not monotone in the slip: the larger tangential "
+        "coefficient is more than three times the smaller, so the step's problem would not "
+        "be convex)"
+    )
+
+
 def _time_stepping_refusal(robot, controller, solver) -> str:
-    case = described(robot, controller)
+    case = described(robot, controller) + _not_monotone(robot)
     if robot.has_obstacles:
         return OBSTACLES_NEED_TIME_STEPPING.format(case=case)
     if exact_friction(robot):
@@ -245,10 +262,9 @@ def _time_stepping_refusal(robot, controller, solver) -> str:
             "(m/s), or pass a solver yourself"
         )
     return (
-        "solver MoreauTimeStepping needs an exact Coulomb-type friction law (CoulombFriction "
-        "or DirectionalCoulombFriction without smoothing) or ViscousFriction, and a "
-        "linearising controller (such as LinearisingPD) or a torque controller (such as "
-        f"TorquePD), got {case}"
+        f"solver MoreauTimeStepping needs {TIME_STEPPING_FRICTION}, and a linearising "
+        "controller (such as LinearisingPD) or a torque controller (such as TorquePD), got "
+        f"{case}"
     )
 
 
@@ -285,8 +301,9 @@ REQUIREMENTS: tuple[Requirement, ...] = (
         supports_time_stepping,
         _time_stepping_part,
         _time_stepping_refusal,
-        "`MoreauTimeStepping` needs a linearising or a torque controller, and exact "
-        "Coulomb-type or viscous friction (its step's terms are piecewise quadratic)",
+        "`MoreauTimeStepping` needs a linearising or a torque controller, and a friction "
+        "law its step can take: exact Coulomb-type or viscous (piecewise quadratic), or "
+        "smooth and dissipative (`smooth_dissipative`: the smoothed Coulomb laws)",
     ),
     Requirement(
         "contacts",
@@ -371,9 +388,11 @@ def default_solver(robot: SnakeRobot, controller: AbstractController) -> diffrax
       friction is smooth.
 
     **Raises:** `SolverRefusal` (a `ValueError`) for a case that no solver of jaxsnake
-    integrates: obstacles on smoothed friction, or exact friction or obstacles under a
-    controller that is neither linearising nor sets the torques; the message says what to
-    change. The measurements behind the rules are in `benchmarks/results/solver-table.md`.
+    integrates: exact friction or obstacles under a controller that is neither
+    linearising nor sets the torques, or obstacles on a friction law whose dissipation the
+    implicit step cannot take (a smoothed directional law whose tangential force is not
+    monotone, a law of one's own that declares none of the step's forms); the message
+    says what to change. The measurements behind the rules are in `benchmarks/results/solver-table.md`.
     """
     solver = default_rule(robot, controller).solver()
     check_solver(robot, controller, solver)

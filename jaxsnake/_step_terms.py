@@ -22,7 +22,9 @@ from ._piecewise import (
     _contact_pieces,
     _coulomb_pieces,
     _viscous_pieces,
+    piecewise_impulse,
 )
+from ._smooth_impulse import smooth_impulse
 from .environment import contact_geometry
 from .robot import SnakeRobot
 
@@ -35,6 +37,8 @@ __all__ = [
     "contacts_per_link_of",
     "contacts_resolved",
     "ground_pieces",
+    "smooth_ground_force",
+    "step_impulse",
 ]
 
 # Under contacts_per_link = "auto": a link resolves its three nearest pegs and both ends
@@ -45,7 +49,10 @@ AUTO_WALLS = 2
 
 def ground_pieces(robot, normal_load_mass, like, stick_velocity):
     """Each link's tangential then normal ground friction: a sliding law's pieces (exact,
-    stuck within `stick_velocity`) or a viscous law's, `(2N, *B)`."""
+    stuck within `stick_velocity`) or a viscous law's, `(2N, *B)`; None for a smooth law
+    (`smooth_ground_force`)."""
+    if robot.friction.smooth_dissipative():
+        return None
     bounds = robot.friction.sliding_force_bounds(normal_load_mass)
     if bounds is not None:
         forward, backward, normal = bounds
@@ -55,6 +62,65 @@ def ground_pieces(robot, normal_load_mass, like, stick_velocity):
         return _coulomb_pieces(upper, lower, stick_velocity)
     ct, cn = robot.friction.viscous_coefficients()
     return _concatenate_pieces(_viscous_pieces(ct, like), _viscous_pieces(cn, like))
+
+
+def smooth_ground_force(robot, normal_load_mass):
+    """For a smooth dissipative law (`AbstractFriction.smooth_dissipative`), the function
+    from each link's tangential then normal velocity `(2N, *B)` to its force and the
+    force's derivative in that velocity, by forward mode (the law is separable, so one
+    tangent gives every component's); None for other laws."""
+    friction = robot.friction
+    if not friction.smooth_dissipative():
+        return None
+    n = robot.n_links
+
+    def force(v):
+        def law(v_t, v_n):
+            return friction.link_frame_force(normal_load_mass, v_t, v_n)
+
+        ones = jnp.ones_like(v[:n])
+        (f_t, f_n), (df_t, df_n) = jax.jvp(law, (v[:n], v[n:]), (ones, ones))
+        return jnp.concatenate([f_t, f_n]), jnp.concatenate([df_t, df_n])
+
+    return force
+
+
+def step_impulse(
+    robot,
+    ground,
+    jac,
+    free,
+    pieces,
+    metric,
+    h,
+    warm_start,
+    stick_velocity,
+    iterations,
+    momentum=None,
+):
+    """The minimiser of the step's problem whose first 2N components are the ground's:
+    `ground`, their pieces (`ground_pieces`) or, for a smooth law, None; `pieces`, the
+    other components' (None when there are none). The walk alone minimises a piecewise
+    quadratic problem (`jaxsnake._piecewise.piecewise_impulse`); a smooth law's needs the
+    outer Newton loop of `jaxsnake._smooth_impulse`. Returns what both return."""
+    if ground is not None:
+        every = ground if pieces is None else _concatenate_pieces(ground, pieces)
+        return piecewise_impulse(
+            jac, free, every, metric, h, warm_start, stick_velocity, iterations, momentum=momentum
+        )
+    return smooth_impulse(
+        jac,
+        free,
+        smooth_ground_force(robot, robot.normal_load_mass),
+        2 * robot.n_links,
+        pieces,
+        metric,
+        h,
+        warm_start,
+        stick_velocity,
+        iterations,
+        momentum=momentum,
+    )
 
 
 def contacts_per_link_of(environment, contacts_per_link):

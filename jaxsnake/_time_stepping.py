@@ -1,4 +1,5 @@
 r"""Exact Coulomb friction by implicit time-stepping: stick and slip resolved in every step.
+A smoothed law's log-cosh dissipation enters the same step (`jaxsnake._smooth_impulse`).
 
 Under the linearising controller (2.44) the joint angles obey $\ddot\phi = \bar{\mathbf u}$
 (2.45a), which does not involve friction. Ground friction then acts only through the three
@@ -71,13 +72,15 @@ DEFAULT_STEP = 1e-3
 
 def supports_time_stepping(robot: SnakeRobot, controller: AbstractController) -> bool:
     """Whether `MoreauTimeStepping` applies: a linearising controller (2.44) or a torque
-    controller, and a friction law whose dissipation is piecewise quadratic, an exact
-    rate-independent law (one that gives `sliding_force_bounds`) or a linear viscous one
-    (`viscous_coefficients`)."""
+    controller, and a friction law whose dissipation is convex and that the step can
+    take: an exact rate-independent law (one that gives `sliding_force_bounds`), a linear
+    viscous one (`viscous_coefficients`), both piecewise quadratic, or a smooth
+    dissipative one (`smooth_dissipative`, the smoothed Coulomb laws)."""
     friction = robot.friction
     return isinstance(controller, (AbstractLinearisingController, AbstractTorqueController)) and (
         friction.sliding_force_bounds(robot.mass) is not None
         or friction.viscous_coefficients() is not None
+        or friction.smooth_dissipative()
     )
 
 
@@ -97,11 +100,13 @@ class MoreauTimeStepping(diffrax.AbstractSolver):
     linearising controller (2.44) the shape is prescribed and the problem has the three
     unknowns $(\dot\theta_N, \dot{\mathbf p})$ (see `jaxsnake._time_stepping`); under a
     torque controller such as `TorquePD` it has all N + 2 velocities, with the torques
-    implicit and a `max_torque` exact (see `jaxsnake._torque_step`). First order, with
-    a constant step `dt0` (default 1 ms); the tolerances `rtol` and `atol` do not apply to
-    it. The default solver of `jaxsnake.simulate` and `jaxsnake.sweep` for
-    `CoulombFriction` and `DirectionalCoulombFriction` without smoothing, and for any
-    robot among obstacles (an `Environment` with pegs or walls), viscous ground included.
+    implicit and a `max_torque` exact (see `jaxsnake._torque_step`). A smoothed Coulomb
+    law enters the same problem through its log-cosh dissipation, minimised by an outer
+    Newton loop (see `jaxsnake._smooth_impulse`). First order, with a constant step `dt0`
+    (default 1 ms); the tolerances `rtol` and `atol` do not apply to it. The default
+    solver of `jaxsnake.simulate` and `jaxsnake.sweep` for `CoulombFriction` and
+    `DirectionalCoulombFriction` without smoothing, and for any robot among obstacles
+    (an `Environment` with pegs or walls), viscous and smoothed ground included.
 
     The work quadratures and the torques `u` of the `Trajectory` are the scheme's own: `u`
     at a save time is the torque of the step that ends there (linearly interpolated
@@ -112,8 +117,9 @@ class MoreauTimeStepping(diffrax.AbstractSolver):
 
     - `stick_velocity`: the band $|v| < \delta$ (m/s) in which a stuck link is held by a
       stiff linear force (the largest speed at which a stuck link creeps), default 1e-8.
-    - `max_iterations`: the most active-set iterations per step; the step fails (reported,
-      never silent) if the walk has not ended by then. Default: four per component of the
+    - `max_iterations`: the most active-set iterations per walk; the step fails (reported,
+      never silent) if the walk has not ended by then, or if a smoothed law's Newton loop
+      has not converged within its 40 iterations. Default: four per component of the
       step's problem, plus 32.
     - `contacts_per_link`: among obstacles (`jaxsnake.Environment`), each step resolves
       only the contacts of each link that are nearest (smallest gap at the step's

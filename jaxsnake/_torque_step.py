@@ -38,8 +38,9 @@ $(t_n, \mathbf q_n, \mathbf v_n)$ with step $h$:
 The optimality condition of step 2 is the discrete form of (2.33),
 $\mathbf M(\mathbf v_{n+1} - \mathbf v_n) = h(\mathbf b + \mathbf D^T\mathbf u
 + \mathbf J^T\mathbf f_R)$, with each friction component in the subdifferential of its
-dissipation: stick is exact. Every term is piecewise quadratic, so the active-set walk of
-`jaxsnake._piecewise` minimises it exactly, with a dense $(N+2)\times(N+2)$ Cholesky
+dissipation: stick is exact. Every term is piecewise quadratic (a smoothed law's log-cosh
+dissipation is not, and `jaxsnake._smooth_impulse` wraps the walk in a Newton loop for
+it), so the active-set walk of `jaxsnake._piecewise` minimises it exactly, with a dense $(N+2)\times(N+2)$ Cholesky
 factorisation per iteration; its gradients pass through the optimality conditions on the
 final piece. The torques the `Trajectory` reports are the scheme's own, the limit
 included. First order in $h$.
@@ -50,9 +51,15 @@ from __future__ import annotations
 import equinox as eqx
 import jax.numpy as jnp
 
-from ._piecewise import Pieces, _concatenate_pieces, piecewise_impulse
+from ._piecewise import Pieces, _concatenate_pieces
 from ._schema import supports_batch_minor
-from ._step_terms import contact_forces, contact_terms, ground_pieces, next_state
+from ._step_terms import (
+    contact_forces,
+    contact_terms,
+    ground_pieces,
+    next_state,
+    step_impulse,
+)
 from ._trig import sincos
 from .kinematics import (
     _difference,
@@ -203,10 +210,8 @@ def torque_step(
     ]
     rate = theta_dot[:-1] - theta_dot[1:]
     free = jnp.concatenate([c * v_x + s * v_y, -s * v_x + c * v_y, rate])
-    pieces = _concatenate_pieces(
-        ground_pieces(robot, robot.normal_load_mass, s, stick_velocity),
-        torque_pieces(torque, slope, limit, rate),
-    )
+    ground = ground_pieces(robot, robot.normal_load_mass, s, stick_velocity)
+    pieces = torque_pieces(torque, slope, limit, rate)
     warm_impulse, warm_modes, warm_normal = warm_start
     joints_end = 3 * n - 1
     if obstacles:
@@ -249,7 +254,9 @@ def torque_step(
         free = jnp.concatenate([free, contact.free])
         pieces = _concatenate_pieces(pieces, contact.pieces)
     iterations = 4 * free.shape[0] + 32 if max_iterations is None else max_iterations
-    change, force, modes, converged = piecewise_impulse(
+    change, force, modes, converged = step_impulse(
+        robot,
+        ground,
         tuple(jac),
         free,
         pieces,

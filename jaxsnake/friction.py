@@ -14,7 +14,9 @@ import abc
 from typing import ClassVar
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
 from ._checks import as_float_array, check_nonnegative, check_positive
@@ -65,6 +67,15 @@ class AbstractFriction(eqx.Module):
         `jaxsnake.MoreauTimeStepping` takes such a law as one more quadratic term of its
         step's convex problem."""
         return None
+
+    def smooth_dissipative(self) -> bool:
+        r"""Whether the law is smooth, separable and dissipative: its tangential force
+        depends on $v_t$ alone and its normal force on $v_n$ alone, each differentiable
+        and non-increasing, so that each is minus the derivative of a smooth convex
+        dissipation. `jaxsnake.MoreauTimeStepping` then takes the law's
+        `link_frame_force` and its forward-mode derivative as smooth terms of its step's
+        convex problem, by an outer Newton loop. False (the default) for other laws."""
+        return False
 
     @abc.abstractmethod
     def link_frame_force(
@@ -214,6 +225,11 @@ class CoulombFriction(AbstractFriction):
         weight = mass * self.g
         return weight * self.mu_t, weight * self.mu_t, weight * self.mu_n
 
+    def smooth_dissipative(self) -> bool:
+        r"""True when smoothed: $-mg\mu\tanh(v/\varepsilon)$ is minus the derivative of
+        $mg\mu\varepsilon\log\cosh(v/\varepsilon)$, component by component."""
+        return self.smoothing is not None
+
     def link_frame_force(self, mass, v_t, v_n):
         weight = mass * self.g
         return (
@@ -284,6 +300,20 @@ class DirectionalCoulombFriction(AbstractFriction):
             return None
         weight = mass * self.g
         return weight * self.mu_forward, weight * self.mu_backward, weight * self.mu_normal
+
+    def smooth_dissipative(self) -> bool:
+        r"""True when smoothed and the tangential force does not increase with $v_t$:
+        its slope is $-mg(\bar\mu + 2\Delta\mu s)\,ds/dv_t$ with $s \in (-1, 1)$, which
+        holds for every $v_t$ exactly when $\bar\mu \ge 2|\Delta\mu|$, i.e. when the
+        larger tangential coefficient is at most three times the smaller. Traced
+        coefficients are taken to satisfy it."""
+        if self.smoothing is None:
+            return False
+        leaves = (self.mu_forward, self.mu_backward)
+        if any(isinstance(a, jax.core.Tracer) for a in leaves):
+            return True
+        forward, backward = (np.asarray(a) for a in leaves)
+        return bool(np.all(forward + backward >= 2 * np.abs(forward - backward)))
 
     def link_frame_force(self, mass, v_t, v_n):
         weight = mass * self.g

@@ -131,12 +131,20 @@ LINEARISING_PD = jaxsnake.LinearisingPD(20.0, 5.0)
 @pytest.mark.parametrize(
     "tables, key, match, friction, controller",
     [
-        # Smoothed Coulomb friction is not piecewise quadratic.
+        # A smoothed directional law whose tangential force is not monotone (0.1 and
+        # 0.5): the step's problem would not be convex.
         (
-            {"friction": {"model": "coulomb", "smoothing": 0.01}},
+            {
+                "friction": {
+                    "model": "directional_coulomb",
+                    "mu_forward": 0.1,
+                    "mu_backward": 0.5,
+                    "smoothing": 0.01,
+                }
+            },
             "friction.smoothing",
-            "remove friction.smoothing",
-            jaxsnake.CoulombFriction(0.1, 0.5, smoothing=0.01),
+            "not monotone",
+            jaxsnake.DirectionalCoulombFriction(0.1, 0.5, 0.5, smoothing=0.01),
             LINEARISING_PD,
         ),
         # An ODE solver cannot resolve the contacts.
@@ -169,6 +177,8 @@ def test_obstacles_under_what_the_scheme_takes_and_a_slope_alone_are_accepted():
         # A torque controller, which the pegs can bend: all N + 2 velocities in the step.
         {"controller": {"type": "torque_pd"}},
         {"friction": {"model": "coulomb"}, "controller": {"type": "torque_pd", "max_torque": 3.0}},
+        # A smoothed law: its log-cosh dissipation enters the same step.
+        {"friction": {"model": "coulomb", "smoothing": 0.01}},
     ):
         robot, _, controller, sim = C.build(tiny(environment={"walls": WALLS}, **tables))
         assert isinstance(jaxsnake.default_solver(robot, controller), jaxsnake.MoreauTimeStepping)

@@ -107,11 +107,17 @@ def test_obstacles_need_the_time_stepping_scheme():
         jaxsnake.simulate(robot, still_gait(), CONTROLLER, 0.1, solver=diffrax.Dopri8())
     torque = jaxsnake.TorquePD(1.0, 0.1)
     assert isinstance(jaxsnake.default_solver(robot, torque), jaxsnake.MoreauTimeStepping)
+    # A smoothed law's log-cosh dissipation is taken by the step too.
     smoothed = robot_in(
         Environment(pegs=[[0.0, 0.5, 0.05]]), jaxsnake.CoulombFriction(0.1, 1, smoothing=0.01)
     )
+    assert isinstance(jaxsnake.default_solver(smoothed, CONTROLLER), jaxsnake.MoreauTimeStepping)
+    not_monotone = robot_in(
+        Environment(pegs=[[0.0, 0.5, 0.05]]),
+        jaxsnake.DirectionalCoulombFriction(0.1, 0.5, 1.0, smoothing=0.01),
+    )
     with pytest.raises(ValueError, match="obstacles"):
-        jaxsnake.default_solver(smoothed, CONTROLLER)
+        jaxsnake.default_solver(not_monotone, CONTROLLER)
 
 
 # ----------------------------------------------------------------------------------------

@@ -29,10 +29,9 @@ def expected_default(friction: str, controller: str, ground: str):
     """The support matrix as the issue states it, written independently of the table: the
     implicit step wherever the ground is exact or has obstacles; on smooth ground the
     Rosenbrock solver for TorquePD at these gains (damping rate 4 kd / J = 1224 /s and
-    12 245 /s, above both thresholds), an explicit solver otherwise; obstacles on smoothed
-    ground refused."""
+    12 245 /s, above both thresholds), an explicit solver otherwise. None is refused."""
     if ground == "pegs":
-        return None if friction == "smoothed Coulomb" else MOREAU
+        return MOREAU
     if friction.startswith("exact"):
         return MOREAU
     if controller.startswith("TorquePD"):
@@ -47,15 +46,9 @@ def test_the_matrix_has_every_friction_controller_and_ground():
 
 
 @pytest.mark.parametrize("cell", list(CASES), ids=lambda cell: "/".join(cell))
-def test_each_cell_defaults_to_the_expected_solver_or_is_refused_by_name(cell):
+def test_each_cell_defaults_to_the_expected_solver(cell):
     robot, controller = CASES[cell]
     expected = expected_default(*cell)
-    if expected is None:
-        with pytest.raises(rules.SolverRefusal, match="obstacles") as refused:
-            js.default_solver(robot, controller)
-        assert refused.value.part == "friction"
-        assert "smoothing" in str(refused.value)
-        return
     solver = js.default_solver(robot, controller)
     assert type(solver) is expected
     # The rollout's own check accepts its default: the same table decides both.
@@ -88,9 +81,20 @@ def test_each_refusal_names_the_part_to_change():
     refusal = _refusal(pegs, pd, diffrax.Tsit5())
     assert (refusal.part, refusal.reason) == ("solver", "contacts")
     assert "cannot resolve obstacle contacts" in str(refusal)
-    # The implicit step on a smoothed law: the friction.
-    refusal = _refusal(smoothed, pd, MOREAU())
+    # The implicit step takes a smoothed law, but not one whose force is not monotone
+    # (tangential coefficients 0.1 and 0.5): the friction, with the reason.
+    rules.check_solver(smoothed, pd, MOREAU())
+    not_monotone = js.SnakeRobot(
+        6, 0.07, 1.0, js.DirectionalCoulombFriction(0.1, 0.5, 1.0, smoothing=1e-3)
+    )
+    refusal = _refusal(not_monotone, pd, MOREAU())
     assert refusal.part == "friction" and "MoreauTimeStepping needs" in str(refusal)
+    assert "not monotone" in str(refusal)
+    # Just monotone (0.1 and 0.3) is taken.
+    monotone = js.SnakeRobot(
+        6, 0.07, 1.0, js.DirectionalCoulombFriction(0.1, 0.3, 1.0, smoothing=1e-3)
+    )
+    rules.check_solver(monotone, pd, MOREAU())
     # The implicit step under a controller it has no step for: the controller; exact
     # friction on open ground can be smoothed instead.
     assert _refusal(viscous, _Unactuated(), MOREAU()).part == "controller"
@@ -163,12 +167,21 @@ def _config(friction=None, environment=None, controller=None, solver=None):
 
 
 PEGS = [[0.0, 0.2, 0.03]]
-SMOOTHED = {"model": "coulomb", "mu_t": 0.1, "mu_n": 1.0, "smoothing": 0.01}
+# A smoothed law whose tangential force is not monotone (coefficients 0.1 and 0.5).
+NOT_MONOTONE = {
+    "model": "directional_coulomb",
+    "mu_forward": 0.1,
+    "mu_backward": 0.5,
+    "mu_normal": 1.0,
+    "smoothing": 0.01,
+}
 
 
 def _library_case(pegs: bool, smoothed: bool, solver):
     friction = (
-        js.CoulombFriction(0.1, 1.0, smoothing=0.01) if smoothed else js.ViscousFriction(1.0, 10.0)
+        js.DirectionalCoulombFriction(0.1, 0.5, 1.0, smoothing=0.01)
+        if smoothed
+        else js.ViscousFriction(1.0, 10.0)
     )
     environment = js.Environment(pegs=PEGS) if pegs else None
     robot = js.SnakeRobot(3, 0.07, 1.0, friction, environment=environment)
@@ -184,12 +197,12 @@ def _library_case(pegs: bool, smoothed: bool, solver):
             (True, False, diffrax.Tsit5()),
         ),
         (
-            dict(environment={"pegs": PEGS}, friction=SMOOTHED),
+            dict(environment={"pegs": PEGS}, friction=NOT_MONOTONE),
             "friction.smoothing",
             (True, True, None),
         ),
         (
-            dict(friction=SMOOTHED, solver="MoreauTimeStepping"),
+            dict(friction=NOT_MONOTONE, solver="MoreauTimeStepping"),
             "simulation.solver",
             (False, True, MOREAU()),
         ),
@@ -202,6 +215,12 @@ def test_the_configuration_reads_the_same_table(tables, key, case):
     # The library refuses the same case.
     with pytest.raises(rules.SolverRefusal):
         resolve_options(*_library_case(*case)[:2], solver=case[2])
+
+
+def test_the_configuration_takes_smoothed_friction_among_obstacles():
+    smoothed = {"model": "coulomb", "mu_t": 0.1, "mu_n": 1.0, "smoothing": 0.01}
+    C.validate(_config(environment={"pegs": PEGS}, friction=smoothed))
+    C.validate(_config(friction=smoothed, solver="MoreauTimeStepping"))
 
 
 def _load_hooks():

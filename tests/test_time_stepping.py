@@ -16,7 +16,7 @@ import pytest
 import scipy.optimize
 
 import jaxsnake
-from jaxsnake import _piecewise, _prescribed_step
+from jaxsnake import _piecewise, _prescribed_step, _step_terms
 from jaxsnake._engine import add_batch_axis
 from jaxsnake.kinematics import link_positions
 
@@ -90,7 +90,9 @@ def test_viscous_friction_under_time_stepping_converges_to_the_smooth_solution()
     assert 1.6 < errors[0] / errors[1] < 2.5
 
 
-@pytest.mark.parametrize("friction", [jaxsnake.CoulombFriction(0.1, 1.0, smoothing=0.01)])
+@pytest.mark.parametrize(
+    "friction", [jaxsnake.DirectionalCoulombFriction(0.1, 0.5, 1.0, smoothing=0.01)]
+)
 def test_time_stepping_refuses_laws_it_cannot_resolve(friction):
     with pytest.raises(ValueError, match="MoreauTimeStepping needs"):
         jaxsnake.simulate(
@@ -304,10 +306,10 @@ def test_friction_power_is_never_positive_along_a_rollout():
     warm = solver.init(None, 0.0, 1.0, y, args)
     h = 2e-3
     captured = []
-    original = _prescribed_step.piecewise_impulse
+    original = _step_terms.piecewise_impulse
 
-    def capture(jac, free, *rest):
-        out = original(jac, free, *rest)
+    def capture(jac, free, *rest, **keywords):
+        out = original(jac, free, *rest, **keywords)
         impulse, force, _, converged = out
         v = free + sum(j * x for j, x in zip(jac, impulse, strict=True))
         captured.append((jnp.max(force * v), converged))
@@ -318,11 +320,11 @@ def test_friction_power_is_never_positive_along_a_rollout():
         y, warm, _ = _prescribed_step.moreau_step(*args, t, h, y, warm)
         return (y, warm), captured[-1]
 
-    _prescribed_step.piecewise_impulse = capture
+    _step_terms.piecewise_impulse = capture
     try:
         _, (power, converged) = jax.lax.scan(step, (y, warm), jnp.arange(1500) * h)
     finally:
-        _prescribed_step.piecewise_impulse = original
+        _step_terms.piecewise_impulse = original
     assert bool(jnp.all(converged))
     assert float(jnp.max(power)) <= 1e-12
 

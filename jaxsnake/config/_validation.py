@@ -328,8 +328,9 @@ def _config_refusal(robot, controller, solver, refusal) -> ConfigError:
         )
     if robot.has_obstacles and smoothed:
         return ConfigError(
-            f"friction.smoothing: {_OBSTACLES}; remove friction.smoothing (the exact "
-            "law's stick and slip are resolved with the contacts)",
+            f"friction.smoothing: {_OBSTACLES}; this smoothed law's tangential force is not "
+            "monotone, so remove friction.smoothing (the exact law's stick and slip are "
+            "resolved with the contacts)",
             "friction.smoothing",
         )
     if robot.has_obstacles and refusal.part == "friction":
@@ -340,9 +341,8 @@ def _config_refusal(robot, controller, solver, refusal) -> ConfigError:
         )
     if solver is not None:  # MoreauTimeStepping named for a case it cannot take
         return ConfigError(
-            "simulation.solver: MoreauTimeStepping needs exact coulomb or directional_coulomb "
-            "friction (no smoothing) or viscous friction, and a linearising or a torque "
-            "controller",
+            f"simulation.solver: MoreauTimeStepping needs {_STEPPED_FRICTION}, and a "
+            "linearising or a torque controller",
             "simulation.solver",
         )
     if refusal.part == "friction":  # exact friction that no default solver takes
@@ -379,9 +379,14 @@ def _check_memory(robot, n_save: int) -> None:
         raise ConfigError(str(error), key) from None
 
 
+_STEPPED_FRICTION = (
+    "coulomb friction, exact or smoothed, directional_coulomb friction, exact or smoothed "
+    "with its larger tangential coefficient at most three times the smaller, or viscous "
+    "friction"
+)
 _OBSTACLES = (
     "obstacles (environment.pegs, environment.walls) are resolved only by MoreauTimeStepping, "
-    "with exact coulomb or directional_coulomb friction (no smoothing) or viscous friction"
+    f"with {_STEPPED_FRICTION}"
 )
 
 
