@@ -122,6 +122,7 @@ nav:
       - Solver table: benchmarks/solver-table.md
       - Torque-controlled joints: benchmarks/torque-scheme.md
       - Torque control in the implicit step: benchmarks/torque-stepping.md
+      - Smoothed friction in the implicit step: benchmarks/smoothed-stepping.md
       - Large robots: benchmarks/large-robots.md
       - Slopes and obstacles: benchmarks/environments.md
       - Gait optimisation: benchmarks/optimisation.md
