@@ -130,6 +130,7 @@ nav:
       - Gait optimisation on Coulomb ground: benchmarks/optimisation-coulomb.md
       - Steady objectives: benchmarks/steady-objectives.md
       - Stability map: benchmarks/stability-map.md
+      - Orbit or rollout: benchmarks/settling.md
       - Friction identification: benchmarks/friction-fit.md
   - Developers:
       - Architecture and extending: architecture.md

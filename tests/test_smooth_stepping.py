@@ -180,11 +180,13 @@ def test_smoothed_ground_converges_first_order_to_the_same_law_by_diffrax(
 
 
 @pytest.mark.parametrize(
-    "controller", [js.LinearisingPD(20.0, 5.0), js.TorquePD(50.0, 5.0, max_torque=3.0)],
-    ids=["linearising", "torque-limited"],
+    "controller, mode",
+    [(js.LinearisingPD(20.0, 5.0), "reverse"), (js.TorquePD(50.0, 5.0, max_torque=3.0), "forward")],
+    ids=["linearising-reverse", "torque-limited-forward"],
 )  # fmt: skip
-def test_gradient_through_the_smoothed_step_matches_finite_differences(controller):
+def test_gradient_through_the_smoothed_step_matches_finite_differences(controller, mode):
     robot = _robot(js.CoulombFriction(0.1, 1.0, smoothing=SMOOTHING))
+    adjoint = diffrax.ForwardMode() if mode == "forward" else None
 
     def measure(parameters):
         amplitude, mu_t = parameters
@@ -193,11 +195,11 @@ def test_gradient_through_the_smoothed_step_matches_finite_differences(controlle
             js.CoulombFriction(mu_t, 1.0, smoothing=SMOOTHING),
         )  # fmt: skip
         gait = js.LateralUndulation(amplitude, 2.0, 0.6)
-        trajectory = _time_stepping(smoothed, gait, controller, 0.5, 1e-3)
+        trajectory = _time_stepping(smoothed, gait, controller, 0.5, 1e-3, adjoint=adjoint)
         return trajectory.position[-1, 0] + 0.1 * trajectory.work[-1]
 
     point = jnp.asarray([0.4, 0.1])
-    gradient = jax.grad(measure)(point)
+    gradient = (jax.jacfwd if mode == "forward" else jax.grad)(measure)(point)
     step = 1e-5
     for i in range(2):
         e = jnp.zeros(2).at[i].set(step)

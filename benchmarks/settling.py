@@ -1,0 +1,281 @@
+r"""A steady gait found directly against a plain rollout that waits for it to settle.
+
+For three gaits of the book's robot (W's: N = 10, viscous $c_t = 1$, $c_n = 10$,
+`LinearisingPD(20, 5)`), each started at rest, straight, 0.5 m off the x axis:
+
+- **slow**: `PathFollowing(LateralUndulation(0.5, 2, 0.5))` along the x axis with
+  look-ahead 2 m, gain 0.05 and `max_offset` 0.3: the cross-track offset rings onto the
+  path for many periods;
+- **moderate**: the same with look-ahead 1 m and gain 0.2;
+- **quick**: G3's optimal gait (the best feasible gait of `results/optimisation.json`),
+  open loop, which settles in a few periods.
+
+For each: `jaxsnake.periodic_orbit` from that start, and a plain `jaxsnake.simulate` of
+K periods saved at every period's start. The rollout's per-period speed (the CM's
+advance along x over the period) and its cross-track offset at each period's start are
+compared with the orbit's; the rollout *reaches* 1e-6 at the first period after which
+both stay within 1e-6 (m/s, m). That rollout, just that long, is then timed beside the
+orbit solve, both at rtol 1e-10, atol 1e-12, compilation excluded (each timed on its
+second call with the same shapes). The orbit's own prediction of that length is
+`PeriodicOrbit.settling_periods(1e-6)` = ⌈log 1e-6 / log ρ⌉, ρ its largest multiplier.
+
+The crossover: the orbit solve costs as much as a rollout of P periods (its time over a
+rollout period's), so a plain rollout is the quicker wherever it settles in fewer than P
+periods, i.e. for ρ < 1e-6^(1/P).
+
+Writes `benchmarks/results/settling.{json,md}` atomically.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+import time
+
+if __package__ in (None, ""):
+    sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+import jaxsnake  # noqa: E402
+from benchmarks._util import (  # noqa: E402
+    atomic_write_json,
+    atomic_write_text,
+    log,
+    machine_info,
+    markdown_table,
+)
+from benchmarks.workload import controller, make_robot  # noqa: E402
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+RESULTS = os.path.join(HERE, "results")
+TOLERANCE = 1e-6  # m/s and m
+RTOL, ATOL = 1e-10, 1e-12
+OFFSET = 0.5  # m, the start's distance from the path
+TARGET = 5.0  # the slow case: the orbit at least 5x faster
+PATH = [[-1.0, 0.0], [1000.0, 0.0]]
+
+
+def g3_optimum() -> dict:
+    with open(os.path.join(RESULTS, "optimisation.json")) as file:
+        g3 = json.load(file)["results"]["G3"]
+    best = max(g3["runs"], key=lambda run: run["best"])
+    return best["best_gait_parameters"]
+
+
+def cases():
+    lateral = jaxsnake.LateralUndulation(0.5, 2.0, 0.5)
+    optimum = g3_optimum()
+    return {
+        "slow": dict(
+            gait=jaxsnake.PathFollowing(
+                lateral, jnp.asarray(PATH), look_ahead=2.0, gain=0.05, max_offset=0.3
+            ),
+            periods=150,
+            description="PathFollowing(LateralUndulation(0.5, 2, 0.5)), look-ahead 2 m, "
+            "gain 0.05, max_offset 0.3",
+        ),
+        "moderate": dict(
+            gait=jaxsnake.PathFollowing(
+                lateral, jnp.asarray(PATH), look_ahead=1.0, gain=0.2, max_offset=0.3
+            ),
+            periods=60,
+            description="the same, look-ahead 1 m, gain 0.2",
+        ),
+        "quick": dict(
+            gait=jaxsnake.LateralUndulation(
+                optimum["amplitude"], optimum["angular_frequency"], optimum["phase_shift"]
+            ),
+            periods=20,
+            description=(
+                "G3's optimum, LateralUndulation("
+                f"{optimum['amplitude']:.4g}, {optimum['angular_frequency']:.4g}, "
+                f"{optimum['phase_shift']:.4g}), open loop"
+            ),
+        ),
+    }
+
+
+def timed(fn):
+    """`fn()` twice; the second call's wall time (the first compiles)."""
+    jax.block_until_ready(fn())
+    started = time.perf_counter()
+    result = jax.block_until_ready(fn())
+    return time.perf_counter() - started, result
+
+
+def run_case(robot, ctrl, gait, periods):
+    n = robot.n_links
+    steered = isinstance(gait, jaxsnake.PathFollowing)
+    period = 2 * math.pi / float((gait.gait if steered else gait).angular_frequency)
+    x0 = jnp.zeros(2 * n + 4).at[n + 1].set(OFFSET)
+
+    orbit_s, orbit = timed(
+        lambda: jaxsnake.periodic_orbit(robot, gait, ctrl, x0=x0, solve_rtol=RTOL, solve_atol=ATOL)
+    )
+    # The CM's advance per period (frame-free), and on a path the cross-track offset at
+    # the period's start.
+    speed_orbit = float(jnp.linalg.norm(orbit.displacement[:2])) / period
+    offset_orbit = float(orbit.reduced[n]) if steered else None
+    log(
+        f"  orbit: {orbit_s:.3g} s, speed {speed_orbit:.9f}, offset {offset_orbit}, "
+        f"rho {float(orbit.spectral_radius):.4f}, {int(orbit.newton_steps)} Newton steps"
+    )
+
+    # The long rollout, saved at every period's start.
+    ts = jnp.asarray(period * np.arange(periods + 1))
+    trajectory = jaxsnake.simulate(
+        robot, gait, ctrl, float(ts[-1]), x0=x0, ts=ts, rtol=RTOL, atol=ATOL, max_steps=2**22
+    )
+    position = np.asarray(trajectory.position)
+    speeds = np.linalg.norm(np.diff(position, axis=0), axis=1) / period
+    # Along the path (the x axis), the offset at each period's start after the first.
+    offsets = position[1:, 1] if steered else None
+    error = np.abs(speeds - speed_orbit)
+    if steered:
+        error = np.maximum(error, np.abs(offsets - offset_orbit))
+    within = error <= TOLERANCE
+    # The first period after which every later one is within the tolerance.
+    outside = np.nonzero(~within)[0]
+    reached = int(outside[-1] + 2) if outside.size else 1
+    if reached > periods:
+        raise RuntimeError(f"the rollout did not settle to {TOLERANCE:g} in {periods} periods")
+    t1 = reached * period
+    short = jnp.asarray(period * np.arange(reached + 1))
+    rollout_s, _ = timed(
+        lambda: (
+            jaxsnake.simulate(
+                robot, gait, ctrl, t1, x0=x0, ts=short, rtol=RTOL, atol=ATOL, max_steps=2**22
+            ).position
+        )
+    )
+    one_period_s = rollout_s / reached
+    equivalent = orbit_s / one_period_s
+    log(f"  rollout to {TOLERANCE:g}: {reached} periods, {rollout_s:.3g} s")
+    return {
+        "period_s": period,
+        "orbit_wall_s": orbit_s,
+        "orbit_newton_steps": int(orbit.newton_steps),
+        "orbit_speed": speed_orbit,
+        "orbit_offset": offset_orbit,
+        "spectral_radius": float(orbit.spectral_radius),
+        "predicted_settling_periods": float(orbit.settling_periods(TOLERANCE)),
+        "rollout_periods_to_tolerance": reached,
+        "rollout_wall_s": rollout_s,
+        "rollout_speed_error_per_period": (np.abs(speeds - speed_orbit)).tolist(),
+        "rollout_offset_error_per_period": (
+            np.abs(offsets - offset_orbit).tolist() if steered else None
+        ),
+        "speedup": rollout_s / orbit_s,
+        "orbit_in_rollout_periods": equivalent,
+        "crossover_spectral_radius": TOLERANCE ** (1.0 / equivalent),
+    }
+
+
+def jacobian_periods(entry) -> float:
+    """The plain-rollout periods one Newton step of the orbit solve costs: the orbit's
+    time less its settling periods, over its Newton steps."""
+    settle = jaxsnake._periodic.DEFAULT_SETTLE_PERIODS
+    steps = max(entry["orbit_newton_steps"], 1)
+    return (entry["orbit_in_rollout_periods"] - settle) / steps
+
+
+def report(results) -> str:
+    machine = results["machine"]
+    lines = [
+        "# A steady gait found directly, against a rollout that waits for it",
+        "",
+        f"Machine: {machine['cpu_model']}, {machine['cpu_count']} cores, load average "
+        f"{', '.join(f'{a:.1f}' for a in machine['load_average'])} at start; JAX "
+        f"{machine['jax']}, float64. Written by `benchmarks/settling.py`.",
+        "",
+        "W's robot and controller, from rest 0.5 m off the x axis; both methods at rtol "
+        "1e-10, atol 1e-12; wall times with compilation excluded. The rollout reaches 1e-6 "
+        "at the first period after which its per-period speed (the CM's advance over the "
+        "period) and, on a path, its cross-track offset at each period's start stay within "
+        "1e-6 of the orbit's.",
+        "",
+    ]
+    rows = []
+    for name, entry in results["cases"].items():
+        rows.append(
+            [
+                f"{name}: {entry['description']}",
+                f"{entry['orbit_speed']:.7f}",
+                "–" if entry["orbit_offset"] is None else f"{entry['orbit_offset']:.2e}",
+                f"{entry['spectral_radius']:.4f}",
+                f"{entry['orbit_wall_s']:.3g} ({entry['orbit_newton_steps']} Newton)",
+                f"{entry['rollout_periods_to_tolerance']} "
+                f"(predicted {entry['predicted_settling_periods']:.0f})",
+                f"{entry['rollout_wall_s']:.3g}",
+                f"{entry['speedup']:.3g}x",
+                f"{entry['orbit_in_rollout_periods']:.3g}",
+                f"{entry['crossover_spectral_radius']:.3f}",
+            ]
+        )
+    lines.append(
+        markdown_table(
+            [
+                "case",
+                "orbit speed (m/s)",
+                "orbit offset (m)",
+                "ρ",
+                "orbit solve (s)",
+                "rollout periods to 1e-6",
+                "rollout (s)",
+                "orbit's speed-up",
+                "orbit = rollout of P periods",
+                "crossover ρ",
+            ],
+            rows,
+        )
+    )
+    slow = results["cases"]["slow"]
+    verdict = "met" if slow["speedup"] >= TARGET else "not met"
+    lines += [
+        "",
+        f"Target, the slow case's orbit at least {TARGET:g}x faster than the rollout: "
+        f"{verdict} ({slow['speedup']:.3g}x).",
+        "",
+        "Where the orbit's time goes: each Newton step integrates one period with the "
+        "forward-mode Jacobian of the reduced state (2N + 3 tangents on a path, 2N + 2 "
+        "without), which costs "
+        + ", ".join(
+            f"{name} {jacobian_periods(entry):.3g}" for name, entry in results["cases"].items()
+        )
+        + " periods of plain rollout, after "
+        f"{jaxsnake._periodic.DEFAULT_SETTLE_PERIODS} settling periods; and the multipliers "
+        "need that Jacobian at the orbit. So an orbit costs at least the settling periods "
+        "and one or two such steps whatever the start, and a fivefold gain needs a rollout "
+        "that takes five times that to settle.",
+        "",
+        "A plain rollout is the quicker where it settles to 1e-6 in fewer periods than the "
+        "orbit solve costs (the column P), that is for a largest multiplier below the "
+        "crossover ρ = 1e-6^(1/P); `PeriodicOrbit.settling_periods(1e-6)` says how many "
+        "periods that is for a given gait.",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def main():
+    robot, ctrl = make_robot(), controller()
+    results = {"machine": machine_info(), "cases": {}}
+    for name, case in cases().items():
+        log(f"{name}: {case['description']}")
+        entry = run_case(robot, ctrl, case["gait"], case["periods"])
+        entry["description"] = case["description"]
+        results["cases"][name] = entry
+    atomic_write_json(os.path.join(RESULTS, "settling.json"), results)
+    atomic_write_text(os.path.join(RESULTS, "settling.md"), report(results))
+    log(report(results))
+
+
+if __name__ == "__main__":
+    main()
