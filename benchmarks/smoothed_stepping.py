@@ -21,6 +21,7 @@ short horizons, ``*-quick.*``), atomically.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 
@@ -54,8 +55,14 @@ from benchmarks.workload import (  # noqa: E402
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 RESULTS = os.path.join(HERE, "results")
-FULL = dict(batch=256, torque_batch=64, reference=8, t1=10.0, steps_ms=(0.5, 1.0, 2.0), repeats=1)
-QUICK = dict(batch=8, torque_batch=8, reference=2, t1=2.0, steps_ms=(1.0, 2.0), repeats=1)
+FULL = dict(
+    batch=256, torque_batch=64, reference=8, t1=10.0, steps_ms=(0.5, 1.0, 2.0), repeats=1,
+    scan_batch=64, scan_smoothing=(1e-2, 3e-3, 1e-3, 3e-4), scan_steps_ms=(0.5, 1.0),
+)  # fmt: skip
+QUICK = dict(
+    batch=8, torque_batch=8, reference=2, t1=2.0, steps_ms=(1.0, 2.0), repeats=1,
+    scan_batch=8, scan_smoothing=(1e-2, 1e-3), scan_steps_ms=(1.0,),
+)  # fmt: skip
 SMOOTHING = 1e-3  # m/s
 ACCURACY = 3e-3  # relative, on the average forward velocity
 TARGET = 20.0  # WS at most 20x W (CPU)
@@ -124,6 +131,59 @@ def run(cfg):
     return out
 
 
+def run_smoothing_scan(cfg):
+    """WS's cost and error by the default solver and by the scheme, across smoothings."""
+    batch, t1, refs = cfg["scan_batch"], cfg["t1"], cfg["reference"]
+    params = draw_parameters(batch)
+    ts = jnp.asarray([t1 / 2, t1])
+    out = {"batch": batch, "rows": []}
+    timing, _ = timed_sweep(make_robot(), make_gait(params), controller(), t1, ts=ts, repeats=1)
+    out["W"] = per_rollout(timing, batch)
+    for eps in cfg["scan_smoothing"]:
+        robot = make_robot(friction=jaxsnake.CoulombFriction(0.1, 1.0, smoothing=eps))
+        reference = jaxsnake.sweep(
+            robot, make_gait(params[:refs]), controller(), t1, ts=ts, solver=diffrax.Tsit5(),
+            rtol=1e-10, atol=1e-12, max_steps=2**22,
+        )  # fmt: skip
+        limit = speed(reference, t1 / 2)
+        reference_succeeded = bool(np.asarray(reference.success).all())
+        rows = [("default", {})] + [
+            (f"{h} ms", dict(solver=jaxsnake.MoreauTimeStepping(), dt0=jnp.asarray(h * 1e-3)))
+            for h in cfg["scan_steps_ms"]
+        ]
+        for label, kwargs in rows:
+            timing, trajectory = timed_sweep(
+                robot, make_gait(params), controller(), t1, ts=ts, repeats=1, **kwargs
+            )
+            entry = per_rollout(timing, batch)
+            velocity = speed(trajectory, t1 / 2)[:refs]
+            entry.update(
+                smoothing=eps,
+                solver=type(
+                    kwargs.get("solver") or jaxsnake.default_solver(robot, controller())
+                ).__name__,
+                step_ms=None if label == "default" else float(label.split()[0]),
+                max_relative_error=float(np.max(np.abs(velocity - limit) / np.abs(limit))),
+                cost_ratio_to_W_cpu=entry["cpu_ms"] / out["W"]["cpu_ms"],
+                all_succeeded=bool(np.asarray(trajectory.success).all()),
+                reference_succeeded=reference_succeeded,
+                steps_max=int(np.max(np.asarray(trajectory.num_steps))),
+            )
+            log(f"  eps {eps:g}, {label}: {entry['cpu_ms']:.3g} ms CPU, "
+                f"{100 * entry['max_relative_error']:.3f} %")  # fmt: skip
+            out["rows"].append(entry)
+    return out
+
+
+def _error_cell(entry) -> str:
+    """The speed error, or why there is none."""
+    if not entry.get("all_succeeded", True):
+        return f"a rollout failed (step budget; {entry.get('steps_max')} steps)"
+    if not entry.get("reference_succeeded", True):
+        return "no reference (its rollouts failed at rtol 1e-10)"
+    return f"{100 * entry['max_relative_error']:.3f} %"
+
+
 def report(results) -> str:
     out = results["smoothed"]
     lines = [
@@ -183,17 +243,66 @@ def report(results) -> str:
             f"({best['cost_ratio_to_W_cpu']:.3g}x W at {best['step_ms']:g} ms, "
             f"{100 * best['max_relative_error']:.3f} %).",
         ]
+    scan = results.get("smoothing_scan")
+    if scan:
+        lines += [
+            "",
+            "## Across smoothings",
+            "",
+            f"WS on B = {scan['batch']} of the same gaits, by its default solver and by the "
+            "scheme, each against the same law by Tsit5 at rtol 1e-10 on the first rollouts; "
+            f"W in the same run: {scan['W']['cpu_ms']:.3g} ms CPU per rollout.",
+            "",
+        ]
+        scan_rows = [
+            [
+                f"{entry['smoothing']:g}",
+                f"{entry['solver']} ("
+                + ("default" if entry["step_ms"] is None else f"{entry['step_ms']:g} ms")
+                + ")",
+                f"{entry['cpu_ms']:.3g}",
+                f"{entry['cost_ratio_to_W_cpu']:.3g}",
+                _error_cell(entry),
+            ]
+            for entry in scan["rows"]
+        ]
+        lines.append(
+            markdown_table(
+                [
+                    "smoothing (m/s)",
+                    "solver",
+                    "CPU ms / rollout",
+                    "× W (CPU)",
+                    "largest speed error",
+                ],
+                scan_rows,
+            )  # fmt: skip
+        )
     return "\n".join(lines) + "\n"
 
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="small batches, short horizons")
+    parser.add_argument(
+        "--part", choices=("all", "cost", "smoothing"), default="all",
+        help="cost: WS and WRS at smoothing 1e-3; smoothing: WS across smoothings "
+        "(kept beside an earlier cost part's results)",
+    )  # fmt: skip
     args = parser.parse_args()
     cfg = QUICK if args.quick else FULL
-    results = {"machine": machine_info(), "config": cfg, "smoothed": run(cfg)}
     stem = "smoothed-stepping-quick" if args.quick else "smoothed-stepping"
-    atomic_write_json(os.path.join(RESULTS, f"{stem}.json"), results)
+    path = os.path.join(RESULTS, f"{stem}.json")
+    results = {}
+    if args.part != "all" and os.path.exists(path):
+        with open(path) as file:
+            results = json.load(file)
+    results.update(machine=machine_info(), config=cfg)
+    if args.part in ("all", "cost"):
+        results["smoothed"] = run(cfg)
+    if args.part in ("all", "smoothing"):
+        results["smoothing_scan"] = run_smoothing_scan(cfg)
+    atomic_write_json(path, results)
     atomic_write_text(os.path.join(RESULTS, f"{stem}.md"), report(results))
     log(report(results))
 

@@ -9,8 +9,9 @@ renders without executing them) and the plots that the benchmark scripts write t
 repository (`../notebooks/01_model_tour.ipynb`, which works wherever the Markdown is read on
 its own) to their place in the site. It also writes the generated tables in place of
 their markers: `<!-- solver-rules -->` and `<!-- support-matrix -->` become the solver
-rules and the support matrix of `jaxsnake._solver_rules`, the one table that the library
-itself reads, so the page cannot drift from the code.
+rules and the support matrix of `jaxsnake._solver_rules` (written by
+`jaxsnake._solver_docs`), the tables that the library itself reads, so the page cannot
+drift from the code.
 """
 
 from __future__ import annotations
@@ -52,11 +53,11 @@ def on_files(files, config):
 
 
 def _generated_tables() -> dict[str, str]:
-    from jaxsnake import _solver_rules
+    from jaxsnake import _solver_docs
 
     return {
-        "<!-- solver-rules -->": _solver_rules.rules_table(),
-        "<!-- support-matrix -->": _solver_rules.support_matrix(),
+        "<!-- solver-rules -->": _solver_docs.rules_table(),
+        "<!-- support-matrix -->": _solver_docs.support_matrix(),
     }
 
 

@@ -16,7 +16,7 @@ import numpy as np
 from jaxtyping import Array
 
 from ._checks import as_count, as_float_array, as_positive_float, check_positive, check_scalar
-from ._solver_rules import check_solver, default_solver
+from ._solver_rules import check_solver, default_solver, default_step
 from .control import AbstractController
 from .robot import SnakeRobot
 
@@ -177,7 +177,8 @@ def resolve_options(
     (`jaxsnake._solver_rules`), before anything is allocated. With `horizon = (t0, t1)` the
     step budget of a constant-step solver (one whose `EngineLayout` has a
     `constant_step`, as `MoreauTimeStepping`'s does) is raised to the steps the horizon
-    needs.
+    needs. A `MoreauTimeStepping` given no `dt0` steps at the case's default step
+    (`jaxsnake._solver_rules.default_step`).
     """
     options = solve_options(options, **shortcuts)
     solver, adjoint, max_steps, dt0 = (
@@ -189,13 +190,17 @@ def resolve_options(
     if not isinstance(solver, diffrax.AbstractSolver):
         raise TypeError(f"solver must be a Diffrax solver, got {type(solver).__name__}")
     check_solver(robot, controller, solver)
+    if dt0 is None:
+        dt0 = default_step(robot, controller, solver)
     adjoint = diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint
     if not isinstance(adjoint, diffrax.AbstractAdjoint):
         raise TypeError(f"adjoint must be a Diffrax adjoint, got {type(adjoint).__name__}")
     max_steps = DEFAULT_MAX_STEPS if max_steps is None else as_count("max_steps", max_steps)
     if engine_layout(solver).constant_step is not None and horizon is not None:
         # A constant step: the step count is known, and the budget covers it.
-        max_steps = max(max_steps, _constant_steps(horizon, dt0, engine_layout(solver).constant_step))
+        max_steps = max(
+            max_steps, _constant_steps(horizon, dt0, engine_layout(solver).constant_step)
+        )
     if dt0 is not None:
         # Checked, not converted: a number given stays a number (static under `jit`).
         checked = as_float_array("dt0", dt0)

@@ -1,18 +1,20 @@
-r"""Which solver integrates which robot: jaxsnake's solver rules, in one table.
+r"""Which solver integrates which robot, and at what step: jaxsnake's solver rules.
 
-A robot's *case* is its friction law, its joint controller and its ground. Two tables
+A robot's *case* is its friction law, its joint controller and its ground. Three tables
 decide everything about solvers, and nothing else in jaxsnake does:
 
 - `DEFAULT_RULES`, in order: the first rule whose condition holds names the default
   solver (`default_solver`).
+- `DEFAULT_STEPS`, in order: the first row whose case holds names
+  `MoreauTimeStepping`'s step when no `dt0` is given (`default_step`).
 - `REQUIREMENTS`: what a solver needs of the case. A solver that is passed, or that a rule
   chooses, is refused when one of its requirements fails (`check_solver`), with a
   `SolverRefusal` that says why and which part of the case to change.
 
 `default_solver`, `jaxsnake.resolve_options` and the configuration's validation read
 them (the configuration names a key from the refusal's `part`); the documentation's
-tables of the rules and of the support matrix are generated from them (`rules_table`,
-`support_matrix`), and the tests check every cell of that matrix. The thresholds were
+tables of the rules and of the support matrix are generated from them
+(`jaxsnake._solver_docs`), and the tests check every cell of that matrix. The thresholds were
 measured: `benchmarks/results/solver-table.md` (every friction law and controller
 against every solver; `benchmarks/solver_table.py` checks `default_solver` against it)
 and `benchmarks/results/torque-scheme.md`.
@@ -33,21 +35,19 @@ from .control import (
     AbstractController,
     AbstractLinearisingController,
     AbstractTorqueController,
-    LinearisingPD,
     TorquePD,
-    joint_state,
 )
 from .dynamics import DENSE_SOLVE_MAX_LINKS
 from .robot import SnakeRobot
 
 __all__ = [
     "DEFAULT_RULES",
+    "DEFAULT_STEPS",
     "REQUIREMENTS",
     "SolverRefusal",
     "check_solver",
     "default_solver",
-    "rules_table",
-    "support_matrix",
+    "default_step",
 ]
 
 # Above these damping rates 4 max(k_d) / J (1/s) the closed loop of `TorquePD` is stiff
@@ -193,6 +193,63 @@ DEFAULT_RULES: tuple[DefaultRule, ...] = (
         "steps than a 5th-order one, and is more accurate",
     ),
 )
+
+
+# ----------------------------------------------------------------------------------------
+# The default step of a constant-step solver
+# ----------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class DefaultStep:
+    """A row of `DEFAULT_STEPS`: in `case`, `MoreauTimeStepping` steps at `step` (s) unless
+    given a `dt0`, for `why`."""
+
+    case: str
+    condition: Callable[[SnakeRobot, AbstractController], bool]
+    step: float
+    why: str
+
+
+def smoothed_friction(robot: SnakeRobot) -> bool:
+    """Whether the friction law is a smoothed one that the implicit step takes."""
+    return robot.friction.smooth_dissipative()
+
+
+# The first row whose case holds gives `MoreauTimeStepping`'s default step; in every other
+# case it is the solver's own, `jaxsnake._time_stepping.DEFAULT_STEP`. Each step is the
+# largest of those measured at which the case's average forward velocity is within 0.3 %
+# of its reference (`benchmarks/results/torque-stepping.md`,
+# `benchmarks/results/smoothed-stepping.md`).
+DEFAULT_STEPS: tuple[DefaultStep, ...] = (
+    DefaultStep(
+        "a torque controller on exact Coulomb-type friction",
+        lambda robot, controller: (
+            isinstance(controller, AbstractTorqueController) and exact_friction(robot)
+        ),
+        5e-4,
+        "the joints' torques change with the slips, which a step of 1 ms resolves to "
+        "within 0.4–0.5 % of the speed, 0.5 ms to within 0.3 %",
+    ),
+    DefaultStep(
+        "a smoothed Coulomb-type law",
+        lambda robot, controller: smoothed_friction(robot),
+        5e-4,
+        "the smoothed force changes with the speed within a step, which a step of 1 ms "
+        "resolves to within 0.5–0.6 % of the speed at every smoothing measured, 0.5 ms to "
+        "within 0.3 %",
+    ),
+)
+
+
+def default_step(robot: SnakeRobot, controller: AbstractController, solver) -> float | None:
+    """`MoreauTimeStepping`'s step in this case when no `dt0` is given: that of the first
+    row of `DEFAULT_STEPS` whose case holds, else its own `constant_step`; None for any
+    other solver (a constant-step solver of one's own steps at its own)."""
+    if not isinstance(solver, MoreauTimeStepping):
+        return None
+    rows = (row.step for row in DEFAULT_STEPS if row.condition(robot, controller))
+    return next(rows, solver.constant_step)
 
 
 # ----------------------------------------------------------------------------------------
@@ -397,94 +454,3 @@ def default_solver(robot: SnakeRobot, controller: AbstractController) -> diffrax
     solver = default_rule(robot, controller).solver()
     check_solver(robot, controller, solver)
     return solver
-
-
-# ----------------------------------------------------------------------------------------
-# The documentation's tables
-# ----------------------------------------------------------------------------------------
-
-
-def rules_table() -> str:
-    """`DEFAULT_RULES` and `REQUIREMENTS` as Markdown, for the documentation."""
-    lines = ["| | case | default solver | why |", "| --- | --- | --- | --- |"]
-    for k, rule in enumerate(DEFAULT_RULES, 1):
-        lines.append(f"| {k} | {rule.case} | `{_solver_name(rule.solver())}` | {rule.why} |")
-    lines += ["", "A solver is refused, with a message that says what to change, where:", ""]
-    lines += [f"- {requirement.summary}." for requirement in REQUIREMENTS]
-    return "\n".join(lines)
-
-
-def _solver_name(solver) -> str:
-    name = type(solver).__name__
-    return f"diffrax.{name}" if type(solver).__module__.startswith("diffrax") else name
-
-
-class _OwnTorqueController(AbstractTorqueController):
-    """A torque controller of one's own, written through the documented hook only (a PD
-    law on the joint error): the support matrix's fourth column."""
-
-    def torque(self, robot, x, reference):
-        phi, phi_dot = joint_state(robot, x)
-        phi_ref, phi_ref_dot, _ = reference
-        return 20.0 * (phi_ref - phi) + 2.0 * (phi_ref_dot - phi_dot)
-
-
-def representative_cases() -> dict:
-    """One robot and controller for every friction law × controller × ground of the
-    support matrix: `{(friction, controller, ground): (robot, controller)}`."""
-    from .environment import Environment
-    from .friction import CoulombFriction, DirectionalCoulombFriction, ViscousFriction
-
-    frictions = {
-        "viscous": ViscousFriction(1.0, 10.0),
-        "smoothed Coulomb": CoulombFriction(0.1, 1.0, smoothing=1e-3),
-        "exact Coulomb": CoulombFriction(0.1, 1.0),
-        "exact directional": DirectionalCoulombFriction(0.1, 0.5, 1.0),
-    }
-    controllers = {
-        "LinearisingPD": LinearisingPD(20.0, 5.0),
-        "TorquePD": TorquePD(5.0, 0.5),
-        "TorquePD, max_torque": TorquePD(50.0, 5.0, max_torque=3.0),
-        "own torque controller": _OwnTorqueController(),
-    }
-    grounds = {
-        "open": Environment(),
-        "slope": Environment(slope=0.1),
-        "pegs": Environment(pegs=[[0.0, 0.2, 0.03]]),
-    }
-    cases = {}
-    for friction_name, friction in frictions.items():
-        for ground_name, ground in grounds.items():
-            robot = SnakeRobot(6, 0.07, 1.0, friction, environment=ground)
-            for controller_name, controller in controllers.items():
-                cases[friction_name, controller_name, ground_name] = (robot, controller)
-    return cases
-
-
-def support_matrix() -> str:
-    """The default solver of every case of `representative_cases`, as a Markdown table
-    (rows: friction law and ground; columns: controller), with "refused" and its reason
-    where no solver applies."""
-    cases = representative_cases()
-    controllers = list(dict.fromkeys(key[1] for key in cases))
-    rows = list(dict.fromkeys((key[0], key[2]) for key in cases))
-    header = [f"`{c}`" if c.isidentifier() else c for c in controllers]
-    lines = [
-        "| friction | ground | " + " | ".join(header) + " |",
-        "| --- | --- | " + " | ".join("---" for _ in controllers) + " |",
-    ]
-    refusals: dict[str, int] = {}
-    for friction_name, ground_name in rows:
-        cells = []
-        for controller_name in controllers:
-            robot, controller = cases[friction_name, controller_name, ground_name]
-            try:
-                cells.append(f"`{_solver_name(default_solver(robot, controller))}`")
-            except SolverRefusal as refusal:
-                mark = refusals.setdefault(refusal.summary, len(refusals) + 1)
-                cells.append(f"refused ({mark})")
-        lines.append(f"| {friction_name} | {ground_name} | " + " | ".join(cells) + " |")
-    if refusals:
-        lines.append("")
-        lines += [f"({mark}) {summary}" for summary, mark in refusals.items()]
-    return "\n".join(lines)

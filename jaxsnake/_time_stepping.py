@@ -103,7 +103,9 @@ class MoreauTimeStepping(diffrax.AbstractSolver):
     implicit and a `max_torque` exact (see `jaxsnake._torque_step`). A smoothed Coulomb
     law enters the same problem through its log-cosh dissipation, minimised by an outer
     Newton loop (see `jaxsnake._smooth_impulse`). First order, with a constant step `dt0`
-    (default 1 ms); the tolerances `rtol` and `atol` do not apply to it. The default
+    (default 1 ms, or the case's own, `jaxsnake._solver_rules.DEFAULT_STEPS`: 0.5 ms
+    for a torque controller on exact ground and for a smoothed law); the tolerances
+    `rtol` and `atol` do not apply to it. The default
     solver of `jaxsnake.simulate` and `jaxsnake.sweep` for `CoulombFriction` and
     `DirectionalCoulombFriction` without smoothing, and for any robot among obstacles
     (an `Environment` with pegs or walls), viscous and smoothed ground included.

@@ -15,13 +15,14 @@ import numpy as np
 import pytest
 
 import jaxsnake as js
+from jaxsnake import _solver_docs as solver_docs
 from jaxsnake import _solver_rules as rules
 from jaxsnake import config as C
 from jaxsnake._solve_options import resolve_options
 from jaxsnake.control import joint_state
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-CASES = rules.representative_cases()
+CASES = solver_docs.representative_cases()
 MOREAU, ROSENBROCK = js.MoreauTimeStepping, js.ClosedLoopRosenbrock
 
 
@@ -108,6 +109,37 @@ def test_each_refusal_names_the_part_to_change():
     rules.check_solver(big, pd, diffrax.Tsit5())  # explicit under LinearisingPD: O(N)
     # A refusal is a ValueError, as every bad input is.
     assert issubclass(rules.SolverRefusal, ValueError)
+
+
+def _expected_step(friction: str, controller: str) -> float:
+    """MoreauTimeStepping's default step as measured, written independently of the table:
+    0.5 ms for a torque controller on exact ground and for a smoothed law (1 ms misses
+    0.3 % of the speed there), 1 ms otherwise."""
+    torque = controller != "LinearisingPD"
+    if friction == "smoothed Coulomb" or (friction.startswith("exact") and torque):
+        return 5e-4
+    return 1e-3
+
+
+@pytest.mark.parametrize("cell", list(CASES), ids=lambda cell: "/".join(cell))
+def test_each_cell_steps_moreau_time_stepping_at_its_measured_step(cell):
+    robot, controller = CASES[cell]
+    options = resolve_options(robot, controller, solver=MOREAU(), horizon=(0.0, 2.0))
+    assert options.dt0 == pytest.approx(_expected_step(cell[0], cell[1]))
+    # The budget covers the horizon at that step; a step given is kept.
+    assert options.max_steps >= 2.0 / options.dt0
+    given = resolve_options(robot, controller, solver=MOREAU(), dt0=2e-3)
+    assert given.dt0 == 2e-3
+    # An ODE solver has no default step (and is refused among obstacles).
+    if not robot.has_obstacles:
+        assert resolve_options(robot, controller, solver=diffrax.Tsit5()).dt0 is None
+
+
+def test_a_default_step_is_the_step_a_rollout_takes():
+    robot, controller = CASES["exact Coulomb", "TorquePD, max_torque", "open"]
+    gait = js.LateralUndulation(0.4, 2.0, 0.6)
+    trajectory = js.simulate(robot, gait, controller, 0.05)
+    assert int(trajectory.num_steps) == 100  # 0.05 s at 0.5 ms
 
 
 def test_the_first_matching_rule_decides_and_the_last_matches_everything():
@@ -239,11 +271,11 @@ def test_the_solver_page_is_generated_from_the_table():
         config_file_path=str(ROOT / "mkdocs.yml"), docs_dir=str(ROOT / "docs")
     )
     built = hooks.on_page_markdown(source, page, config, None)
-    assert rules.rules_table() in built and rules.support_matrix() in built
+    assert solver_docs.rules_table() in built and solver_docs.support_matrix() in built
     assert "<!-- support-matrix -->" not in built
     # Every row of the rules appears, and the matrix has a row per friction and ground.
     assert all(f"| {k} | " in built for k in range(1, len(rules.DEFAULT_RULES) + 1))
-    assert rules.support_matrix().count("\n| ") == 1 + 12
+    assert solver_docs.support_matrix().count("\n| ") == 1 + 12
 
 
 # ----------------------------------------------------------------------------------------
