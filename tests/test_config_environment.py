@@ -382,3 +382,14 @@ def test_sweep_over_the_slope_end_to_end(tmp_path, capsys):
     # A straight robot stays put on the level; on a slope of 0.3 rad (above the tangential
     # friction angle, atan 0.1) it slides downhill, towards -x.
     assert abs(final_x[0]) < 1e-9 and final_x[1] < -0.01
+
+
+def test_the_description_shows_the_step_the_case_takes():
+    # A torque controller on exact ground steps at 0.5 ms by default, viscous ground at 1 ms.
+    for tables, step in (
+        ({"friction": {"model": "coulomb"}, "controller": {"type": "torque_pd"}}, "0.5 ms"),
+        ({"environment": {"pegs": PEGS}}, "1 ms"),
+    ):
+        lines = describe(*C.build(tiny(**tables)))
+        (line,) = [line for line in lines if line.startswith("horizon")]
+        assert f"MoreauTimeStepping (auto), constant step {step}" in line

@@ -170,14 +170,15 @@ def describe(robot, gait, controller, sim_kwargs: dict) -> list[str]:
         else f"inertia {_number(robot.inertia)} kg m²"
     )
     from .._solve_options import engine_layout
+    from .._solver_rules import default_step
 
     chosen = sim_kwargs["solver"]
     resolved = default_solver(robot, controller) if chosen is None else chosen
     solver = f"{type(resolved).__name__}{' (auto)' if chosen is None else ''}"
     constant_step = engine_layout(resolved).constant_step
     if constant_step is not None:
-        # A constant step; the tolerances do not apply to it.
-        step = sim_kwargs.get("dt0") or constant_step
+        # A constant step, the case's own by default; the tolerances do not apply to it.
+        step = sim_kwargs.get("dt0") or default_step(robot, controller, resolved) or constant_step
         accuracy = f"constant step {_number(1e3 * step)} ms"
     else:
         accuracy = f"rtol {sim_kwargs['rtol']:g}, atol {sim_kwargs['atol']:g}"
