@@ -77,6 +77,17 @@ def _contact_pieces(gap_average, stiffness, damping, h):
     )
 
 
+def piece_force(pieces: Pieces, v, mode):
+    """The components' forces $-D_k'(v)$ at velocities `v`, each on its piece `mode`."""
+    outer = pieces.outer_mean + mode.astype(v.dtype) * pieces.outer_half
+    return jnp.where(mode == 0, pieces.offset + pieces.slope * v, outer)
+
+
+def piece_of(pieces: Pieces, v):
+    """The piece each velocity of `v` lies on: -1 below, 0 on the middle piece, 1 above."""
+    return jnp.where(v >= pieces.hi, 1, jnp.where(v <= pieces.lo, -1, 0)).astype(jnp.int32)
+
+
 def _concatenate_pieces(*parts: Pieces) -> Pieces:
     def concatenate(*fields):
         shapes = [jnp.shape(part.offset) for part in parts]
@@ -208,13 +219,10 @@ class StepProblem(eqx.Module):
         return sum(self.jac[a] * d[a] for a in range(self.n_unknowns))
 
     def force(self, v, mode):
-        pieces = self.pieces
-        outer = pieces.outer_mean + mode.astype(v.dtype) * pieces.outer_half
-        return jnp.where(mode == 0, pieces.offset + pieces.slope * v, outer)
+        return piece_force(self.pieces, v, mode)
 
     def classify(self, v):
-        lo, hi = self.pieces.lo, self.pieces.hi
-        return jnp.where(v >= hi, 1, jnp.where(v <= lo, -1, 0)).astype(jnp.int32)
+        return piece_of(self.pieces, v)
 
     def _mass(self, a, b):
         if isinstance(self.metric, tuple):

@@ -35,6 +35,8 @@ from ._piecewise import (
     _concatenate_pieces,
     active_set_walk,
     at_minimiser,
+    piece_force,
+    piece_of,
     without_gradients,
 )
 
@@ -107,9 +109,10 @@ def smooth_impulse(
         v = problem.velocity(x)
         f = frozen_force(v[:n_smooth])[0]
         if frozen_pieces is not None:
-            rest = StepProblem(frozen_jac, frozen_free, frozen_pieces, None, None, frozen_h)
             v_rest = v[n_smooth:]
-            f = jnp.concatenate([f, rest.force(v_rest, rest.classify(v_rest))])
+            f = jnp.concatenate(
+                [f, piece_force(frozen_pieces, v_rest, piece_of(frozen_pieces, v_rest))]
+            )
         return jnp.stack(problem.gradient(x, f))
 
     def line_search(problem, x, d, slope0, slope1):

@@ -228,16 +228,16 @@ DEFAULT_STEPS: tuple[DefaultStep, ...] = (
             isinstance(controller, AbstractTorqueController) and exact_friction(robot)
         ),
         5e-4,
-        "the joints' torques change with the slips, which a step of 1 ms resolves to "
-        "within 0.4–0.5 % of the speed, 0.5 ms to within 0.3 %",
+        "the joints' torques change with the slips: a step of 1 ms misses 0.3 % of the "
+        "speed, 0.5 ms meets it ([measured](benchmarks/torque-stepping.md))",
     ),
     DefaultStep(
         "a smoothed Coulomb-type law",
         lambda robot, controller: smoothed_friction(robot),
         5e-4,
-        "the smoothed force changes with the speed within a step, which a step of 1 ms "
-        "resolves to within 0.5–0.6 % of the speed at every smoothing measured, 0.5 ms to "
-        "within 0.3 %",
+        "the smoothed force changes with the speed within a step: at every smoothing "
+        "measured a step of 1 ms misses 0.3 % of the speed, 0.5 ms meets it "
+        "([measured](benchmarks/smoothed-stepping.md))",
     ),
 )
 

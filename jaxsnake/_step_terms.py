@@ -6,7 +6,9 @@ normal ground friction in its frame (2.17)–(2.25), and a contact's normal forc
 friction (`jaxsnake.environment`). Both steps build them, the three-unknown step under a
 linearising controller (`jaxsnake._prescribed_step`) and the one over all N + 2
 velocities under a torque controller (`jaxsnake._torque_step`); they differ only in the
-Jacobian, which `contact_terms` takes as a function.
+Jacobian, which `contact_terms` takes as a function. A smoothed law's ground friction is
+smooth instead (`smooth_ground_force`), and `step_impulse` then minimises the problem by
+the outer Newton loop of `jaxsnake._smooth_impulse`.
 """
 
 from __future__ import annotations
