@@ -28,14 +28,11 @@ Writes `benchmarks/results/settling.{json,md}` atomically.
 
 from __future__ import annotations
 
+import argparse
 import json
 import math
 import os
-import sys
 import time
-
-if __package__ in (None, ""):
-    sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import jax
 
@@ -265,6 +262,8 @@ def report(results) -> str:
 
 
 def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.parse_args()
     robot, ctrl = make_robot(), controller()
     results = {"machine": machine_info(), "cases": {}}
     for name, case in cases().items():

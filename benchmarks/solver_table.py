@@ -8,8 +8,8 @@ tight reference of the same case are recorded. The table says which candidate is
 cheapest within the accuracy target, and whether `jaxsnake.default_solver` picks it.
 
 ```bash
-python benchmarks/solver_table.py            # B = 4, t1 = 3 s
-python benchmarks/solver_table.py --quick    # B = 4, t1 = 1 s, kp in {5, 500}
+python -m benchmarks.solver_table            # B = 4, t1 = 3 s
+python -m benchmarks.solver_table --quick    # B = 4, t1 = 1 s, kp in {5, 500}
 ```
 
 The accuracy target is the final CM position within 1e-5 m of the reference for the
@@ -23,10 +23,7 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 import time
-
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import jax  # noqa: E402
 

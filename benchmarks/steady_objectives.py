@@ -28,11 +28,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import sys
 import time
-
-if __package__ in (None, ""):
-    sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import jax
 

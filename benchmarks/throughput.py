@@ -49,9 +49,6 @@ import os
 import sys
 import time
 
-if __package__ in (None, ""):
-    sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-
 
 def _host_devices(argv) -> int:
     """`--devices N` from the command line (default: one per core), read before JAX starts."""

@@ -33,12 +33,8 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 import time
 import tomllib
-
-if __package__ in (None, ""):
-    sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import jax
 

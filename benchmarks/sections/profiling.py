@@ -38,7 +38,8 @@ from benchmarks.workload import (
 )
 
 # The benchmark's command line, which runs the workers when given their hidden flags.
-SCRIPT = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "throughput.py")
+# The worker is `throughput.py` itself, run as a module from the repository root.
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
 def _vector_field_loop(batch: int, evaluations: int):
@@ -184,8 +185,8 @@ def _subprocess_json(arguments: list[str], env_flags: str = "") -> dict:
         )
         env["XLA_FLAGS"] = (inherited + " " + env_flags).strip()
     proc = subprocess.run(
-        [sys.executable, SCRIPT, *arguments],
-        capture_output=True, text=True, env=env, timeout=1200,
+        [sys.executable, "-m", "benchmarks.throughput", *arguments],
+        capture_output=True, text=True, env=env, timeout=1200, cwd=ROOT,
     )  # fmt: skip
     if proc.returncode != 0:
         return {"failed": proc.stderr[-2000:]}
