@@ -3,8 +3,8 @@ by an outer Newton loop (jaxsnake/_smooth_impulse.py).
 
 Checked against references written here, independent of the scheme: a general-purpose
 minimiser (SciPy's BFGS) of the step's convex function written out in NumPy, the same
-smoothed law integrated by Diffrax at tight tolerance (first-order convergence, under a
-linearising and a torque controller), central finite differences of the same discrete
+smoothed law integrated by Diffrax at tight tolerance (Tsit5 and `ClosedLoopRosenbrock`:
+first-order convergence, under a linearising and a torque controller), central finite differences of the same discrete
 scheme, and the exact law among pegs as the smoothing goes to zero.
 """
 
@@ -144,7 +144,7 @@ def test_the_step_minimises_its_convex_function_with_log_cosh_terms():
 @pytest.mark.parametrize(
     "controller, reference_solver",
     [
-        (js.LinearisingPD(20.0, 5.0), diffrax.Kvaerno5()),
+        (js.LinearisingPD(20.0, 5.0), diffrax.Tsit5()),
         (js.TorquePD(50.0, 5.0, max_torque=3.0), js.ClosedLoopRosenbrock()),
     ],
     ids=["linearising", "torque-limited"],
