@@ -32,7 +32,6 @@ import argparse
 import json
 import math
 import os
-import time
 
 import jax
 
@@ -48,6 +47,7 @@ from benchmarks._util import (  # noqa: E402
     log,
     machine_info,
     markdown_table,
+    measure,
 )
 from benchmarks.workload import controller, make_robot  # noqa: E402
 
@@ -101,11 +101,10 @@ def cases():
 
 
 def timed(fn):
-    """`fn()` twice; the second call's wall time (the first compiles)."""
-    jax.block_until_ready(fn())
-    started = time.perf_counter()
-    result = jax.block_until_ready(fn())
-    return time.perf_counter() - started, result
+    """The wall time of `fn()` after one untimed call with the same shapes (which
+    compiles), and its result: the shared harness, `benchmarks._util.measure`."""
+    timing, result = measure(fn, repeats=1)
+    return timing.wall_median, result
 
 
 def run_case(robot, ctrl, gait, periods):

@@ -41,6 +41,7 @@ from benchmarks._util import (  # noqa: E402
     markdown_table,
     per_rollout,
 )
+from benchmarks.torque_stepping import speed, wr_controller  # noqa: E402
 from benchmarks.workload import (  # noqa: E402
     controller,
     draw_parameters,
@@ -66,14 +67,6 @@ TARGET = 20.0  # WS at most 20x W (CPU)
 
 def smoothed_friction():
     return jaxsnake.CoulombFriction(0.1, 1.0, smoothing=SMOOTHING)
-
-
-def wr_controller():
-    return jaxsnake.TorquePD(50.0, 5.0, max_torque=3.0)
-
-
-def speed(trajectory, t_start):
-    return np.asarray(jax.vmap(lambda tr: tr.average_forward_velocity(t_start=t_start))(trajectory))
 
 
 def run(cfg):
