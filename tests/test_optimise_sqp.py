@@ -16,7 +16,7 @@ import scipy.optimize
 
 import jaxsnake as js
 from jaxsnake._optimise import AverageSpeed, MeanPowerLimit, optimise_gait, rollout_metrics
-from jaxsnake._optimise.sqp import MARGIN
+from jaxsnake._optimise.sqp import FIRST_STEP, MARGIN
 
 N = 4
 WINDOW = (2.0, 4.0)
@@ -135,6 +135,56 @@ def test_slsqp_history_keeps_the_bounds_and_returns_its_best_row():
         strict=True,
     ):
         np.testing.assert_array_equal(np.asarray(leaf), np.asarray(row)[result.best_step, 0])
+
+
+def fractions(history, row):
+    """Row `row`'s bounded leaves as fractions of their bounds: SLSQP's variables."""
+    return np.asarray(
+        [
+            (float(np.asarray(getattr(history.gaits, name))[row, 0]) - lo) / (hi - lo)
+            for name, (lo, hi) in ((k, v) for k, v in BOUNDS.items() if v is not None)
+        ]
+    )
+
+
+def test_the_first_step_moves_at_most_a_set_fraction_of_the_box():
+    # SLSQP's Hessian model starts as the identity, so its first step is the scaled
+    # objective's gradient; the scale bounds it by FIRST_STEP (from a feasible start, the
+    # quadratic programme's step is no longer than the gradient).
+    _, limit = speed_and_power(0.5)
+    result = optimise_gait(
+        ROBOT,
+        gait(0.3),
+        CONTROLLER,
+        AverageSpeed(*WINDOW),
+        constraints=[MeanPowerLimit(limit, *WINDOW)],
+        bounds=BOUNDS,
+        steps=3,
+        method="slsqp",
+    )
+    h = result.history
+    assert h.feasible[0, 0]
+    # Unbounded, the first step would have been the relative gradient, longer than that.
+    assert h.grad_norm[0, 0] > 2 * FIRST_STEP
+    step = np.linalg.norm(fractions(h, 1) - fractions(h, 0))
+    assert 0.1 * FIRST_STEP < step <= FIRST_STEP * (1 + 1e-9)
+
+
+def test_a_second_run_from_a_result_reuses_the_compilation(caplog):
+    # The start is built from Python floats (weakly typed leaves), a result's gait is
+    # strongly typed: a second stage from it must not compile the evaluation again.
+    kwargs = dict(
+        constraints=[MeanPowerLimit(1.0, *WINDOW)], bounds=BOUNDS, steps=2, method="slsqp"
+    )
+    first = optimise_gait(ROBOT, gait(0.3), CONTROLLER, AverageSpeed(*WINDOW), **kwargs)
+    with jax.log_compiles(True), caplog.at_level("WARNING", logger="jax"):
+        optimise_gait(ROBOT, first.gait, CONTROLLER, AverageSpeed(*WINDOW), **kwargs)
+    compiled = [
+        r.getMessage()
+        for r in caplog.records
+        if "_terms_and_jacobian" in r.getMessage() and "Finished XLA compilation" in r.getMessage()
+    ]
+    assert compiled == []
 
 
 def test_the_callback_stops_slsqp():

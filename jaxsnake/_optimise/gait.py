@@ -276,7 +276,9 @@ def optimise_gait(
             raise ValueError(f"learning_rate must be positive, got {learning_rate!r}")
         optimizer = optax.adam(optax.cosine_decay_schedule(learning_rate, max(steps - 1, 1), 0.01))
 
-    spec, values = _make_spec(gait, bounds)
+    # Strongly typed, as every result's gait is: a run from a result (a second stage, or a
+    # resumed tuning) then reuses the first run's compilation.
+    spec, values = strongly_typed(_make_spec(gait, bounds))
     if all(mode == "frozen" for mode in spec.modes):
         raise ValueError("every gait leaf is frozen: nothing to optimise")
     dtype = values[0].dtype

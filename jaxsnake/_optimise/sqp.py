@@ -11,10 +11,20 @@ where Adam under the augmented Lagrangian needs hundreds, because the quasi-Newt
 learns how the speed and the power trade along the constraint boundary.
 
 The variables are the non-frozen leaves, bounded ones scaled to $[0, 1]$ of their bounds
-and free ones as they are; the objective is $-f/|f_0|$ ($f_0$ at the start) and each
-constraint $-(g_j/s_j + m)\ge 0$, with $s_j$ the constraint's scale and $m$ the
-augmented Lagrangian's default margin (1e-3), so that a point on the boundary is
-feasible. The best feasible evaluation is returned, as for Adam.
+and free ones as they are; the objective is $-f/S$ and each constraint
+$-(g_j/s_j + m)\ge 0$, with $s_j$ the constraint's scale and $m$ the augmented
+Lagrangian's default margin (1e-3), so that a point on the boundary is feasible. The best
+feasible evaluation is returned, as for Adam.
+
+**The first step is bounded.** SLSQP's quasi-Newton model of the Hessian starts as the
+identity, so its first step is the scaled objective's gradient, and the objective's scale
+sets the step's length. $S = \max(|f_0|, \lVert\nabla f_0\rVert / \Delta)$, with $f_0$
+and $\nabla f_0$ at the start and $\Delta$ = `FIRST_STEP` (0.05): the first step moves at
+most 5 % of the box. (From a feasible start the step solves a quadratic programme whose
+feasible set contains the start, so it is at most the gradient's length.) With
+$S = |f_0|$ alone, G19C's first steps (19 variables, gradient norm 2.4 $|f_0|$) went to
+the bounds, to gaits of zero speed, and the run never left its start; bounded, it reaches
+0.497 m/s from the same start (`benchmarks/results/optimisation-coulomb.md`).
 
 **Forward mode for few parameters.** With `adjoint=diffrax.ForwardMode()` the Jacobian is
 taken by `jax.jacfwd`, one tangent a variable, with no stored trajectory. On G3C (three
@@ -40,6 +50,7 @@ from .rollout import evaluate_terms
 __all__: list[str] = []
 
 MARGIN = AugmentedLagrangian().margin
+FIRST_STEP = 0.05  # the longest first step, in the variables (fractions of the bounds)
 
 
 class _Stop(Exception):
@@ -121,7 +132,7 @@ def optimise_sqp(spec, values, rollout, objective, constraints, steps, progress,
     x0 = _variables(spec, spans, values)
     rows = {k: [] for k in ("f", "g", "norm", "ok", "feasible", "t", "leaves")}
     cache: dict[bytes, tuple] = {}
-    size = [None]
+    size = [None, None]  # S and |f_0|, set at the start
     bar = None
     if progress:
         from tqdm.auto import tqdm
@@ -152,8 +163,11 @@ def optimise_sqp(spec, values, rollout, objective, constraints, steps, progress,
         f, g = float(f_g[0]), f_g[1:]
         feasible = success and bool(np.all(g <= 0))
         if size[0] is None and success:
-            size[0] = max(abs(f), 1e-12)
-        norm = float(np.linalg.norm(jacobian[0])) / (size[0] or 1.0) if success else np.nan
+            # The objective's scale S of the module docstring, from the start, and |f_0|,
+            # against which the history's gradient norms are relative.
+            start = max(abs(f), 1e-12)
+            size[:] = max(start, float(np.linalg.norm(jacobian[0])) / FIRST_STEP), start
+        norm = float(np.linalg.norm(jacobian[0])) / (size[1] or 1.0) if success else np.nan
         rows["f"].append(np.array([f if success else np.nan]))
         rows["g"].append(g[None].copy())
         rows["norm"].append(np.array([norm]))
