@@ -17,6 +17,7 @@ PROBLEMS = {
     "G19": (19, js.ViscousFriction, 1.0, True),
     "G3C": (3, js.CoulombFriction, 5.0, False),
     "G19C": (19, js.CoulombFriction, 5.0, False),
+    "G3R": (3, js.CoulombFriction, 5.0, False),
 }
 
 
@@ -29,6 +30,12 @@ def test_benchmark_problems(name):
     n_free, friction, max_power, absolute = PROBLEMS[name]
     robot, gait, controller, objective, constraints, bounds = benchmark_problem(name)
     assert robot.n_links == 10 and type(robot.friction) is friction
+    if name == "G3R":  # servo-like joints with a torque limit
+        assert type(controller) is js.TorquePD
+        assert (float(controller.kp), float(controller.kd)) == (50.0, 5.0)
+        assert float(controller.max_torque) == 3.0
+    else:
+        assert type(controller) is js.LinearisingPD
     if friction is js.CoulombFriction:  # the book's ground, exact: stick and slip resolved
         assert (float(robot.friction.mu_t), float(robot.friction.mu_n)) == (0.1, 1.0)
         assert robot.friction.smoothing is None
@@ -60,6 +67,13 @@ def test_a_problem_configuration_builds_the_problem(name):
         np.testing.assert_array_equal(a, b)
     for a, b in zip(
         jax.tree_util.tree_leaves(built_gait), jax.tree_util.tree_leaves(gait), strict=True
+    ):
+        np.testing.assert_array_equal(a, b)
+    assert type(built_controller) is type(controller)
+    for a, b in zip(
+        jax.tree_util.tree_leaves(built_controller),
+        jax.tree_util.tree_leaves(controller),
+        strict=True,
     ):
         np.testing.assert_array_equal(a, b)
     assert config["optimise"]["max_power"] == float(constraints[0].max_power)

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..control import LinearisingPD
+from ..control import LinearisingPD, TorquePD
 from ..friction import CoulombFriction, ViscousFriction
 from ..gaits import JointGait, LateralUndulation
 from ..robot import SnakeRobot
@@ -16,7 +16,7 @@ from .rollout import check_terms, save_times
 
 __all__ = ["BENCHMARK_PROBLEMS", "benchmark_problem", "rollout_metrics"]
 
-BENCHMARK_PROBLEMS = ("G3", "G19", "G3C", "G19C")
+BENCHMARK_PROBLEMS = ("G3", "G19", "G3C", "G19C", "G3R")
 
 
 def benchmark_problem(name: str = "G3"):
@@ -40,6 +40,10 @@ def benchmark_problem(name: str = "G3"):
       power (`MeanPowerLimit(..., absolute=False)`), the power the ground dissipates: on
       exact Coulomb ground the absolute power is not resolved at a usable step (see
       `MeanPowerLimit`). Sliding alone dissipates several watts there.
+    - `"G3R"`: G3C on a robot of servo-like joints, `TorquePD(kp=50, kd=5, max_torque=3)`
+      in place of the linearising controller: the joints follow the gait only as far as
+      3 N m of torque lets them, and the friction and the body's inertia bend them (the
+      step over all N + 2 velocities of `MoreauTimeStepping`).
 
     **Returns:** `(robot, gait0, controller, objective, constraints, bounds)`, ready for
     `optimise_gait(robot, gait0, controller, objective, constraints=constraints,
@@ -47,17 +51,19 @@ def benchmark_problem(name: str = "G3"):
     """
     if name not in BENCHMARK_PROBLEMS:
         raise ValueError(f"problem must be one of {BENCHMARK_PROBLEMS}, got {name!r}")
-    coulomb = name.endswith("C")
+    coulomb = name not in ("G3", "G19")
     friction = CoulombFriction(0.1, 1.0) if coulomb else ViscousFriction(1.0, 10.0)
     robot = SnakeRobot(10, 0.07, 1.0, friction)
     controller = LinearisingPD(20.0, 5.0)
+    if name == "G3R":
+        controller = TorquePD(50.0, 5.0, max_torque=3.0)
     objective = AverageSpeed(10.0, 20.0)
     if coulomb:
         constraints = (MeanPowerLimit(5.0, 10.0, 20.0, absolute=False),)
     else:
         constraints = (MeanPowerLimit(1.0, 10.0, 20.0),)
     lateral = LateralUndulation(0.5, 1.5, 0.6, 0.0)
-    if name in ("G3", "G3C"):
+    if name in ("G3", "G3C", "G3R"):
         bounds = {
             "amplitude": (0.0, 1.2),
             "angular_frequency": (0.5, 4.0),

@@ -30,7 +30,7 @@ _KEYS = {
     "penalty": "number",
     "bounds": "table",
 }
-_STEPS = {"G3": 200, "G19": 300, "G3C": 200, "G19C": 300}
+_STEPS = {"G3": 200, "G19": 300, "G3C": 200, "G19C": 300, "G3R": 200}
 FIXED = "fixed"
 METHODS = ("adam", "slsqp")  # `optimise_gait(method=...)`
 POWERS = ("absolute", "net")  # `MeanPowerLimit(absolute=True)`, `(absolute=False)`
@@ -75,6 +75,15 @@ def gait_table(gait) -> dict:
     return {**table, **heading}
 
 
+def _declared(model) -> dict:
+    """A friction law's or controller's declared configuration parameters that are set."""
+    return {
+        p.key: float(getattr(model, p.name))
+        for p in type(model).config_parameters
+        if getattr(model, p.name) is not None
+    }
+
+
 def problem_config(name: str = "G3") -> dict:
     """The full configuration (with `[optimise]`) of a benchmark problem, built from
     `jaxsnake.benchmark_problem(name)`."""
@@ -89,21 +98,9 @@ def problem_config(name: str = "G3") -> dict:
         "half_length": float(robot.half_length),
         "mass": float(robot.mass),
     }
-    friction = robot.friction
-    config["friction"] = {
-        "model": type(friction).config_name,
-        **{
-            p.key: float(getattr(friction, p.name))
-            for p in type(friction).config_parameters
-            if getattr(friction, p.name) is not None
-        },
-    }
+    config["friction"] = {"model": type(robot.friction).config_name, **_declared(robot.friction)}
     config["gait"] = gait_table(gait)
-    config["controller"] = {
-        "type": "linearising_pd",
-        "kp": float(controller.kp),
-        "kd": float(controller.kd),
-    }
+    config["controller"] = {"type": type(controller).config_name, **_declared(controller)}
     config["simulation"].update(t0=0.0, t1=objective.t_end)
     config[SECTION] = {
         "problem": name,

@@ -11,17 +11,17 @@ used). It prints the best speed and its mean power.
 Without `--config` it solves the benchmark problem G3 (`jaxsnake.benchmark_problem`);
 `--print-config` prints that configuration to start from. A configuration is merged over
 the problem named by `optimise.problem` ("G3", the default, "G19", or "G3C" and "G19C" on
-exact Coulomb ground): a file holding only
+exact Coulomb ground, "G3R" there with torque-limited servos): a file holding only
 `[optimise]` with `steps = 50` solves G3 in 50 steps. The `[optimise]` keys:
 
 ```toml
 [optimise]
-problem = "G3"                 # the defaults: "G3", "G19", "G3C" or "G19C"
+problem = "G3"                 # the defaults: "G3", "G19", "G3C", "G19C" or "G3R"
 objective = "average_speed"    # or "average_forward_velocity", "distance_per_energy"
 t_start = 10.0                 # s, the window the objective and the limits average over
 t_end = 20.0                   # s, at most simulation.t1
 max_power = 1.0                # W, mean actuator power over the window
-power = "absolute"             # or "net" (G3C, G19C): sum of |u_i dphi_i/dt|, or of u_i dphi_i/dt
+power = "absolute"             # or "net" (G3C, G19C, G3R): sum of |u_i dphi_i/dt|, or of u_i dphi_i/dt
 # max_torque = 2.0             # N m, peak joint torque (optional)
 # max_joint_angle = 1.0        # rad, peak joint angle (optional)
 method = "adam"                # or "slsqp": sequential quadratic programming, one start
