@@ -128,6 +128,7 @@ nav:
       - Gait optimisation: benchmarks/optimisation.md
       - Tuning on Coulomb ground: benchmarks/coulomb-tuning.md
       - Gait optimisation on Coulomb ground: benchmarks/optimisation-coulomb.md
+      - Gait optimisation with torque-limited servos: benchmarks/optimisation-servo.md
       - Steady objectives: benchmarks/steady-objectives.md
       - Stability map: benchmarks/stability-map.md
       - Orbit or rollout: benchmarks/settling.md

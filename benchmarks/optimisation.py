@@ -48,12 +48,29 @@ last `SETTLE_FRACTION` (10 %) of the iterations, their speeds span (max - min) l
 
 **Exact Coulomb ground (``--problems coulomb``).** G3C and G19C (`benchmark_problem`) pose
 the same problems on `CoulombFriction(0.1, 1.0)`, integrated by `MoreauTimeStepping` at
-its 1 ms step, with the mean *net* actuator power at most 5 W. Beside Adam, ``slsqp`` is
-`optimise_gait(..., method="slsqp")` from the initial gait, and it is the gradient method
-of the random starts (G19C). The grid reference of G3C is `benchmarks/coulomb_tuning.py`.
+its 1 ms step, with the mean *net* actuator power at most 5 W. There the gradient
+methods are
+
+- ``slsqp``: `optimise_gait(..., method="slsqp")` on the exact ground from the initial
+  gait;
+- ``slsqp-banded``, a homotopy: SLSQP first on banded ground (the same scheme with a
+  1 mm/s stick band, `MoreauTimeStepping(stick_velocity=BAND)`, on which speed and power
+  are smooth functions of the gait), then SLSQP on the exact ground from the banded run's
+  best gait. The banded stage aims `BAND_INSIDE` (0.5 %) inside the power limit, so that
+  its optimum is feasible on the exact ground as well. Only the exact ground's evaluations
+  count as found; the banded stage's time counts in full.
+
+Both run from the random starts too.
+
+The grid reference of G3C is `benchmarks/coulomb_tuning.py`.
+
+**Servos (``--problems servo``).** G3R is G3C with the linearising controller replaced by
+`TorquePD(50, 5, max_torque=3)`: the step over all N + 2 velocities at 0.5 ms. Its
+gradient methods take forward-mode Jacobians (three tangents).
 
 Writes `benchmarks/results/optimisation.{json,md,png}` (``--quick``: ``optimisation-quick.*``;
-``--problems coulomb``: ``optimisation-coulomb*``), atomically.
+``--problems coulomb``: ``optimisation-coulomb*``; ``--problems servo``:
+``optimisation-servo*``), atomically.
 """
 
 from __future__ import annotations
@@ -103,17 +120,30 @@ FULL = {
         adam_steps=None,
         starts=None,
         slsqp_steps=40,
+        banded_steps=(25, 15),
         cma_generations=100,
         cma_seeds=(1,),
-        random_starts=4,
+        random_starts=8,
     ),
     "G19C": dict(
         adam_steps=None,
         starts=None,
         slsqp_steps=80,
+        banded_steps=(50, 30),
         cma_generations=220,
         cma_seeds=(1,),
         random_starts=8,
+    ),    # G3R's rollouts are ~25x G3C's (0.5 ms steps over N + 2 unknowns): forward-mode
+    # Jacobians (3 tangents), and no random starts yet.
+    "G3R": dict(
+        adam_steps=None,
+        starts=None,
+        slsqp_steps=40,
+        banded_steps=(25, 15),
+        forward=True,
+        cma_generations=100,
+        cma_seeds=(1,),
+        random_starts=0,
     ),
 }
 QUICK = {
@@ -123,6 +153,7 @@ QUICK = {
         adam_steps=None,
         starts=None,
         slsqp_steps=3,
+        banded_steps=(3, 2),
         cma_generations=2,
         cma_seeds=(1,),
         random_starts=1,
@@ -131,17 +162,41 @@ QUICK = {
         adam_steps=None,
         starts=None,
         slsqp_steps=3,
+        banded_steps=(3, 2),
         cma_generations=2,
         cma_seeds=(1,),
         random_starts=2,
+    ),    "G3R": dict(
+        adam_steps=None,
+        starts=None,
+        slsqp_steps=2,
+        banded_steps=(2, 2),
+        forward=True,
+        cma_generations=1,
+        cma_seeds=(1,),
+        random_starts=0,
     ),
 }
-PROBLEM_SETS = {"viscous": ("G3", "G19"), "coulomb": ("G3C", "G19C")}
+PROBLEM_SETS = {"viscous": ("G3", "G19"), "coulomb": ("G3C", "G19C"), "servo": ("G3R",)}
+TITLES = {
+    "viscous": "",
+    "coulomb": " on exact Coulomb ground",
+    "servo": " of torque-limited servos on exact Coulomb ground",
+}
+# The banded ground of the homotopy: exact Coulomb friction with a 1 mm/s stick band
+# (`MoreauTimeStepping(stick_velocity=...)`), on which speed and power are smooth functions
+# of the gait (`coulomb-power.md`).
+BAND = 1e-3  # m/s
+# The banded stage aims this fraction inside the power limit, so that its optimum is
+# feasible on the exact ground too: the band changes the net power at a given gait by
+# about 0.1 % (measured at G19C's banded optimum: 4.9985 W banded, 5.0037 W exact).
+BAND_INSIDE = 0.005
 
 
 def solver_for(name):
-    """Tsit5 on viscous ground; the default (`MoreauTimeStepping`) on exact Coulomb ground."""
-    return None if name.endswith("C") else diffrax.Tsit5()
+    """Tsit5 on viscous ground; the default (`MoreauTimeStepping`) on exact Coulomb ground
+    (G3C, G19C, G3R)."""
+    return diffrax.Tsit5() if name in ("G3", "G19") else None
 
 
 def gait_leaf_names(gait) -> tuple[str, ...]:
@@ -244,6 +299,12 @@ def evaluate(gaits, robot, controller, objective, constraint, ts, solver):
 # ----------------------------------------------------------------------------------------
 
 
+def gradient_options(name) -> dict:
+    """The tolerances, and forward-mode Jacobians where the problem's settings ask."""
+    forward = FULL[name].get("forward", False)
+    return dict(TOL, **({"adjoint": diffrax.ForwardMode()} if forward else {}))
+
+
 def run_gradient(name, starts, steps, seed=0, gait=None, method="adam"):
     """`optimise_gait` with K = `starts` from the problem's initial gait, or from `gait`
     (`method="slsqp"`: SLSQP, one start)."""
@@ -255,7 +316,7 @@ def run_gradient(name, starts, steps, seed=0, gait=None, method="adam"):
         starts=starts,
         method=method,
         solver=solver_for(name),
-        **TOL,
+        **gradient_options(name),
     )
     key = jax.random.PRNGKey(seed)
     t0 = time.perf_counter()
@@ -286,6 +347,58 @@ def run_gradient(name, starts, steps, seed=0, gait=None, method="adam"):
         run["iterate_objective"] = h.objective[:, 0].tolist()
         run["iterate_feasible"] = h.feasible[:, 0].tolist()
     return run
+
+
+def run_banded(name, steps, gait=None):
+    """The homotopy: SLSQP on banded ground (`BAND`), with the power limit `BAND_INSIDE`
+    lower, for `steps[0]` evaluations from the problem's initial gait or `gait`; then SLSQP
+    on the exact ground and the true limit for `steps[1]` from the banded run's best
+    feasible gait, its first evaluation that gait on the exact ground. Only the exact
+    ground's evaluations count as found: the banded run's rows are in the timing but not
+    in the best so far."""
+    robot, gait0, controller, objective, constraints, bounds = benchmark_problem(name)
+    gait = gait0 if gait is None else gait
+    (power,) = constraints
+    inside = jaxsnake.MeanPowerLimit(
+        float(power.max_power) * (1 - BAND_INSIDE), power.t_start, power.t_end, absolute=False
+    )
+    kwargs = dict(
+        constraints=constraints, bounds=bounds, method="slsqp", **gradient_options(name)
+    )
+    banded = dict(
+        kwargs, constraints=(inside,), solver=jaxsnake.MoreauTimeStepping(stick_velocity=BAND)
+    )
+    t0 = time.perf_counter()
+    optimise_gait(robot, gait, controller, objective, steps=2, **banded)
+    optimise_gait(robot, gait, controller, objective, steps=2, **kwargs)
+    compile_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    first = optimise_gait(robot, gait, controller, objective, steps=steps[0], **banded)
+    t_first = time.perf_counter() - t0
+    second = optimise_gait(robot, first.gait, controller, objective, steps=steps[1], **kwargs)
+    total = time.perf_counter() - t0
+    h1, h2 = first.history, second.history
+    exact = np.where(h2.feasible[:, 0], h2.objective[:, 0], -np.inf)
+    best_so_far = np.concatenate([np.full(h1.steps, -np.inf), np.maximum.accumulate(exact)])
+    return {
+        "method": "slsqp-banded",
+        "kind": "gradient-banded",
+        "starts": 1,
+        "steps": h1.steps + h2.steps,
+        "banded_steps": h1.steps,
+        "rollouts": np.arange(1, h1.steps + h2.steps + 1).tolist(),
+        "best_so_far": best_so_far.tolist(),
+        "wall_s": np.concatenate([h1.wall_time, t_first + h2.wall_time]).tolist(),
+        "total_wall_s": total,
+        "warmup_s": compile_s,
+        "gradient_evaluations": h1.steps + h2.steps,
+        "best_gait": second.gait if second.feasible else None,
+        "best": second.objective if second.feasible else None,
+        "banded_best": first.objective if first.feasible else None,
+        # The exact ground's iterates (the polish), for the settling test.
+        "iterate_objective": h2.objective[:, 0].tolist(),
+        "iterate_feasible": h2.feasible[:, 0].tolist(),
+    }
 
 
 def run_cma(name, generations, seed, start=None):
@@ -416,8 +529,13 @@ def run_random_starts(name, settings):
             gradient = run_gradient(name, 1, settings["slsqp_steps"], gait=start, method="slsqp")
         else:
             gradient = run_gradient(name, 1, settings["adam_steps"], gait=start)
+        banded = (
+            [run_banded(name, settings["banded_steps"], gait=start)]
+            if "banded_steps" in settings
+            else []
+        )
         cma_run = run_cma(name, settings["cma_generations"], k + 1, start=start)
-        for run in (gradient, cma_run):
+        for run in (gradient, *banded, cma_run):
             run["start"] = k
             run["start_parameters"] = gait_summary(start)
             runs.append(run)
@@ -487,7 +605,8 @@ def summarise_random_starts(runs) -> dict:
 def method_label(run) -> str:
     if run["kind"] == "cma-es":
         return "CMA-ES"
-    return {"adam": "Adam", "slsqp": "SLSQP"}.get(run["method"], run["method"])
+    labels = {"adam": "Adam", "slsqp": "SLSQP", "slsqp-banded": "SLSQP banded, then exact"}
+    return labels.get(run["method"], run["method"])
 
 
 def random_starts_section(name, data) -> str:
@@ -554,7 +673,14 @@ def random_starts_section(name, data) -> str:
         f"The starts are drawn uniformly in the problem's bounds (seed {info['seed']}: the "
         "amplitudes and the angular frequency; the free phases keep the initial gait's "
         f"values). From each, {labels['gradient']} runs "
-        f"{info['gradient_steps']} gradient evaluations and CMA-ES {info['cma_generations']} "
+        f"{info['gradient_steps']} gradient evaluations, "
+        + (
+            f"the homotopy ({labels['gradient-banded']}) {info['banded_steps'][0]} on "
+            f"banded ground and then {info['banded_steps'][1]} on the exact ground, "
+            if "gradient-banded" in labels
+            else ""
+        )
+        + f"and CMA-ES {info['cma_generations']} "
         f"generations of {popsize} ({info['cma_generations'] * popsize} rollouts; "
         f"{info['count'] * info['cma_generations'] * popsize} over all starts), its mean at "
         f"the start and its step {info['cma_sigma']}: the budgets per run of the table above. "
@@ -583,7 +709,7 @@ def plot(results, path):
             for run in results[name]["runs"]:
                 y = np.asarray(run["best_so_far"], float)
                 y = np.where(np.isfinite(y), y, np.nan)
-                style = "-" if run["kind"] == "gradient" else "--"
+                style = "--" if run["kind"] == "cma-es" else "-"
                 ax.step(run[key], y, where="post", ls=style, label=run["method"])
             if best_known is not None:
                 ax.axhline(0.99 * best_known, color="k", lw=0.8, ls=":", label="99% of best known")
@@ -605,7 +731,8 @@ def main(argv=None) -> int:
         "--problems",
         choices=tuple(PROBLEM_SETS),
         default="viscous",
-        help="G3 and G19 (viscous, the default) or G3C and G19C (exact Coulomb ground)",
+        help="G3 and G19 (viscous, the default), G3C and G19C (exact Coulomb ground), or G3R "
+        "(G3C under torque-limited servos)",
     )
     parser.add_argument("--only", action="append", choices=tuple(FULL), help="some problems only")
     args = parser.parse_args(argv)
@@ -629,6 +756,10 @@ def main(argv=None) -> int:
             adam_runs.append((1, s["slsqp_steps"], "slsqp"))
         for starts, steps, method in adam_runs:
             run = run_gradient(name, starts, steps, method=method)
+            runs.append(run)
+            print(f"  {run['method']:8s} best {run['best']}  ({run['total_wall_s']:.1f} s)")
+        if "banded_steps" in s:
+            run = run_banded(name, s["banded_steps"])
             runs.append(run)
             print(f"  {run['method']:8s} best {run['best']}  ({run['total_wall_s']:.1f} s)")
         for seed in s["cma_seeds"]:
@@ -666,6 +797,7 @@ def main(argv=None) -> int:
                 "seed": RANDOM_SEED,
                 "adam_steps": s["adam_steps"],
                 "gradient_steps": s.get("slsqp_steps", s["adam_steps"]),
+                "banded_steps": s.get("banded_steps"),
                 "cma_generations": s["cma_generations"],
                 "cma_sigma": CMA_SIGMA,
                 "settle_fraction": SETTLE_FRACTION,
@@ -675,7 +807,7 @@ def main(argv=None) -> int:
             }
     elapsed = time.perf_counter() - started
 
-    stem = "optimisation" + ("-coulomb" if args.problems == "coulomb" else "")
+    stem = "optimisation" + ("" if args.problems == "viscous" else f"-{args.problems}")
     stem += "-quick" if args.quick else ""
     headers = [
         "problem",
@@ -718,10 +850,11 @@ def main(argv=None) -> int:
         f"m/s at P = {data['initial_power']:.4f} W."
         for name, data in results.items()
     )
-    if args.problems == "coulomb":
+    if args.problems in ("coulomb", "servo"):
         notes += (
             "\n- The power limit is on the mean net actuator power (5 W), which "
-            "`MoreauTimeStepping` resolves at its 1 ms step; its constant step makes a gait's "
+            "`MoreauTimeStepping` resolves at its default step (1 ms under the linearising "
+            "controller, 0.5 ms under G3R's servos); its constant step makes a gait's "
             "values the same alone and in a batch."
         )
     else:
@@ -736,7 +869,7 @@ def main(argv=None) -> int:
         if "random_starts" in data:
             notes += "\n\n" + random_starts_section(name, data)
     text = (
-        f"# Gait optimisation{' on exact Coulomb ground' if args.problems == 'coulomb' else ''}: "
+        f"# Gait optimisation{TITLES[args.problems]}: "
         f"gradients through the rollout against CMA-ES{' (quick)' if args.quick else ''}\n\n"
         f"Machine: {info['platform']}, {info['cpu_model']}, {info['cpu_count']} CPUs "
         f"(load {info['load_average']}), JAX {info['jax']}, float64. The machine is shared, so "
