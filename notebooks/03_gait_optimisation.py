@@ -447,6 +447,7 @@ fig
 # %% [markdown]
 # The path leaves the map's plane where it changes the phase shift too, so its early
 # points lie on other slices. On this ground the best gaits found have a third of the
-# viscous optimum's amplitude (about 0.17 rad against 0.47 rad) at a higher frequency
-# (about 2.5 rad/s against 1.66 rad/s). `benchmarks/coulomb_tuning.py` compares SLSQP
-# and Adam with a fine grid over all three parameters.
+# viscous optimum's amplitude (0.16–0.18 rad against 0.47 rad) at a higher frequency
+# (2.2–2.9 rad/s against 1.66 rad/s): along the 5 W boundary the speed is nearly flat,
+# SLSQP's point and a fine grid's best differing by 1 %. `benchmarks/coulomb_tuning.py`
+# compares SLSQP and Adam with that grid over all three parameters.
