@@ -129,6 +129,7 @@ nav:
       - Tuning on Coulomb ground: benchmarks/coulomb-tuning.md
       - Gait optimisation on Coulomb ground: benchmarks/optimisation-coulomb.md
       - Gait optimisation with torque-limited servos: benchmarks/optimisation-servo.md
+      - G19C with a larger budget: benchmarks/coulomb-budget.md
       - Steady objectives: benchmarks/steady-objectives.md
       - Stability map: benchmarks/stability-map.md
       - Orbit or rollout: benchmarks/settling.md

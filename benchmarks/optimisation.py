@@ -133,8 +133,10 @@ FULL = {
         cma_generations=220,
         cma_seeds=(1,),
         random_starts=8,
-    ),    # G3R's rollouts are ~25x G3C's (0.5 ms steps over N + 2 unknowns): forward-mode
-    # Jacobians (3 tangents), and no random starts yet.
+    ),
+    # G3R's rollouts are ~25x G3C's (0.5 ms steps over N + 2 unknowns): forward-mode
+    # Jacobians (3 tangents); from 4 random starts the homotopy alone (plain SLSQP stops at
+    # the exact ground's kinks, measured from the initial gait) against CMA-ES.
     "G3R": dict(
         adam_steps=None,
         starts=None,
@@ -143,7 +145,8 @@ FULL = {
         forward=True,
         cma_generations=100,
         cma_seeds=(1,),
-        random_starts=0,
+        random_starts=4,
+        random_slsqp=False,
     ),
 }
 QUICK = {
@@ -166,7 +169,8 @@ QUICK = {
         cma_generations=2,
         cma_seeds=(1,),
         random_starts=2,
-    ),    "G3R": dict(
+    ),
+    "G3R": dict(
         adam_steps=None,
         starts=None,
         slsqp_steps=2,
@@ -174,7 +178,8 @@ QUICK = {
         forward=True,
         cma_generations=1,
         cma_seeds=(1,),
-        random_starts=0,
+        random_starts=1,
+        random_slsqp=False,
     ),
 }
 PROBLEM_SETS = {"viscous": ("G3", "G19"), "coulomb": ("G3C", "G19C"), "servo": ("G3R",)}
@@ -362,9 +367,7 @@ def run_banded(name, steps, gait=None):
     inside = jaxsnake.MeanPowerLimit(
         float(power.max_power) * (1 - BAND_INSIDE), power.t_start, power.t_end, absolute=False
     )
-    kwargs = dict(
-        constraints=constraints, bounds=bounds, method="slsqp", **gradient_options(name)
-    )
+    kwargs = dict(constraints=constraints, bounds=bounds, method="slsqp", **gradient_options(name))
     banded = dict(
         kwargs, constraints=(inside,), solver=jaxsnake.MoreauTimeStepping(stick_velocity=BAND)
     )
@@ -525,17 +528,17 @@ def run_random_starts(name, settings):
     seed k + 1 (seed 0 would make `cma` draw its own)."""
     runs = []
     for k, start in enumerate(draw_random_starts(name, settings["random_starts"])):
-        if "slsqp_steps" in settings:
-            gradient = run_gradient(name, 1, settings["slsqp_steps"], gait=start, method="slsqp")
-        else:
-            gradient = run_gradient(name, 1, settings["adam_steps"], gait=start)
-        banded = (
-            [run_banded(name, settings["banded_steps"], gait=start)]
-            if "banded_steps" in settings
-            else []
-        )
+        gradient = []
+        if "slsqp_steps" in settings and settings.get("random_slsqp", True):
+            gradient.append(
+                run_gradient(name, 1, settings["slsqp_steps"], gait=start, method="slsqp")
+            )
+        elif "slsqp_steps" not in settings:
+            gradient.append(run_gradient(name, 1, settings["adam_steps"], gait=start))
+        if "banded_steps" in settings:
+            gradient.append(run_banded(name, settings["banded_steps"], gait=start))
         cma_run = run_cma(name, settings["cma_generations"], k + 1, start=start)
-        for run in (gradient, *banded, cma_run):
+        for run in (*gradient, cma_run):
             run["start"] = k
             run["start_parameters"] = gait_summary(start)
             runs.append(run)
@@ -672,11 +675,16 @@ def random_starts_section(name, data) -> str:
         f"## {name} from {info['count']} random starts\n\n"
         f"The starts are drawn uniformly in the problem's bounds (seed {info['seed']}: the "
         "amplitudes and the angular frequency; the free phases keep the initial gait's "
-        f"values). From each, {labels['gradient']} runs "
-        f"{info['gradient_steps']} gradient evaluations, "
+        "values). From each, "
         + (
-            f"the homotopy ({labels['gradient-banded']}) {info['banded_steps'][0]} on "
-            f"banded ground and then {info['banded_steps'][1]} on the exact ground, "
+            f"{labels['gradient']} runs {info['gradient_steps']} gradient evaluations, "
+            if "gradient" in labels
+            else ""
+        )
+        + (
+            f"the homotopy ({labels['gradient-banded']}) runs {info['banded_steps'][0]} "
+            f"evaluations on banded ground and then {info['banded_steps'][1]} on the exact "
+            "ground, "
             if "gradient-banded" in labels
             else ""
         )
@@ -871,7 +879,8 @@ def main(argv=None) -> int:
     text = (
         f"# Gait optimisation{TITLES[args.problems]}: "
         f"gradients through the rollout against CMA-ES{' (quick)' if args.quick else ''}\n\n"
-        f"Machine: {info['platform']}, {info['cpu_model']}, {info['cpu_count']} CPUs "
+        f"Machine: {info['platform']}, {info['cpu_model']}, {info['cpus_usable']} of "
+        f"{info['cpu_count']} CPUs usable "
         f"(load {info['load_average']}), JAX {info['jax']}, float64. The machine is shared, so "
         "wall times are noisy.\n\n"
         "A gradient evaluation (forward and backward pass) counts as one rollout. "
