@@ -66,7 +66,9 @@ The grid reference of G3C is `benchmarks/coulomb_tuning.py`.
 
 **Servos (``--problems servo``).** G3R is G3C with the linearising controller replaced by
 `TorquePD(50, 5, max_torque=3)`: the step over all N + 2 velocities at 0.5 ms. Its
-gradient methods take forward-mode Jacobians (three tangents).
+gradient methods take forward-mode Jacobians (three tangents); from its 4 random starts
+the homotopy alone runs beside CMA-ES (plain SLSQP stops at a kink of the exact ground
+from the initial gait).
 
 Writes `benchmarks/results/optimisation.{json,md,png}` (``--quick``: ``optimisation-quick.*``;
 ``--problems coulomb``: ``optimisation-coulomb*``; ``--problems servo``:
