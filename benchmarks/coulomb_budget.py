@@ -17,7 +17,8 @@ The best known value is the best feasible speed of all these runs and of the sho
 benchmark's; each run's wall time and rollouts to within 1 % of it are reported (only
 exact-ground evaluations count), with their median and worst over the starts. Compilation
 is done before the timed runs. Writes `benchmarks/results/coulomb-budget.{json,md}`
-(``--quick``: two starts, tiny budgets, ``coulomb-budget-quick.*``), atomically.
+(``--quick``: two starts, tiny budgets, ``coulomb-budget-quick.*``; ``--report``: the
+Markdown again from the JSON), atomically.
 """
 
 from __future__ import annotations
@@ -32,16 +33,8 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
-import numpy as np  # noqa: E402
-
 from benchmarks import optimisation  # noqa: E402
-from benchmarks._util import (  # noqa: E402
-    atomic_write_json,
-    atomic_write_text,
-    log,
-    machine_info,
-    markdown_table,
-)
+from benchmarks._util import atomic_write_json, atomic_write_text, log, machine_info  # noqa: E402
 
 RESULTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
 FULL = dict(starts=8, banded=160, exact=40, cma_generations=660)
@@ -59,13 +52,63 @@ def shorter_run_best() -> float | None:
         return json.load(f)["results"][PROBLEM]["best_known"]
 
 
+def report(data: dict, quick: bool) -> str:
+    """The Markdown of a run (`data` as written to the JSON): the random-start section of
+    `optimisation.py`, with its summary and settling test, over these runs."""
+    settings, info = data["settings"], data["machine"]
+    section = optimisation.random_starts_section(
+        PROBLEM,
+        {
+            "random_starts": {
+                "count": settings["starts"],
+                "seed": optimisation.RANDOM_SEED,
+                "banded_steps": (settings["banded"], settings["exact"]),
+                "cma_generations": settings["cma_generations"],
+                "cma_sigma": optimisation.CMA_SIGMA,
+                "settle_fraction": optimisation.SETTLE_FRACTION,
+                "settle_tolerance": optimisation.SETTLE_TOLERANCE,
+                "summary": data["summary"],
+                "runs": data["runs"],
+            }
+        },
+        budgets="this file's budgets",
+    )
+    return (
+        f"# G19C from {settings['starts']} random starts with a larger budget"
+        f"{' (quick)' if quick else ''}\n\n"
+        f"Machine: {info['platform']}, {info['cpu_model']}, {info['cpus_usable']} of "
+        f"{info['cpu_count']} CPUs usable, JAX {info['jax']}, float64; one run after another "
+        "in one process.\n\n"
+        f"The homotopy: SLSQP on banded ground (stick band {optimisation.BAND:g} m/s, the "
+        f"limit {100 * optimisation.BAND_INSIDE:g} % inside), then on the exact ground. Best "
+        f"known: {data['best_known']:.5f} m/s, the best of this run and of the shorter run "
+        f"({data['shorter_run_best_known']}). A gradient evaluation counts as one rollout; "
+        "only the exact ground's evaluations count as found.\n\n"
+        + section.split("\n", 2)[2]  # the section without its heading
+        + "\n"
+    )
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="a smoke-size run")
+    parser.add_argument(
+        "--report", action="store_true", help="rewrite the Markdown from the JSON of the last run"
+    )
     args = parser.parse_args(argv)
+    stem = "coulomb-budget" + ("-quick" if args.quick else "")
+    if args.report:
+        with open(os.path.join(RESULTS, f"{stem}.json")) as file:
+            data = json.load(file)
+        for run in data["runs"]:
+            run.update(optimisation.settling(run))
+        data["summary"] = optimisation.summarise_random_starts(data["runs"])
+        atomic_write_json(os.path.join(RESULTS, f"{stem}.json"), data)
+        atomic_write_text(os.path.join(RESULTS, f"{stem}.md"), report(data, args.quick))
+        return 0
     settings = QUICK if args.quick else FULL
     info = machine_info()
-    log(f"machine: {info['cpu_model']} ({info['cpu_count']} CPUs); JAX {info['jax']}")
+    log(f"machine: {info['cpu_model']} ({info['cpus_usable']} CPUs usable); JAX {info['jax']}")
     started = time.perf_counter()
     optimisation.run_banded(PROBLEM, (2, 2))  # compile both stages once, untimed
     runs = []
@@ -86,84 +129,22 @@ def main(argv=None) -> int:
         run["rollouts_to_1pct"], run["wall_s_to_1pct"] = optimisation.within(
             run, (1 - WITHIN) * best_known
         )
-    elapsed = time.perf_counter() - started
-
-    rows, summary = [], {}
-    for run in runs:
-        rows.append(
-            [
-                run["start"],
-                optimisation.method_label(run),
-                "not reached" if run["wall_s_to_1pct"] is None else run["wall_s_to_1pct"],
-                "not reached" if run["rollouts_to_1pct"] is None else run["rollouts_to_1pct"],
-                None if run["best"] is None else f"{run['best']:.5f}",
-                run["total_wall_s"],
-            ]
-        )
-    for kind in ("gradient-banded", "cma-es"):
-        mine = [r for r in runs if r["kind"] == kind]
-        wall = [np.inf if r["wall_s_to_1pct"] is None else r["wall_s_to_1pct"] for r in mine]
-        summary[kind] = {
-            "reached": sum(r["wall_s_to_1pct"] is not None for r in mine),
-            "starts": len(mine),
-            "median_wall_s_to_1pct": float(np.median(wall)),
-            "worst_wall_s_to_1pct": float(np.max(wall)),
-            "rollouts_per_start": int(mine[0]["rollouts"][-1]),
-        }
-
-    def seconds(v):
-        return "not reached" if not np.isfinite(v) else f"{v:.3g} s"
-
-    lines = [
-        f"- {optimisation.method_label(next(r for r in runs if r['kind'] == kind))}: "
-        f"{s['reached']} of {s['starts']} starts within 1 % ({s['rollouts_per_start']} "
-        f"rollouts a start); time to 1 % median {seconds(s['median_wall_s_to_1pct'])}, "
-        f"worst {seconds(s['worst_wall_s_to_1pct'])}."
-        for kind, s in summary.items()
-    ]
-    table = markdown_table(
-        [
-            "start",
-            "method",
-            "time to 1% (s)",
-            "rollouts to 1%",
-            "best feasible v (m/s)",
-            "wall (s)",
-        ],
-        rows,
-    )
-    text = (
-        f"# G19C from {settings['starts']} random starts with a larger budget"
-        f"{' (quick)' if args.quick else ''}\n\n"
-        f"Machine: {info['platform']}, {info['cpu_model']}, {info['cpus_usable']} of "
-        f"{info['cpu_count']} CPUs usable, JAX "
-        f"{info['jax']}, float64; one run after another in one process.\n\n"
-        f"The starts of `optimisation.py --problems coulomb` (seed {optimisation.RANDOM_SEED}). "
-        f"The homotopy: SLSQP {settings['banded']} evaluations on banded ground "
-        f"(stick band {optimisation.BAND:g} m/s, limit {100 * optimisation.BAND_INSIDE:g} % "
-        f"inside), then {settings['exact']} on the exact ground; CMA-ES: "
-        f"{settings['cma_generations']} generations. Best known: {best_known:.5f} m/s (this "
-        f"run's best and the shorter run's, {previous}). A gradient evaluation counts as one "
-        f"rollout; only the exact ground's evaluations count as found.\n\n"
-        f"{table}\n\n" + "\n".join(lines) + "\n"
-    )
-    stem = "coulomb-budget" + ("-quick" if args.quick else "")
+        run.update(optimisation.settling(run))
+    data = {
+        "machine": info,
+        "settings": settings,
+        "best_known": best_known,
+        "shorter_run_best_known": previous,
+        "elapsed_s": time.perf_counter() - started,
+        "summary": optimisation.summarise_random_starts(runs),
+        "runs": runs,
+    }
     os.makedirs(RESULTS, exist_ok=True)
+    atomic_write_json(os.path.join(RESULTS, f"{stem}.json"), data)
+    text = report(data, args.quick)
     atomic_write_text(os.path.join(RESULTS, f"{stem}.md"), text)
-    atomic_write_json(
-        os.path.join(RESULTS, f"{stem}.json"),
-        {
-            "machine": info,
-            "settings": settings,
-            "best_known": best_known,
-            "shorter_run_best_known": previous,
-            "elapsed_s": elapsed,
-            "summary": summary,
-            "runs": runs,
-        },
-    )
     print("\n" + text)
-    log(f"wrote {os.path.join(RESULTS, stem)}.{{md,json}} in {elapsed:.0f} s")
+    log(f"wrote {os.path.join(RESULTS, stem)}.{{md,json}} in {data['elapsed_s']:.0f} s")
     return 0
 
 

@@ -614,8 +614,9 @@ def method_label(run) -> str:
     return labels.get(run["method"], run["method"])
 
 
-def random_starts_section(name, data) -> str:
-    """The Markdown section of the random-start comparison."""
+def random_starts_section(name, data, budgets="the budgets per run of the table above") -> str:
+    """The Markdown section of the random-start comparison; `budgets` says where the
+    budgets per run come from."""
     info = data["random_starts"]
     runs = info["runs"]
     popsize = next(r["popsize"] for r in runs if r["kind"] == "cma-es")
@@ -693,7 +694,7 @@ def random_starts_section(name, data) -> str:
         + f"and CMA-ES {info['cma_generations']} "
         f"generations of {popsize} ({info['cma_generations'] * popsize} rollouts; "
         f"{info['count'] * info['cma_generations'] * popsize} over all starts), its mean at "
-        f"the start and its step {info['cma_sigma']}: the budgets per run of the table above. "
+        f"the start and its step {info['cma_sigma']}: {budgets}. "
         "'to 1%' is measured against the same best known value. The final objective is the "
         "speed of the last iterate (the gradient method's parameters at its last evaluation, "
         "CMA-ES's distribution mean after its last generation). The iterates settle when, "
