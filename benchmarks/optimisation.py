@@ -525,9 +525,11 @@ def draw_random_starts(name, count, seed=RANDOM_SEED):
 
 
 def run_random_starts(name, settings):
-    """Adam and CMA-ES from each of `settings["random_starts"]` random starts, with the
-    budgets per start of the comparison from the initial gait. CMA-ES from start k uses
-    seed k + 1 (seed 0 would make `cma` draw its own)."""
+    """The gradient methods (Adam, or SLSQP unless `random_slsqp` is False, and the banded
+    homotopy where `banded_steps` is set) and CMA-ES from each of
+    `settings["random_starts"]` random starts, with the budgets per start of the comparison
+    from the initial gait. CMA-ES from start k uses seed k + 1 (seed 0 would make `cma`
+    draw its own)."""
     runs = []
     for k, start in enumerate(draw_random_starts(name, settings["random_starts"])):
         gradient = []
