@@ -6,7 +6,7 @@ On W's drawn gaits (B rollouts, t1 s, the average forward velocity over [t1/2, t
 - **W** (viscous, `LinearisingPD(20, 5)`, its default solver), for scale;
 - **WS**: W's robot on `CoulombFriction(0.1, 1.0, smoothing=1e-3)` under W's controller,
   by its default solver and by the scheme at several constant steps, whose step takes the
-  log-cosh dissipation by an outer Newton loop (`jaxsnake._smooth_impulse`);
+  log-cosh dissipation by an outer Newton loop (`jaxsnake._solvers.smooth_impulse`);
 - **WRS**: the same smoothed law under `TorquePD(50, 5, max_torque=3)` (WR's
   controller), by its default solver and by the scheme.
 

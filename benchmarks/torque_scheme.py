@@ -9,7 +9,7 @@ closed loop stiff; WT-sat adds `max_torque = 0.5` N m.
 Three sections, all in one process, so that every ratio is measured side by side:
 
 - `main`: `jaxsnake.sweep` per rollout on W and on WT and WT-sat with each candidate
-  solver — `ClosedLoopRosenbrock` (jaxsnake/_torque_scheme.py: Rodas5P with the exact
+  solver — `ClosedLoopRosenbrock` (jaxsnake/_solvers/closed_loop_rosenbrock.py: Rodas5P with the exact
   Jacobian, on the shared engine and on the per-rollout engine; ROS34PW2 with the exact
   Jacobian and with a W-matrix of the PD torque alone), Tsit5 and Kvaerno5 (the current
   default, which sweeps rollout by rollout; timed on a few rollouts) — with steps, and the
@@ -66,7 +66,7 @@ from benchmarks.workload import (  # noqa: E402
 )
 
 # The solver under test is not exported by jaxsnake (yet): it is passed as `solver=`.
-from jaxsnake._torque_scheme import ClosedLoopRosenbrock, _ClosedLoopJacobian  # noqa: E402
+from jaxsnake._solvers.closed_loop_rosenbrock import ClosedLoopRosenbrock, _ClosedLoopJacobian  # noqa: E402
 
 RESULTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
 KP, KD, MAX_TORQUE = 5.0, 0.5, 0.5
@@ -225,16 +225,15 @@ def run_floor(cfg) -> dict:
             lambda y, c: vector_field(robot, gait, c, 0.3, y), (y, ctrl), batch
         )
     ctrl = broadcast_leaves(jaxsnake.TorquePD(KP, KD), batch)
-    args = (robot, gait, ctrl)
-    field = lambda t, y, args: vector_field(*args, t, y)  # noqa: E731
+    term = jaxsnake.ClosedLoopTerm(robot, gait, ctrl)
 
-    def linearise(y, args):
-        return _ClosedLoopJacobian.linearise(field, 0.3, y, args, 0.004)
+    def linearise(y, term):
+        return _ClosedLoopJacobian.linearise(term, 0.3, y, 0.004)
 
     pieces["Jacobian of WT (forward mode, 2N+5 products) and its factorisation"] = _per_call_us(
-        linearise, (y, args), batch
+        linearise, (y, term), batch
     )
-    _, matrix = jax.jit(linearise)(y, args)
+    _, matrix = jax.jit(linearise)(y, term)
     pieces["one stage solve"] = _per_call_us(lambda m, r: m.solve(r, 0.01), (matrix, y), batch)
     stages = 8
     per_step = (

@@ -10,6 +10,7 @@ Modelling, Mechatronics, and Control* (Springer 2013), chapter 2, as pure functi
 | `ViscousFriction` | (2.20)–(2.25) |
 | `CoulombFriction` | (2.17)–(2.19) |
 | `MoreauTimeStepping` | (2.17)–(2.19) under (2.44)–(2.45), exact stick and slip |
+| `ClosedLoopTerm` | the closed loop (2.35) as a Diffrax term, with the engine's state |
 | `Environment` | slopes, pegs and walls beyond the chapter's level plane |
 | `periodic_orbit` | a steady gait as the fixed point of the one-period map, with its Floquet multipliers |
 | `periodic_orbits` | the orbits of a batch of gaits in one compiled program (stability maps) |
@@ -22,6 +23,8 @@ Modelling, Mechatronics, and Control* (Springer 2013), chapter 2, as pure functi
 """
 
 from . import checks as checks
+from ._closed_loop_term import ClosedLoopTerm as ClosedLoopTerm
+from ._closed_loop_term import EngineState as EngineState
 from ._fit import FitResult as FitResult
 from ._fit import fit_friction as fit_friction
 from ._grid_sweep import grid_sweep as grid_sweep
@@ -50,9 +53,10 @@ from ._simulate import simulate as simulate
 from ._solve_options import SolveOptions as SolveOptions
 from ._solver_rules import SolverRefusal as SolverRefusal
 from ._solver_rules import default_solver as default_solver
+from ._solvers.base import EngineLayout as EngineLayout
+from ._solvers.closed_loop_rosenbrock import ClosedLoopRosenbrock as ClosedLoopRosenbrock
+from ._solvers.moreau_time_stepping import MoreauTimeStepping as MoreauTimeStepping
 from ._sweep import sweep as sweep
-from ._time_stepping import MoreauTimeStepping as MoreauTimeStepping
-from ._torque_scheme import ClosedLoopRosenbrock as ClosedLoopRosenbrock
 from ._trajectory import Trajectory as Trajectory
 from ._trajectory import steady_window as steady_window
 from ._trajectory import summary_metrics as summary_metrics

@@ -17,10 +17,10 @@ rollout is integrated at least as accurately as it would be alone, and the batch
 dense array arithmetic instead of the masked while loop that `jax.vmap` of an adaptive
 solver becomes.
 
-**The batch-minor layout.** The state is held as `(2N+6, B)`: every component's rollouts
-lie contiguous in memory. A gait, controller or friction law whose code is written for
-trailing batch axes (elementwise, with sums and products along the link axis only)
-declares it in its own class body with `supports_batch_minor = True`, and a batch of them
+**The batch-minor layout.** The state is held as `(rows, B)` (`jaxsnake.ClosedLoopTerm`
+owns its rows): every component's rollouts lie contiguous in memory. A gait, controller
+or friction law whose code is written for trailing batch axes (elementwise, with sums
+and products along the link axis only) declares it in its own class body with `supports_batch_minor = True`, and a batch of them
 is evaluated directly in that layout. The declaration is not inherited, since a subclass
 may override the methods it vouches for. Anything else is mapped over the rollouts with
 `jax.vmap`, which gives the same numbers more slowly.
@@ -48,13 +48,12 @@ from ._checks import (
     check_scalar,
     check_shape,
 )
-from ._schema import supports_batch_minor
-from ._solve_options import SolveOptions, _constant_steps, engine_layout
-from ._step_terms import contact_impulse_size
+from ._closed_loop_term import ClosedLoopTerm, torques_at
+from ._solve_options import SolveOptions, _constant_steps
+from ._solvers.base import engine_layout
 from ._trajectory import Trajectory
-from .control import AbstractController, joint_state
+from .control import AbstractController
 from .gaits import AbstractGait
-from .kinematics import DENSE_PRODUCT_MAX_LINKS
 from .robot import SnakeRobot
 
 __all__ = [
@@ -68,7 +67,6 @@ __all__ = [
     "initial_state",
     "integrate",
     "integrate_single",
-    "supports_batch_minor",
 ]
 
 # A step rejected down to this fraction of the horizon means the vector field is not
@@ -170,60 +168,6 @@ def broadcast_batch_axis(tree, batch: int):
     )
 
 
-# ----------------------------------------------------------------------------------------
-# The closed loop
-# ----------------------------------------------------------------------------------------
-
-
-@eqx.filter_jit
-def _closed_loop(robot, gait, controller, t, x):
-    """(x_dot, u, power, |power|) at time t: of one rollout, or of a batch in the
-    batch-minor layout (batch axes trailing) when the gait and controller allow it.
-
-    Compiled as a function of its own: a rollout evaluates the closed loop at several
-    places (the initial step's choice, the solver's stages, the torques at the save times),
-    and JAX then traces it once per shape rather than at each of them; XLA inlines it, so the
-    program it runs is the same.
-    """
-    reference = gait.reference(t, robot, x)
-    x_dot, u = controller.closed_loop(robot, x, reference)
-    _, phi_dot = joint_state(robot, x)
-    power = u * phi_dot
-    return x_dot, u, jnp.sum(power, axis=0), jnp.sum(jnp.abs(power), axis=0)
-
-
-_MAPPED = eqx.if_array(0)
-_per_rollout = eqx.filter_vmap(_closed_loop, in_axes=(_MAPPED, _MAPPED, _MAPPED, None, 0))
-
-
-def _is_batch_minor(robot, gait, controller, batch: int) -> bool:
-    # A single rollout (`simulate`, or each rollout of the per-rollout engine, which is
-    # then mapped with `jax.vmap`) is evaluated as a vector: under an outer vmap that is
-    # the faster layout.
-    return (
-        batch > 1
-        and supports_batch_minor(gait)
-        and supports_batch_minor(controller)
-        and supports_batch_minor(robot.friction)
-    )
-
-
-def _vector_field(t, y, args):
-    # Module level, so that diffeqsolve's compilation cache recognises it across calls.
-    # y is batch-minor, (2N+6, B): the state of (2.35) and the two work quadratures.
-    robot, gait, controller = args
-    size = 2 * robot.n_links + 4
-    if _is_batch_minor(robot, gait, controller, y.shape[1]):
-        x_dot, _, power, absolute_power = _closed_loop(robot, gait, controller, t, y[:size])
-    else:
-        x_dot, _, power, absolute_power = _per_rollout(robot, gait, controller, t, y[:size].T)
-        x_dot = x_dot.T
-    # What a solver carries besides (the contact impulses, the torques it declares in its
-    # `EngineLayout`) is set by its own step, never by this field.
-    rest = jnp.zeros((y.shape[0] - size - 2,) + power.shape, y.dtype)
-    return jnp.concatenate([x_dot, power[None], absolute_power[None], rest], axis=0)
-
-
 def _batch_rms_max(error: Array) -> Array:
     # The largest of the rollouts' own RMS norms: a step is accepted when every rollout
     # meets the tolerance. The last component, the absolute-work quadrature, is left out:
@@ -237,19 +181,6 @@ def _batch_rms_max(error: Array) -> Array:
 # ----------------------------------------------------------------------------------------
 # Integration
 # ----------------------------------------------------------------------------------------
-
-
-def _torques_at_save_times(robot, gait, controller, ts, xs):
-    """The joint torques of one rollout at its save times, shape `(T, N-1)`.
-
-    Vectorised over the save times for a small robot; for a large one (more than
-    `DENSE_PRODUCT_MAX_LINKS` links) one save time after another, so that the working
-    memory is that of one evaluation of the closed loop, O(N), not of T at once.
-    """
-    torque = lambda t, x: _closed_loop(robot, gait, controller, t, x)[1]
-    if robot.n_links <= DENSE_PRODUCT_MAX_LINKS:
-        return jax.vmap(torque)(ts, xs)
-    return jax.lax.map(lambda time_and_state: torque(*time_and_state), (ts, xs))
 
 
 def integrate(
@@ -274,25 +205,9 @@ def integrate(
     carries them, and `Trajectory.u` is NaN: for callers that read the states and the
     work alone (the period map of `jaxsnake._periodic`).
     """
-    size = 2 * robot.n_links + 4
-    dtype = x0.dtype
-    # Batch-minor, (2N+6, B): every component's rollouts lie contiguous in memory, so that
-    # the vector field and the solver's stage arithmetic run as dense vector operations.
-    # Then the two work quadratures, and under obstacles the contact impulses.
-    impulses = contact_impulse_size(robot)
     layout = engine_layout(options.solver)
-    # A solver that carries the torques starts from the closed loop's at x0 (under
-    # MoreauTimeStepping they know the forces that hold stuck links and press on obstacles).
-    torques0 = (
-        [
-            eqx.filter_vmap(_torques_at_save_times, in_axes=(_MAPPED, _MAPPED, _MAPPED, None, 0))(
-                robot, gait, controller, jnp.reshape(t0, (1,)), x0[:, None]
-            )[:, 0]
-        ]
-        if layout.carries_torques
-        else []
-    )
-    y0 = jnp.concatenate([x0, jnp.zeros((x0.shape[0], 2 + impulses), dtype)] + torques0, axis=1).T
+    term = ClosedLoopTerm(robot, gait, controller, carries_torques=layout.carries_torques)
+    y0 = term.initial_state(t0, x0)
     dt0, max_steps = options.dt0, options.max_steps
     if layout.constant_step is not None:
         step_control = diffrax.ConstantStepSize()
@@ -307,47 +222,48 @@ def integrate(
             force_dtmin=False,
         )
     solution = diffrax.diffeqsolve(
-        diffrax.ODETerm(_vector_field),
+        term,
         options.solver,
         t0=t0,
         t1=t1,
         dt0=dt0,
         y0=y0,
-        args=(robot, gait, controller),
         saveat=diffrax.SaveAt(ts=ts),
         stepsize_controller=step_control,
         max_steps=max_steps,
         adjoint=options.adjoint,
         throw=throw,
     )
-    ys = jnp.transpose(solution.ys, (2, 0, 1))  # (T, size + 2, B) -> (B, T, size + 2)
-    xs = ys[..., :size]
-    finite = jnp.all(jnp.isfinite(ys), axis=(1, 2))
+    # (T, rows, B) -> each part (..., B, T) -> (B, T, ...)
+    parts = term.split(jnp.moveaxis(solution.ys, 0, -1))
+    last_to_front = lambda a: jnp.moveaxis(a, (-2, -1), (0, 1))
+    xs = last_to_front(parts.x)
+    finite = jnp.all(jnp.isfinite(solution.ys), axis=(0, 1))
     success = finite & (solution.result == diffrax.RESULTS.successful)
-    if layout.carries_torques:
-        us = ys[..., ys.shape[-1] - (robot.n_links - 1) :]
+    if parts.u is not None:
+        us = last_to_front(parts.u)
     elif not torques:
-        us = jnp.full(xs.shape[:-1] + (robot.n_links - 1,), jnp.nan, dtype)
+        us = jnp.full(xs.shape[:-1] + (robot.n_links - 1,), jnp.nan, xs.dtype)
     else:
-        us = eqx.filter_vmap(_torques_at_save_times, in_axes=(_MAPPED, _MAPPED, _MAPPED, None, 0))(
-            robot, gait, controller, ts, xs
-        )
+        us = torques_at(robot, gait, controller, ts, xs)
     period = gait.period
     batch = x0.shape[0]
     period = (
-        jnp.full((batch,), jnp.nan, dtype) if period is None else jnp.broadcast_to(period, (batch,))
+        jnp.full((batch,), jnp.nan, xs.dtype)
+        if period is None
+        else jnp.broadcast_to(period, (batch,))
     )
     return Trajectory(
         ts=jnp.broadcast_to(ts, (batch, ts.shape[0])),
         x=xs,
         u=us,
-        work=ys[..., size],
-        absolute_work=ys[..., size + 1],
+        work=parts.work,
+        absolute_work=parts.absolute_work,
         period=period,
         success=success,
         robot=robot,
         num_steps=jnp.broadcast_to(solution.stats["num_steps"], (batch,)),
-        contact_impulse=_contact_impulses(robot, ys[..., size + 2 : size + 2 + impulses]),
+        contact_impulse=_contact_impulses(robot, last_to_front(parts.contact_impulse)),
     )
 
 

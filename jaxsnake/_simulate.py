@@ -20,7 +20,8 @@ from ._engine import (
 )
 from ._memory import check_rollouts_fit
 from ._parameters import ROOTS, batched_parameters, path_name
-from ._solve_options import SolveOptions, engine_layout, resolve_options
+from ._solve_options import SolveOptions, resolve_options
+from ._solvers.base import engine_layout
 from ._timescales import rate_order, reference_rates
 from ._trajectory import PER_ROLLOUT_FIELDS, Trajectory
 from .control import AbstractController
@@ -28,6 +29,7 @@ from .gaits import as_gait
 from .robot import SnakeRobot
 
 __all__ = ["simulate"]
+
 
 def default_chunk_size(solver) -> int:
     """The rollouts integrated together per device when `chunk_size` is not given: the

@@ -1,5 +1,5 @@
 """How a rollout is integrated: `SolveOptions`, the one options object of every rollout,
-its defaults filled in by `resolve_options`, and the `EngineLayout` a solver declares.
+its defaults filled in by `resolve_options`.
 
 The solver itself is chosen and checked by the one table of solver rules
 (`jaxsnake._solver_rules`); this module turns what the user gave into the checked
@@ -17,26 +17,21 @@ from jaxtyping import Array
 
 from ._checks import as_count, as_float_array, as_positive_float, check_positive, check_scalar
 from ._solver_rules import check_solver, default_solver, default_step
+from ._solvers.base import engine_layout
 from .control import AbstractController
 from .robot import SnakeRobot
 
 __all__ = [
     "DEFAULT_ATOL",
-    "DEFAULT_CHUNK_SIZE",
     "DEFAULT_MAX_STEPS",
     "DEFAULT_RTOL",
     "SOLVE_FIELDS",
-    "EngineLayout",
     "SolveOptions",
-    "engine_layout",
     "resolve_options",
     "solve_options",
 ]
 
 DEFAULT_MAX_STEPS = 65536
-# Rollouts integrated together on a CPU device: small enough that a chunk's arrays stay in
-# cache (`benchmarks/results/throughput.md` has the measurements behind this choice).
-DEFAULT_CHUNK_SIZE = 128
 DEFAULT_RTOL = 1e-6
 DEFAULT_ATOL = 1e-8
 
@@ -44,34 +39,6 @@ DEFAULT_ATOL = 1e-8
 # ----------------------------------------------------------------------------------------
 # Options
 # ----------------------------------------------------------------------------------------
-
-
-class EngineLayout(eqx.Module):
-    """What a solver declares to the engine, read by `engine_layout`.
-
-    - `carries_torques`: the engine's state carries the joint torques, which the
-      solver's own step sets (from the closed loop's at the start) and `Trajectory.u`
-      reads, instead of the torques being evaluated from the saved states.
-    - `constant_step`: None for an adaptive step under the tolerances; else the solver
-      steps at a constant `dt0`, this by default, with the step budget the horizon needs.
-    - `default_chunk_size`: the rollouts integrated together per device by default.
-    """
-
-    carries_torques: bool = False
-    constant_step: float | None = None
-    default_chunk_size: int = DEFAULT_CHUNK_SIZE
-
-
-def engine_layout(solver: diffrax.AbstractSolver) -> EngineLayout:
-    """The `EngineLayout` a solver declares through class attributes of the same names
-    (as `MoreauTimeStepping` does); any other Diffrax solver has the default one."""
-    default = EngineLayout()
-    return EngineLayout(
-        **{
-            name: getattr(solver, name, getattr(default, name))
-            for name in ("carries_torques", "constant_step", "default_chunk_size")
-        }
-    )
 
 
 def _as_step_budget(value):

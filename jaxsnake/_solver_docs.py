@@ -13,7 +13,7 @@ from ._solver_rules import (
     SolverRefusal,
     default_solver,
 )
-from ._time_stepping import DEFAULT_STEP
+from ._solvers.moreau_time_stepping import DEFAULT_STEP
 from .control import AbstractTorqueController, LinearisingPD, TorquePD, joint_state
 from .robot import SnakeRobot
 

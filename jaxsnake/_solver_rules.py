@@ -29,8 +29,8 @@ import diffrax
 import jax
 import numpy as np
 
-from ._time_stepping import MoreauTimeStepping, supports_time_stepping
-from ._torque_scheme import ClosedLoopRosenbrock
+from ._solvers.closed_loop_rosenbrock import ClosedLoopRosenbrock
+from ._solvers.moreau_time_stepping import MoreauTimeStepping, supports_time_stepping
 from .control import (
     AbstractController,
     AbstractLinearisingController,
@@ -217,7 +217,7 @@ def smoothed_friction(robot: SnakeRobot) -> bool:
 
 
 # The first row whose case holds gives `MoreauTimeStepping`'s default step; in every other
-# case it is the solver's own, `jaxsnake._time_stepping.DEFAULT_STEP`. Each step is the
+# case it is the solver's own, `jaxsnake._solvers.moreau_time_stepping.DEFAULT_STEP`. Each step is the
 # largest of those measured at which the case's average forward velocity is within 0.3 %
 # of its reference (`benchmarks/results/torque-stepping.md`,
 # `benchmarks/results/smoothed-stepping.md`).
@@ -244,12 +244,12 @@ DEFAULT_STEPS: tuple[DefaultStep, ...] = (
 
 def default_step(robot: SnakeRobot, controller: AbstractController, solver) -> float | None:
     """`MoreauTimeStepping`'s step in this case when no `dt0` is given: that of the first
-    row of `DEFAULT_STEPS` whose case holds, else its own `constant_step`; None for any
-    other solver (a constant-step solver of one's own steps at its own)."""
+    row of `DEFAULT_STEPS` whose case holds, else its own `EngineLayout.constant_step`;
+    None for any other solver (a constant-step solver of one's own steps at its own)."""
     if not isinstance(solver, MoreauTimeStepping):
         return None
     rows = (row.step for row in DEFAULT_STEPS if row.condition(robot, controller))
-    return next(rows, solver.constant_step)
+    return next(rows, solver.engine_layout().constant_step)
 
 
 # ----------------------------------------------------------------------------------------

@@ -116,7 +116,8 @@ from ._files import remove_stale_temporaries
 from ._memory import check_rollouts_fit
 from ._parameters import batch_size, parameter_leaves, take_rollouts
 from ._simulate import default_chunk_size
-from ._solve_options import DEFAULT_CHUNK_SIZE, SolveOptions, resolve_options
+from ._solve_options import SolveOptions, resolve_options
+from ._solvers.base import DEFAULT_CHUNK_SIZE
 from ._timescales import rate_order, reference_rates
 from ._trajectory import Trajectory
 from .control import AbstractController

@@ -295,4 +295,3 @@ def as_gait(gait) -> AbstractGait:
     raise TypeError(
         f"gait must be a jaxsnake gait or a callable of time, got {type(gait).__name__}"
     )
-

@@ -819,7 +819,6 @@ def test_simulate_refuses_a_joint_gait_for_another_robot(n_entries):
     refused(lambda: js.simulate(ROBOT, gait, CONTROLLER, T1), "amplitudes")
 
 
-
 def _zero_gait(t):
     return 0.0, 0.0, 0.0
 
@@ -846,7 +845,6 @@ def test_simulate_refuses_a_callable_gait_of_the_wrong_form_naming_gait(gait, ph
 def test_objectives_and_constraints_refuse_empty_save_times(factory, times):
     TRIED["constructors"] += 1
     refused(lambda: factory(lambda trajectory: 0.0, times), "times", "at least one")
-
 
 
 # ----------------------------------------------------------------------------------------
@@ -987,7 +985,18 @@ def test_validate_refuses_bad_values_naming_the_key(data):
 
 # TOML holds no None or objects, but strings, lists of strings, tables and booleans, in
 # every number's place, whatever Hypothesis draws.
-EXPLICIT_TOML_NON_NUMERIC = ["", ",", "1.5", "[1.0]", [","], ["a", 1.0], [[","]], {}, {"a": 1}, True]
+EXPLICIT_TOML_NON_NUMERIC = [
+    "",
+    ",",
+    "1.5",
+    "[1.0]",
+    [","],
+    ["a", 1.0],
+    [[","]],
+    {},
+    {"a": 1},
+    True,
+]
 
 
 @pytest.mark.parametrize("spec", [s for s in CONFIG_KEYS if s[3] != "name"], ids=lambda s: s[2])

@@ -19,7 +19,7 @@ from jaxtyping import Array, Float
 
 import jaxsnake as js
 from jaxsnake import config as C
-from jaxsnake._engine import _is_batch_minor
+from jaxsnake._closed_loop_term import _is_batch_minor
 from jaxsnake.checks import as_float_array, check_nonnegative
 
 

@@ -19,7 +19,7 @@ import pytest
 from helpers import assert_close
 
 import jaxsnake
-from jaxsnake import _engine
+from jaxsnake import _closed_loop_term, _engine
 from jaxsnake.guidance import cross_track_error
 
 N = 10
@@ -92,7 +92,7 @@ def test_converges_onto_a_straight_path_from_the_right(straight):
 
 def test_a_batch_in_the_batch_minor_layout_matches_one_rollout(straight):
     gait, single, batch = straight
-    assert _engine._is_batch_minor(ROBOT, gait, PD, 2)
+    assert _closed_loop_term._is_batch_minor(ROBOT, gait, PD, 2)
     # The batch shares one adaptive step, so it agrees to the solver's tolerance.
     assert_close(batch.x[0], single.x, atol=1e-4)
 

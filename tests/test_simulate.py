@@ -1,8 +1,6 @@
 """Rollouts: agreement with SciPy integrating the independent reference, tracking,
 physical limits, failure reporting and transforms."""
 
-import importlib
-
 import diffrax
 import equinox as eqx
 import jax
@@ -15,8 +13,9 @@ from scipy.integrate import solve_ivp
 
 import jaxsnake
 
-# The rollout engine behind `jaxsnake.simulate` and `jaxsnake.sweep`.
-engine = importlib.import_module("jaxsnake._engine")
+# The closed loop that the engine behind `jaxsnake.simulate` and `jaxsnake.sweep` integrates.
+from jaxsnake import _closed_loop_term as closed_loop_term  # noqa: E402
+
 N = 4
 HALF_LENGTH, MASS = 0.07, 1.0
 GAIT = dict(amplitude=0.5, angular_frequency=2.0, phase_shift=0.6, offset=0.05)
@@ -335,13 +334,13 @@ def test_batch_minor_vector_field_equals_each_rollout_alone(gait_class, friction
     robot = eqx.tree_at(lambda r: r.half_length, robot, leaf(0.05, 0.1))
     gait = gait_class(leaf(0.2, 0.6), leaf(1.0, 3.0), leaf(0.3, 0.9), leaf(-0.1, 0.1))
     controller = jaxsnake.LinearisingPD(leaf(10.0, 30.0), jnp.full(batch, 5.0))
-    assert engine._is_batch_minor(robot, gait, controller, batch)
+    assert closed_loop_term._is_batch_minor(robot, gait, controller, batch)
     y = jnp.asarray(rng.normal(size=(2 * n + 6, batch)))
     t = 0.7
-    together = engine._vector_field(t, y, (robot, gait, controller))
+    together = jaxsnake.ClosedLoopTerm(robot, gait, controller).vf(t, y, None)
     for b in range(batch):
         pick = lambda tree, b=b: jax.tree_util.tree_map(lambda a: a[b], tree)
-        x_dot, _, power, absolute = engine._closed_loop(
+        x_dot, _, power, absolute = closed_loop_term._closed_loop(
             pick(robot), pick(gait), pick(controller), t, y[: 2 * n + 4, b]
         )
         alone = jnp.concatenate([x_dot, power[None], absolute[None]])
@@ -352,7 +351,8 @@ def test_other_components_fall_back_to_vmap():
     robot = jaxsnake.SnakeRobot(4, 0.07, 1.0, jaxsnake.ViscousFriction(1.0, 10.0))
     gait = jaxsnake.LateralUndulation(0.3, 2.0, 0.5)
     pd = jaxsnake.LinearisingPD(20.0, 5.0)
-    assert engine._is_batch_minor(robot, gait, pd, 2)
-    assert not engine._is_batch_minor(robot, gait, pd, 1)  # one rollout: a vector
-    assert not engine._is_batch_minor(robot, jaxsnake.HeadingControl(gait, 1.0, 0.0), pd, 2)
-    assert not engine._is_batch_minor(robot, gait, jaxsnake.TorquePD(1.0, 0.1), 2)
+    batch_minor = closed_loop_term._is_batch_minor
+    assert batch_minor(robot, gait, pd, 2)
+    assert not batch_minor(robot, gait, pd, 1)  # one rollout: a vector
+    assert not batch_minor(robot, jaxsnake.HeadingControl(gait, 1.0, 0.0), pd, 2)
+    assert not batch_minor(robot, gait, jaxsnake.TorquePD(1.0, 0.1), 2)

@@ -1,5 +1,5 @@
 """`MoreauTimeStepping` on smoothed Coulomb friction: the log-cosh dissipation in the step,
-by an outer Newton loop (jaxsnake/_smooth_impulse.py).
+by an outer Newton loop (jaxsnake/_solvers/smooth_impulse.py).
 
 Checked against references written here, independent of the scheme: a general-purpose
 minimiser (SciPy's BFGS) of the step's convex function written out in NumPy, the same
@@ -18,8 +18,8 @@ import pytest
 import scipy.optimize
 
 import jaxsnake as js
-from jaxsnake._piecewise import _concatenate_pieces, _contact_pieces, _coulomb_pieces
-from jaxsnake._smooth_impulse import smooth_impulse
+from jaxsnake._solvers.piecewise import _concatenate_pieces, _contact_pieces, _coulomb_pieces
+from jaxsnake._solvers.smooth_impulse import smooth_impulse
 
 HALF_LENGTH, MASS = 0.07, 1.0
 GAIT = js.LateralUndulation(0.4, 2.0, 0.6)

@@ -286,14 +286,21 @@ def test_the_solver_page_is_generated_from_the_table():
 class _ConstantStepHeun(diffrax.Heun):
     """A Diffrax solver that declares a constant step of its own to the engine."""
 
-    constant_step = 2e-3
-    default_chunk_size = 8
+    def engine_layout(self):
+        return js.EngineLayout(constant_step=2e-3, default_chunk_size=8)
+
+
+class _Undeclared(diffrax.Heun):
+    def engine_layout(self):
+        return {"constant_step": 2e-3}
 
 
 def test_a_solver_declares_its_layout_to_the_engine_instead_of_being_recognised():
-    from jaxsnake._solve_options import EngineLayout, engine_layout
+    from jaxsnake._solvers.base import EngineLayout, engine_layout
 
     assert engine_layout(diffrax.Tsit5()) == EngineLayout()
+    with pytest.raises(TypeError, match=r"_Undeclared.engine_layout\(\) must return"):
+        engine_layout(_Undeclared())
     moreau = engine_layout(MOREAU())
     assert moreau.carries_torques and moreau.constant_step == 1e-3
     assert moreau.default_chunk_size == 32

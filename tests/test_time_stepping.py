@@ -16,8 +16,10 @@ import pytest
 import scipy.optimize
 
 import jaxsnake
-from jaxsnake import _piecewise, _prescribed_step, _step_terms
 from jaxsnake._engine import add_batch_axis
+from jaxsnake._solvers import piecewise as _piecewise
+from jaxsnake._solvers import prescribed_step as _prescribed_step
+from jaxsnake._solvers import step_terms as _step_terms
 from jaxsnake.kinematics import link_positions
 
 G = 9.81
@@ -300,10 +302,11 @@ def test_friction_step_solves_its_convex_problem(seed, stick):
 def test_friction_power_is_never_positive_along_a_rollout():
     robot = robot_with(jaxsnake.CoulombFriction(0.1, 1.0), n=6)
     gait = jaxsnake.LateralUndulation(0.25, 1.2, 0.4)
-    args = add_batch_axis((robot, gait, CONTROLLER))
+    term = jaxsnake.ClosedLoopTerm(*add_batch_axis((robot, gait, CONTROLLER)), carries_torques=True)
     solver = jaxsnake.MoreauTimeStepping()
-    y = jnp.zeros((2 * 6 + 6 + 5, 1))  # the state, the work quadratures, the torques
-    warm = solver.init(None, 0.0, 1.0, y, args)
+    y = jnp.zeros((term.rows, 1))  # the state, the work quadratures, the torques
+    assert term.rows == 2 * 6 + 6 + 5
+    warm = solver.init(term, 0.0, 1.0, y, None)
     h = 2e-3
     captured = []
     original = _step_terms.piecewise_impulse
@@ -317,7 +320,7 @@ def test_friction_power_is_never_positive_along_a_rollout():
 
     def step(carry, t):
         y, warm = carry
-        y, warm, _ = _prescribed_step.moreau_step(*args, t, h, y, warm)
+        y, warm, _ = _prescribed_step.moreau_step(term, t, h, y, warm)
         return (y, warm), captured[-1]
 
     _step_terms.piecewise_impulse = capture

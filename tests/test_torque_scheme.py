@@ -1,4 +1,4 @@
-"""`ClosedLoopRosenbrock` (jaxsnake/_torque_scheme.py): a Rosenbrock solver for the stiff
+"""`ClosedLoopRosenbrock` (jaxsnake/_solvers/closed_loop_rosenbrock.py): a Rosenbrock solver for the stiff
 closed loop of `TorquePD` that steps a batch as one system.
 
 Checked against a tight explicit reference (Tsit5 at rtol 1e-10, an independent method)
@@ -18,7 +18,7 @@ import pytest
 import jaxsnake as js
 from jaxsnake import _engine
 from jaxsnake._solve_options import resolve_options
-from jaxsnake._torque_scheme import ClosedLoopRosenbrock, _ClosedLoopJacobian
+from jaxsnake._solvers.closed_loop_rosenbrock import ClosedLoopRosenbrock, _ClosedLoopJacobian
 
 N = 5
 T1 = 1.0
@@ -132,31 +132,31 @@ def test_the_velocity_space_solve_equals_the_dense_solve():
         lambda a: jnp.broadcast_to(a, (batch,)) if jnp.ndim(a) == 0 else a, gait
     )
     controller = js.TorquePD(jnp.array([5.0, 50.0]), jnp.array([0.5, 5.0]), jnp.array([0.3, 9.0]))
-    args = (robot, gait, controller)
+    term = js.ClosedLoopTerm(robot, gait, controller)
     rng = np.random.default_rng(0)
     y = jnp.asarray(rng.normal(scale=0.3, size=(2 * N + 6, batch)))
     tau, t, time_scale = 0.004, 0.7, 0.01
     rhs = jnp.asarray(rng.normal(size=y.shape))
 
     @jax.jit
-    def solve(args, y, rhs):
-        f0, matrix = _ClosedLoopJacobian.linearise(_engine._vector_field, t, y, args, tau)
+    def solve(term, y, rhs):
+        f0, matrix = _ClosedLoopJacobian.linearise(term, t, y, tau)
         return f0, matrix.solve(rhs, time_scale)
 
-    f0, solved = solve(args, y, rhs)
-    np.testing.assert_allclose(f0, _engine._vector_field(t, y, args), rtol=1e-14, atol=1e-14)
+    f0, solved = solve(term, y, rhs)
+    np.testing.assert_allclose(f0, term.vf(t, y, None), rtol=1e-14, atol=1e-14)
 
     @jax.jit
     def dense_solve(one, state, rhs):
         def field(state, time):
-            return _engine._vector_field(time, state[:, None], one)[:, 0]
+            return js.ClosedLoopTerm(*one).vf(time, state[:, None], None)[:, 0]
 
         jacobian = jax.jacfwd(field)(state, t)
         rate = jax.jacfwd(field, argnums=1)(state, t)
         return jnp.linalg.solve(jnp.eye(2 * N + 6) - tau * jacobian, rhs + time_scale * rate)
 
     for b in range(batch):
-        one = jax.tree_util.tree_map(lambda a, b=b: a[b : b + 1], args)
+        one = jax.tree_util.tree_map(lambda a, b=b: a[b : b + 1], (robot, gait, controller))
         dense = dense_solve(one, y[:, b], rhs[:, b])
         np.testing.assert_allclose(solved[:, b], dense, rtol=1e-10, atol=1e-12)
 
@@ -216,14 +216,13 @@ def test_a_pd_torque_matrix_needs_a_torque_pd():
         )  # fmt: skip
 
 
-def test_outside_the_engine_it_says_how_to_use_it():
+def test_it_steps_only_the_closed_loop_term():
+    # Diffrax ties a solver to its terms by `term_structure`: any other term is refused
+    # before anything is traced.
     term = diffrax.ODETerm(lambda t, y, args: -y)
-    with pytest.raises(TypeError, match="pass it as solver= to jaxsnake.simulate"):
-        diffrax.diffeqsolve(term, ClosedLoopRosenbrock(), 0.0, 1.0, 0.1, jnp.ones(3))
-    robot = _robot()
-    args = _engine.add_batch_axis((robot, _gait(), js.TorquePD(5.0, 0.5)))
-    with pytest.raises(ValueError, match=r"y0 must be the engine's batch-minor state"):
-        ClosedLoopRosenbrock().init(term, 0.0, 1.0, jnp.ones((2 * N + 4, 1)), args)
+    for solver in (ClosedLoopRosenbrock(), js.MoreauTimeStepping()):
+        with pytest.raises(ValueError, match="Terms are not compatible with solver"):
+            diffrax.diffeqsolve(term, solver, 0.0, 1.0, 0.1, jnp.ones(3))
 
 
 def test_a_robot_too_large_for_its_dense_jacobian_is_refused():

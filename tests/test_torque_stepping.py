@@ -1,5 +1,5 @@
 """`MoreauTimeStepping` under torque controllers: one implicit step over all N + 2
-velocities (jaxsnake/_torque_step.py).
+velocities (jaxsnake/_solvers/torque_step.py).
 
 Checked against references written here, independent of the scheme: a Rosenbrock
 reference at tight tolerance on viscous ground (first-order convergence), the smoothed
@@ -251,9 +251,7 @@ def test_pegs_bend_a_torque_controlled_body_where_the_linearising_one_is_pierced
     example = Path(__file__).parent.parent / "docs" / "examples" / "peg-field.toml"
     table = tomllib.loads(example.read_text())
     environment = js.Environment(**table["environment"])
-    robot = js.SnakeRobot(
-        10, 0.07, 1.0, js.ViscousFriction(3.0, 3.0), environment=environment
-    )
+    robot = js.SnakeRobot(10, 0.07, 1.0, js.ViscousFriction(3.0, 3.0), environment=environment)
     gait = js.LateralUndulation(0.5, 2.0, 0.6)
     ts = jnp.linspace(0.0, 1.0, 201)
     out = {}
@@ -297,7 +295,7 @@ def test_the_steps_cholesky_solve_unrolled_and_stacked(n):
     # Up to UNROLLED_MAX_UNKNOWNS the factorisation is unrolled; above it (a long robot
     # under a torque controller) the batch is solved as stacked matrices. Both against
     # NumPy's dense solve.
-    from jaxsnake import _piecewise
+    from jaxsnake._solvers import piecewise as _piecewise
 
     rng = np.random.default_rng(n)
     batch = 4

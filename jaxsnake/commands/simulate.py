@@ -169,8 +169,8 @@ def describe(robot, gait, controller, sim_kwargs: dict) -> list[str]:
         if math.isclose(float(robot.inertia), float(default_inertia), rel_tol=1e-12)
         else f"inertia {_number(robot.inertia)} kg m²"
     )
-    from .._solve_options import engine_layout
     from .._solver_rules import default_step
+    from .._solvers.base import engine_layout
 
     chosen = sim_kwargs["solver"]
     resolved = default_solver(robot, controller) if chosen is None else chosen

@@ -105,7 +105,7 @@ def _solver(name: str):
     if name == "auto":
         return None
     if name == "MoreauTimeStepping":
-        from .._time_stepping import MoreauTimeStepping
+        from .._solvers.moreau_time_stepping import MoreauTimeStepping
 
         return MoreauTimeStepping()
     import diffrax

@@ -39,7 +39,7 @@ from matplotlib.colors import BoundaryNorm, ListedColormap, LogNorm
 from matplotlib.figure import Figure
 from matplotlib.patches import Patch
 
-from .._time_stepping import DEFAULT_STEP
+from .._solvers.moreau_time_stepping import DEFAULT_STEP
 from ..kinematics import link_velocities
 from ._common import _axes, _colormap, _drawn_joints, _joints_phrase, new_figure
 

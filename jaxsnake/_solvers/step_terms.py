@@ -1,14 +1,14 @@
 r"""The ground-friction and contact terms of a `MoreauTimeStepping` step's convex problem.
 
 Each is a scalar component velocity $v_k = a_k + \mathbf j_k\cdot\Delta$ with a convex,
-piecewise-quadratic dissipation (`jaxsnake._piecewise.Pieces`): a link's tangential and
+piecewise-quadratic dissipation (`jaxsnake._solvers.piecewise.Pieces`): a link's tangential and
 normal ground friction in its frame (2.17)–(2.25), and a contact's normal force and its
 friction (`jaxsnake.environment`). Both steps build them, the three-unknown step under a
-linearising controller (`jaxsnake._prescribed_step`) and the one over all N + 2
-velocities under a torque controller (`jaxsnake._torque_step`); they differ only in the
+linearising controller (`jaxsnake._solvers.prescribed_step`) and the one over all N + 2
+velocities under a torque controller (`jaxsnake._solvers.torque_step`); they differ only in the
 Jacobian, which `contact_terms` takes as a function. A smoothed law's ground friction is
 smooth instead (`smooth_ground_force`), and `step_impulse` then minimises the problem by
-the outer Newton loop of `jaxsnake._smooth_impulse`.
+the outer Newton loop of `jaxsnake._solvers.smooth_impulse`.
 """
 
 from __future__ import annotations
@@ -18,7 +18,9 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array
 
-from ._piecewise import (
+from ..environment import contact_geometry
+from ..robot import SnakeRobot
+from .piecewise import (
     Pieces,
     _concatenate_pieces,
     _contact_pieces,
@@ -26,15 +28,12 @@ from ._piecewise import (
     _viscous_pieces,
     piecewise_impulse,
 )
-from ._smooth_impulse import smooth_impulse
-from .environment import contact_geometry
-from .robot import SnakeRobot
+from .smooth_impulse import smooth_impulse
 
 __all__ = [
     "Contacts",
     "next_state",
     "contact_forces",
-    "contact_impulse_size",
     "contact_terms",
     "contacts_per_link_of",
     "contacts_resolved",
@@ -103,8 +102,8 @@ def step_impulse(
     """The minimiser of the step's problem whose first 2N components are the ground's:
     `ground`, their pieces (`ground_pieces`) or, for a smooth law, None; `pieces`, the
     other components' (None when there are none). The walk alone minimises a piecewise
-    quadratic problem (`jaxsnake._piecewise.piecewise_impulse`); a smooth law's needs the
-    outer Newton loop of `jaxsnake._smooth_impulse`. Returns what both return."""
+    quadratic problem (`jaxsnake._solvers.piecewise.piecewise_impulse`); a smooth law's needs the
+    outer Newton loop of `jaxsnake._solvers.smooth_impulse`. Returns what both return."""
     if ground is not None:
         every = ground if pieces is None else _concatenate_pieces(ground, pieces)
         return piecewise_impulse(
@@ -143,14 +142,6 @@ def contacts_resolved(robot: SnakeRobot, contacts_per_link) -> tuple[int, int]:
     every = environment.n_pegs + 2 * environment.n_walls
     contacts_per_link = contacts_per_link_of(environment, contacts_per_link)
     return every, every if contacts_per_link is None else min(every, contacts_per_link)
-
-
-def contact_impulse_size(robot: SnakeRobot) -> int:
-    """The entries of the engine's state that accumulate the contact impulses: (x, y) per
-    obstacle and link, 2 K N (0 without obstacles)."""
-    if not robot.has_obstacles:
-        return 0
-    return 2 * robot.environment.n_obstacles * robot.n_links
 
 
 class Contacts(eqx.Module):
@@ -304,26 +295,27 @@ def contact_terms(
     )
 
 
-def next_state(y, n, h, theta_dot, midpoint, velocities, u, impulses):
-    r"""The engine's state after a step of Moreau's midpoint scheme: the configuration
-    $\mathbf q_{n+1} = \mathbf q_m + \tfrac h2\mathbf v_{n+1}$ from the `midpoint`
-    configuration $(\theta, \mathbf p)$ and the new `velocities` $(\dot\theta,
-    \dot{\mathbf p})$, the work quadratures advanced by the power of the step's torques
-    `u` at the mean joint rates over the step (from the start's `theta_dot`), the contact
-    impulses advanced by `impulses` (a list of the x and y parts, empty without obstacles)
-    and the step's torques, which the `Trajectory` reports (they hold stuck links, press
-    on obstacles and meet the torque limit)."""
-    size = 2 * n + 4
-    configuration = midpoint + 0.5 * h * velocities
+def next_state(term, y, h, theta_dot, midpoint, velocities, u, impulses):
+    r"""The state of `term` (a `jaxsnake.ClosedLoopTerm`) after a step of Moreau's
+    midpoint scheme from `y`: the configuration $\mathbf q_{n+1} = \mathbf q_m +
+    \tfrac h2\mathbf v_{n+1}$ from the `midpoint` configuration $(\theta, \mathbf p)$
+    and the new `velocities` $(\dot\theta, \dot{\mathbf p})$, the work quadratures
+    advanced by the power of the step's torques `u` at the mean joint rates over the step
+    (from the start's `theta_dot`), the contact impulses advanced by `impulses` (a list
+    of the x and y parts, empty without obstacles) and the step's torques, which the
+    `Trajectory` reports (they hold stuck links, press on obstacles and meet the torque
+    limit)."""
+    n = term.robot.n_links
+    start = term.split(y)
     rate = 0.5 * (theta_dot + velocities[:n])
     power = u * (rate[:-1] - rate[1:])
-    return jnp.concatenate(
-        [
-            configuration,
-            velocities,
-            y[size : size + 1] + h * jnp.sum(power, axis=0),
-            y[size + 1 : size + 2] + h * jnp.sum(jnp.abs(power), axis=0),
-        ]
-        + ([y[size + 2 : -(n - 1)] + jnp.concatenate(impulses)] if impulses else [])
-        + [u]
+    contact_impulse = start.contact_impulse
+    if impulses:
+        contact_impulse = contact_impulse + jnp.concatenate(impulses)
+    return term.join(
+        x=jnp.concatenate([midpoint + 0.5 * h * velocities, velocities]),
+        work=start.work + h * jnp.sum(power, axis=0),
+        absolute_work=start.absolute_work + h * jnp.sum(jnp.abs(power), axis=0),
+        contact_impulse=contact_impulse,
+        u=u,
     )

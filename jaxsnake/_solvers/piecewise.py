@@ -4,11 +4,11 @@ Each component of the step's problem (a link's tangential or normal ground frict
 contact's normal force or its friction) is a scalar velocity $v_k = a_k + \mathbf j_k
 \cdot\Delta\nu$ with a convex, piecewise-quadratic dissipation (`Pieces`): a sliding law
 (`_coulomb_pieces`, stuck within a stiff band), a linear one (`_viscous_pieces`) or a
-contact's normal force (`_contact_pieces`), or a joint's torque (`jaxsnake._torque_step`).
+contact's normal force (`_contact_pieces`), or a joint's torque (`jaxsnake._solvers.torque_step`).
 `piecewise_impulse` minimises their sum plus the kinetic term over the step's unknowns, the
 three velocities $\Delta\nu = (\Delta\dot\theta_N, \Delta\dot{\mathbf p})$ of (2.45b)
 under a linearising controller or all N + 2 under a torque controller, by an active-set
-walk (see `jaxsnake._time_stepping` for the scheme).
+walk (see `jaxsnake._solvers.moreau_time_stepping` for the scheme).
 """
 
 from __future__ import annotations

@@ -3,7 +3,7 @@ r"""The step's convex problem with smooth terms: a smoothed friction law in
 
 A smoothed Coulomb law's link-frame force $f(v) = -mg\mu\tanh(v/\varepsilon)$ is minus the
 derivative of the smooth convex dissipation $mg\mu\varepsilon\log\cosh(v/\varepsilon)$. It
-is not piecewise quadratic, so the active-set walk of `jaxsnake._piecewise` cannot
+is not piecewise quadratic, so the active-set walk of `jaxsnake._solvers.piecewise` cannot
 minimise it alone; it takes it inside an outer Newton loop (a proximal Newton method):
 
 1. at the iterate $\Delta\nu_k$, each smooth component's force is replaced by its tangent,
@@ -29,7 +29,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from ._piecewise import (
+from .piecewise import (
     Pieces,
     StepProblem,
     _concatenate_pieces,
@@ -69,7 +69,7 @@ def smooth_impulse(
     component's force depends on its own velocity alone and does not increase with it),
     and whose others have the piecewise-quadratic `pieces` (None when there are none).
 
-    The arguments and the result are those of `jaxsnake._piecewise.piecewise_impulse`;
+    The arguments and the result are those of `jaxsnake._solvers.piecewise.piecewise_impulse`;
     `iterations` bounds each walk. `converged` is False where the Newton loop or a walk did
     not end.
     """

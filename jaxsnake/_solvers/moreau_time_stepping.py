@@ -1,5 +1,5 @@
 r"""Exact Coulomb friction by implicit time-stepping: stick and slip resolved in every step.
-A smoothed law's log-cosh dissipation enters the same step (`jaxsnake._smooth_impulse`).
+A smoothed law's log-cosh dissipation enters the same step (`jaxsnake._solvers.smooth_impulse`).
 
 Under the linearising controller (2.44) the joint angles obey $\ddot\phi = \bar{\mathbf u}$
 (2.45a), which does not involve friction. Ground friction then acts only through the three
@@ -31,7 +31,7 @@ step's end) and takes a constant step; it has no stability bound, however large 
 friction. A sliding law's force does not depend on the speed, so between transitions the
 impulse is exact up to the midpoint geometry.
 
-**The convex step** (`jaxsnake._piecewise`). The function is quadratic on each piece where every component is
+**The convex step** (`jaxsnake._solvers.piecewise`). The function is quadratic on each piece where every component is
 either sliding (a fixed sign) or stuck; a stuck component is held by a stiff quadratic
 within $|v| < \delta$ (`stick_velocity`, $10^{-8}$ m/s by default), the only
 regularisation, so a stuck link creeps at most at $\delta$. The minimiser is found by an
@@ -55,11 +55,13 @@ import diffrax
 import equinox as eqx
 import jax.numpy as jnp
 
-from ._prescribed_step import DEFAULT_CONTACTS_PER_LINK, DEFAULT_STICK_VELOCITY, moreau_step
-from ._step_terms import contacts_resolved
-from ._torque_step import torque_step
-from .control import AbstractController, AbstractLinearisingController, AbstractTorqueController
-from .robot import SnakeRobot
+from .._closed_loop_term import ClosedLoopTerm, closed_loop_of
+from ..control import AbstractController, AbstractLinearisingController, AbstractTorqueController
+from ..robot import SnakeRobot
+from .base import EngineLayout
+from .prescribed_step import DEFAULT_CONTACTS_PER_LINK, DEFAULT_STICK_VELOCITY, moreau_step
+from .step_terms import contacts_resolved
+from .torque_step import torque_step
 
 __all__ = ["MoreauTimeStepping", "DEFAULT_STEP", "supports_time_stepping"]
 
@@ -98,11 +100,11 @@ class MoreauTimeStepping(diffrax.AbstractSolver):
     controller) joint-torque impulses solved as one convex problem every step, so that
     links stick and slip exactly as the set-valued sign of (2.17)–(2.19) says. Under a
     linearising controller (2.44) the shape is prescribed and the problem has the three
-    unknowns $(\dot\theta_N, \dot{\mathbf p})$ (see `jaxsnake._time_stepping`); under a
+    unknowns $(\dot\theta_N, \dot{\mathbf p})$ (see `jaxsnake._solvers.moreau_time_stepping`); under a
     torque controller such as `TorquePD` it has all N + 2 velocities, with the torques
-    implicit and a `max_torque` exact (see `jaxsnake._torque_step`). A smoothed Coulomb
+    implicit and a `max_torque` exact (see `jaxsnake._solvers.torque_step`). A smoothed Coulomb
     law enters the same problem through its log-cosh dissipation, minimised by an outer
-    Newton loop (see `jaxsnake._smooth_impulse`). First order, with a constant step `dt0`
+    Newton loop (see `jaxsnake._solvers.smooth_impulse`). First order, with a constant step `dt0`
     (default 1 ms, or the case's own, `jaxsnake._solver_rules.DEFAULT_STEPS`: 0.5 ms
     for a torque controller on exact ground and for a smoothed law); the tolerances
     `rtol` and `atol` do not apply to it. The default
@@ -135,18 +137,8 @@ class MoreauTimeStepping(diffrax.AbstractSolver):
     max_iterations: int | None = eqx.field(static=True, default=None)
     contacts_per_link: int | str | None = eqx.field(static=True, default=DEFAULT_CONTACTS_PER_LINK)
 
-    term_structure: ClassVar = diffrax.AbstractTerm
+    term_structure: ClassVar = ClosedLoopTerm
     interpolation_cls: ClassVar = diffrax.LocalLinearInterpolation
-
-    # What this solver declares to the engine (`jaxsnake._engine.engine_layout`): the
-    # engine's state carries its last step's joint torques (the closed loop's at the
-    # start), which its step sets and `Trajectory.u` reads; it steps at a constant `dt0`
-    # of `constant_step` by default, with the budget the horizon needs; and a chunk of a
-    # batch pays for its slowest rollout's active-set walk, so chunks are smaller
-    # (measured in `benchmarks/results/throughput.md`).
-    carries_torques: ClassVar[bool] = True
-    constant_step: ClassVar[float] = DEFAULT_STEP
-    default_chunk_size: ClassVar[int] = 32
 
     def __check_init__(self):
         if not (isinstance(self.stick_velocity, (int, float)) and self.stick_velocity > 0):
@@ -165,19 +157,32 @@ class MoreauTimeStepping(diffrax.AbstractSolver):
                     f"{name} must be a positive integer{allowed} or None, got {value!r}"
                 )
 
+    def engine_layout(self) -> EngineLayout:
+        """What this solver declares to the engine: the state carries its last step's
+        joint torques (the closed loop's at the start), which its step sets and
+        `Trajectory.u` reads; it steps at a constant `dt0`, `DEFAULT_STEP` unless the
+        case has its own (`jaxsnake._solver_rules.DEFAULT_STEPS`), with the budget the
+        horizon needs; and a chunk of a batch pays for its slowest rollout's active-set
+        walk, so chunks are smaller (measured in `benchmarks/results/throughput.md`)."""
+        return EngineLayout(carries_torques=True, constant_step=DEFAULT_STEP, default_chunk_size=32)
+
     def order(self, terms):
         return 1
 
     def init(self, terms, t0, t1, y0, args):
         # The previous step's impulse, pieces and contact forces: the warm start of the walk.
-        robot, _, controller = args
+        term = closed_loop_of(terms)
         return initial_solver_state(
-            robot, y0.shape[1:], y0.dtype, self.contacts_per_link, shape_is_prescribed(controller)
+            term.robot,
+            y0.shape[1:],
+            y0.dtype,
+            self.contacts_per_link,
+            shape_is_prescribed(term.controller),
         )
 
     def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
-        del terms, made_jump
-        y1, warm_start, converged = _one_step(self, args, t0, t1, y0, solver_state)
+        del args, made_jump
+        y1, warm_start, converged = _one_step(self, closed_loop_of(terms), t0, t1, y0, solver_state)
         result = diffrax.RESULTS.where(
             jnp.all(converged), diffrax.RESULTS.successful, diffrax.RESULTS.nonlinear_divergence
         )
@@ -188,16 +193,13 @@ class MoreauTimeStepping(diffrax.AbstractSolver):
 
 
 @eqx.filter_jit
-def _one_step(solver: MoreauTimeStepping, args, t0, t1, y0, solver_state):
+def _one_step(solver: MoreauTimeStepping, term: ClosedLoopTerm, t0, t1, y0, solver_state):
     """The step of `MoreauTimeStepping.step`, compiled as a function of its own: Diffrax
     traces a solver's step at several places (its loop's body, the checkpointed loop's
     structure), and JAX then traces this once per shape."""
-    robot, gait, controller = args
-    step = moreau_step if shape_is_prescribed(controller) else torque_step
+    step = moreau_step if shape_is_prescribed(term.controller) else torque_step
     return step(
-        robot,
-        gait,
-        controller,
+        term,
         t0,
         t1 - t0,
         y0,

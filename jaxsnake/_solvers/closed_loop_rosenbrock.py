@@ -66,10 +66,11 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from ._rosenbrock_tableaus import TABLEAUS
-from .control import TorquePD, joint_state
-from .dynamics import DENSE_SOLVE_MAX_LINKS, mass_matrix
-from .robot import SnakeRobot
+from .._closed_loop_term import ClosedLoopTerm, closed_loop_of
+from ..control import TorquePD, joint_state
+from ..dynamics import DENSE_SOLVE_MAX_LINKS, mass_matrix
+from ..robot import SnakeRobot
+from .rosenbrock_tableaus import TABLEAUS
 
 __all__ = ["ClosedLoopRosenbrock"]
 
@@ -120,11 +121,12 @@ class _ClosedLoopJacobian(eqx.Module):
     inverse: Array  # (B, N+2, N+2): of I - tau A_v - tau^2 A_x
 
     @classmethod
-    def linearise(cls, vector_field, t, y, args, tau):
-        """Linearise `vector_field` at `(t, y)`; returns `(f(t, y), the factorised matrix)`."""
-        n = args[0].n_links
+    def linearise(cls, terms, t, y, tau):
+        """Linearise the vector field of `terms` (a `jaxsnake.ClosedLoopTerm`, or Diffrax's
+        wrapping of it) at `(t, y)`; returns `(f(t, y), the factorised matrix)`."""
+        n = closed_loop_of(terms).robot.n_links
         size = 2 * n + 4
-        f0, linear = jax.linearize(lambda state, time: vector_field(time, state, args), y, t)
+        f0, linear = jax.linearize(lambda state, time: terms.vf(time, state, None), y, t)
         # One tangent per state column and one for time; the rollouts are independent, so
         # a tangent that is one in row k for every rollout gives column k of each of their
         # Jacobians at once.
@@ -225,8 +227,9 @@ class _PDTorqueJacobian(eqx.Module):
     cholesky: Array  # (B, N, N): of M + tau kd D^T S D + tau^2 kp D^T S D
 
     @classmethod
-    def linearise(cls, vector_field, t, y, args, tau):
-        robot, gait, controller = args
+    def linearise(cls, terms, t, y, tau):
+        term = closed_loop_of(terms)
+        robot, gait, controller = term.robot, term.gait, term.controller
         n = robot.n_links
         x = y[: 2 * n + 4].T
         mass = eqx.filter_vmap(mass_matrix, in_axes=(_MAPPED, 0))(robot, x[:, :n])
@@ -234,7 +237,7 @@ class _PDTorqueJacobian(eqx.Module):
             _pd_linearisation, in_axes=(_MAPPED, _MAPPED, _MAPPED, None, 0)
         )(robot, gait, controller, t, x)
         matrix = mass + _joint_stiffness(tau * kd_s + tau**2 * kp_s)
-        return vector_field(t, y, args), cls(
+        return terms.vf(t, y, None), cls(
             n_links=n,
             tau=tau,
             mass=mass,
@@ -265,14 +268,8 @@ class _PDTorqueJacobian(eqx.Module):
 # ----------------------------------------------------------------------------------------
 
 
-def _check_args(args, jacobian: str):
-    if not (isinstance(args, tuple) and len(args) == 3 and isinstance(args[0], SnakeRobot)):
-        raise TypeError(
-            "ClosedLoopRosenbrock integrates jaxsnake's closed loop: pass it as "
-            "solver= to jaxsnake.simulate or jaxsnake.sweep (its arguments are "
-            f"(robot, gait, controller)); got args of type {type(args).__name__}"
-        )
-    controller = args[2]
+def _check_term(term: ClosedLoopTerm, jacobian: str):
+    controller = term.controller
     if jacobian == "pd_torque" and not isinstance(controller, TorquePD):
         raise TypeError(
             "controller must be a TorquePD for ClosedLoopRosenbrock(jacobian='pd_torque'), "
@@ -306,13 +303,16 @@ class ClosedLoopRosenbrock(diffrax.AbstractAdaptiveSolver):
       of a `TorquePD` through $\mathbf M_\theta$; for comparison, see the module
       documentation).
 
+    It steps a `jaxsnake.ClosedLoopTerm` (its `term_structure`; Diffrax refuses it any
+    other term), from which it reads the robot and the controller.
+
     **Raises:** `ValueError` for an unknown `method` or `jacobian`; when the solve is set
-    up, `TypeError` for arguments other than the engine's or for `jacobian="pd_torque"`
-    with a controller that is not a `TorquePD`, and `ValueError` for a robot of more than
-    `DENSE_SOLVE_MAX_LINKS` links (the Jacobian is dense).
+    up, `TypeError` for `jacobian="pd_torque"` with a controller that is not a `TorquePD`,
+    and `ValueError` for a robot of more than `DENSE_SOLVE_MAX_LINKS` links (the Jacobian
+    is dense).
     """
 
-    term_structure: ClassVar = diffrax.AbstractTerm
+    term_structure: ClassVar = ClosedLoopTerm
     interpolation_cls: ClassVar = _StepInterpolation
 
     method: str = eqx.field(static=True, default="rodas5p")
@@ -333,19 +333,15 @@ class ClosedLoopRosenbrock(diffrax.AbstractAdaptiveSolver):
         return TABLEAUS[self.method].order
 
     def init(self, terms, t0, t1, y0, args):
-        del terms, t0, t1
-        _check_args(args, self.jacobian)
-        n = args[0].n_links
+        del t0, t1, y0, args
+        term = closed_loop_of(terms)
+        _check_term(term, self.jacobian)
+        n = term.robot.n_links
         if n > DENSE_SOLVE_MAX_LINKS:
             raise ValueError(
                 f"n_links = {n} is more than {DENSE_SOLVE_MAX_LINKS}, the most links for "
                 "ClosedLoopRosenbrock: its Jacobian of the closed loop is dense, "
                 f"{2 * n + 6} x {2 * n + 5} per rollout"
-            )
-        if jnp.ndim(y0) != 2 or jnp.shape(y0)[0] != 2 * n + 6:
-            raise ValueError(
-                f"y0 must be the engine's batch-minor state, shape ({2 * n + 6}, B) for "
-                f"N={n}, got shape {jnp.shape(y0)}"
             )
         return None
 
@@ -366,7 +362,7 @@ def _rosenbrock_step(solver: ClosedLoopRosenbrock, terms, t0, t1, y0, args):
     matrix_cls = _ClosedLoopJacobian if solver.jacobian == "closed_loop" else _PDTorqueJacobian
     h = terms.contr(t0, t1)
     tau = tableau.gamma * h
-    f0, matrix = matrix_cls.linearise(terms.vf, t0, y0, args, tau)
+    f0, matrix = matrix_cls.linearise(terms, t0, y0, tau)
     # Stage 1 uses f(t0, y0) from the linearisation; the others run in one `lax.scan`
     # over the stages, so that the vector field is traced (and compiled, and
     # differentiated) once rather than once per stage.

@@ -10,7 +10,7 @@ Jacobian of (2.12),
 $\dot{\mathbf X} = l\mathbf K^T\mathbf S_\theta\dot\theta + \mathbf e\dot p_x$,
 $\dot{\mathbf Y} = -l\mathbf K^T\mathbf C_\theta\dot\theta + \mathbf e\dot p_y$.
 
-**The step** (Moreau's midpoint time-stepping, as `jaxsnake._time_stepping`). From
+**The step** (Moreau's midpoint time-stepping, as `jaxsnake._solvers.moreau_time_stepping`). From
 $(t_n, \mathbf q_n, \mathbf v_n)$ with step $h$:
 
 1. the midpoint configuration $\mathbf q_m = \mathbf q_n + \tfrac h2\mathbf v_n$;
@@ -39,8 +39,8 @@ The optimality condition of step 2 is the discrete form of (2.33),
 $\mathbf M(\mathbf v_{n+1} - \mathbf v_n) = h(\mathbf b + \mathbf D^T\mathbf u
 + \mathbf J^T\mathbf f_R)$, with each friction component in the subdifferential of its
 dissipation: stick is exact. Every term is piecewise quadratic (a smoothed law's log-cosh
-dissipation is not, and `jaxsnake._smooth_impulse` wraps the walk in a Newton loop for
-it), so the active-set walk of `jaxsnake._piecewise` minimises it exactly, with a dense $(N+2)\times(N+2)$ Cholesky
+dissipation is not, and `jaxsnake._solvers.smooth_impulse` wraps the walk in a Newton loop for
+it), so the active-set walk of `jaxsnake._solvers.piecewise` minimises it exactly, with a dense $(N+2)\times(N+2)$ Cholesky
 factorisation per iteration; its gradients pass through the optimality conditions on the
 final piece. The torques the `Trajectory` reports are the scheme's own, the limit
 included. First order in $h$.
@@ -51,23 +51,23 @@ from __future__ import annotations
 import equinox as eqx
 import jax.numpy as jnp
 
-from ._piecewise import Pieces, _concatenate_pieces
-from ._schema import supports_batch_minor
-from ._step_terms import (
-    contact_forces,
-    contact_terms,
-    ground_pieces,
-    next_state,
-    step_impulse,
-)
-from ._trig import sincos
-from .kinematics import (
+from .._schema import supports_batch_minor
+from .._trig import sincos
+from ..kinematics import (
     _difference,
     _k_matrix,
     _v_matrix,
     constant,
     k_transpose_products,
     v_products,
+)
+from .piecewise import Pieces, _concatenate_pieces
+from .step_terms import (
+    contact_forces,
+    contact_terms,
+    ground_pieces,
+    next_state,
+    step_impulse,
 )
 
 __all__ = ["torque_step", "torque_pieces"]
@@ -112,9 +112,7 @@ def torque_pieces(torque, slope, limit, rate) -> Pieces:
 
 
 def torque_step(
-    robot,
-    gait,
-    controller,
+    term,
     t,
     h,
     y,
@@ -124,18 +122,19 @@ def torque_step(
     max_iterations,
     contacts_per_link,
 ):
-    r"""One step of the scheme on the engine's batch-minor state `y` (see
-    `jaxsnake._prescribed_step.moreau_step` for its layout) under a torque controller.
+    r"""One step of the scheme on the batch-minor state `y` of `term` (as
+    `jaxsnake._solvers.prescribed_step.moreau_step`) under a torque controller.
 
     `warm_start` is the previous step's `(velocity change (N+2, B), modes, contact normal
     forces)`.
 
     **Returns:** `(y1, warm_start, converged)`.
     """
+    robot, gait, controller = term.robot, term.gait, term.controller
     n = robot.n_links
-    size = 2 * n + 4
-    theta, p = y[:n], y[n : n + 2]
-    theta_dot, p_dot = y[n + 2 : 2 * n + 2], y[2 * n + 2 : size]
+    x = term.split(y).x
+    theta, p = x[:n], x[n : n + 2]
+    theta_dot, p_dot = x[n + 2 : 2 * n + 2], x[2 * n + 2 :]
     l, m = robot.half_length, robot.mass
     ml2 = m * l**2
     environment = robot.environment
@@ -278,8 +277,8 @@ def torque_step(
         *_, impulses, warm_normal = contact_forces(environment, contact, force[joints_end:], h, n)
         converged = converged & ~contact.overflow
     y_new = next_state(
+        term,
         y,
-        n,
         h,
         theta_dot,
         jnp.concatenate([theta_mid, p_mid]),

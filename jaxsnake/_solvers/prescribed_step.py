@@ -1,6 +1,6 @@
 r"""The step of `MoreauTimeStepping` under a linearising controller: the shape is
 prescribed by (2.45a), and friction and contacts act through the three unactuated
-velocities $(\dot\theta_N, \dot{\mathbf p})$ of (2.45b) (see `jaxsnake._time_stepping`
+velocities $(\dot\theta_N, \dot{\mathbf p})$ of (2.45b) (see `jaxsnake._solvers.moreau_time_stepping`
 for the scheme)."""
 
 from __future__ import annotations
@@ -8,16 +8,16 @@ from __future__ import annotations
 import equinox as eqx
 import jax.numpy as jnp
 
-from ._schema import supports_batch_minor
-from ._step_terms import (
+from .._schema import supports_batch_minor
+from .._trig import sincos
+from ..kinematics import cumulative_sum, k_products, k_transpose_products, v_products
+from .step_terms import (
     contact_forces,
     contact_terms,
     ground_pieces,
     next_state,
     step_impulse,
 )
-from ._trig import sincos
-from .kinematics import cumulative_sum, k_products, k_transpose_products, v_products
 
 __all__ = ["moreau_step"]
 
@@ -39,9 +39,7 @@ def _joint_accelerations(robot, gait, controller, t, x):
 
 
 def moreau_step(
-    robot,
-    gait,
-    controller,
+    term,
     t,
     h,
     y,
@@ -51,10 +49,10 @@ def moreau_step(
     max_iterations=None,
     contacts_per_link=DEFAULT_CONTACTS_PER_LINK,
 ):
-    r"""One step of the scheme on the engine's batch-minor state `y`, `(2N+6+I+N-1, B)`:
-    the state of (2.35), the two work quadratures, the I = `contact_impulse_size` contact
-    impulse quadratures and the last step's joint torques. Every array leaf of the models
-    leads with B.
+    r"""One step of the scheme on the batch-minor state `y` `(rows, B)` of `term`, a
+    `jaxsnake.ClosedLoopTerm` that carries the torques: the state of (2.35), the two work
+    quadratures, the contact impulse quadratures and the last step's joint torques (its
+    `split`). Every array leaf of the models leads with B.
 
     `warm_start` is the previous step's `(impulse, modes, contact normal forces)`.
 
@@ -62,10 +60,11 @@ def moreau_step(
     the next (the velocity change $\Delta\nu$ `(3, B)`, each component's piece, each
     contact's normal force), and whether each rollout's walk ended.
     """
+    robot, gait, controller = term.robot, term.gait, term.controller
     n = robot.n_links
-    size = 2 * n + 4
-    theta, p = y[:n], y[n : n + 2]
-    theta_dot, p_dot = y[n + 2 : 2 * n + 2], y[2 * n + 2 : size]
+    x = term.split(y).x
+    theta, p = x[:n], x[n : n + 2]
+    theta_dot, p_dot = x[n + 2 : 2 * n + 2], x[2 * n + 2 :]
     l, m = robot.half_length, robot.mass
     ml2 = m * l**2
     environment = robot.environment
@@ -187,8 +186,8 @@ def moreau_step(
     bias = coriolis - l * (s * k_f_x - c * k_f_y) - link_moment
     u = cumulative_sum(mass_actuated + theta_n_ddot * mass_ones + bias)[:-1]
     y_new = next_state(
+        term,
         y,
-        n,
         h,
         theta_dot,
         jnp.concatenate([theta_mid, p_mid]),
