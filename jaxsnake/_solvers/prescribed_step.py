@@ -10,7 +10,13 @@ import jax.numpy as jnp
 
 from .._schema import supports_batch_minor
 from .._trig import sincos
-from ..kinematics import cumulative_sum, k_products, k_transpose_products, v_products
+from ..kinematics import (
+    cumulative_sum,
+    k_products,
+    k_transpose_products,
+    split_state,
+    v_products,
+)
 from .step_terms import (
     contact_forces,
     contact_terms,
@@ -62,9 +68,7 @@ def moreau_step(
     """
     robot, gait, controller = term.robot, term.gait, term.controller
     n = robot.n_links
-    x = term.split(y).x
-    theta, p = x[:n], x[n : n + 2]
-    theta_dot, p_dot = x[n + 2 : 2 * n + 2], x[2 * n + 2 :]
+    theta, p, theta_dot, p_dot = split_state(robot, term.split(y).x)
     l, m = robot.half_length, robot.mass
     ml2 = m * l**2
     environment = robot.environment
@@ -186,13 +190,6 @@ def moreau_step(
     bias = coriolis - l * (s * k_f_x - c * k_f_y) - link_moment
     u = cumulative_sum(mass_actuated + theta_n_ddot * mass_ones + bias)[:-1]
     y_new = next_state(
-        term,
-        y,
-        h,
-        theta_dot,
-        jnp.concatenate([theta_mid, p_mid]),
-        jnp.concatenate([theta_dot_new, p_dot_new]),
-        u,
-        impulses,
+        term, y, h, theta_dot, (theta_mid, p_mid), (theta_dot_new, p_dot_new), u, impulses
     )
     return y_new, (impulse, modes, warm_normal), converged

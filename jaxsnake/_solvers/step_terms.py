@@ -298,16 +298,16 @@ def contact_terms(
 def next_state(term, y, h, theta_dot, midpoint, velocities, u, impulses):
     r"""The state of `term` (a `jaxsnake.ClosedLoopTerm`) after a step of Moreau's
     midpoint scheme from `y`: the configuration $\mathbf q_{n+1} = \mathbf q_m +
-    \tfrac h2\mathbf v_{n+1}$ from the `midpoint` configuration $(\theta, \mathbf p)$
-    and the new `velocities` $(\dot\theta, \dot{\mathbf p})$, the work quadratures
-    advanced by the power of the step's torques `u` at the mean joint rates over the step
-    (from the start's `theta_dot`), the contact impulses advanced by `impulses` (a list
-    of the x and y parts, empty without obstacles) and the step's torques, which the
-    `Trajectory` reports (they hold stuck links, press on obstacles and meet the torque
-    limit)."""
-    n = term.robot.n_links
+    \tfrac h2\mathbf v_{n+1}$ from the `midpoint` configuration, the pair $(\theta,
+    \mathbf p)$, and the new `velocities`, the pair $(\dot\theta, \dot{\mathbf p})$;
+    the work quadratures advanced by the power of the step's torques `u` at the mean joint
+    rates over the step (from the start's `theta_dot`); the contact impulses advanced by
+    `impulses` (a list of the x and y parts, empty without obstacles); and the step's
+    torques, which the `Trajectory` reports (they hold stuck links, press on obstacles and
+    meet the torque limit)."""
     start = term.split(y)
-    rate = 0.5 * (theta_dot + velocities[:n])
+    midpoint, velocities = jnp.concatenate(midpoint), jnp.concatenate(velocities)
+    rate = 0.5 * (theta_dot + velocities[: term.robot.n_links])
     power = u * (rate[:-1] - rate[1:])
     contact_impulse = start.contact_impulse
     if impulses:

@@ -59,6 +59,7 @@ from ..kinematics import (
     _v_matrix,
     constant,
     k_transpose_products,
+    split_state,
     v_products,
 )
 from .piecewise import Pieces, _concatenate_pieces
@@ -132,9 +133,7 @@ def torque_step(
     """
     robot, gait, controller = term.robot, term.gait, term.controller
     n = robot.n_links
-    x = term.split(y).x
-    theta, p = x[:n], x[n : n + 2]
-    theta_dot, p_dot = x[n + 2 : 2 * n + 2], x[2 * n + 2 :]
+    theta, p, theta_dot, p_dot = split_state(robot, term.split(y).x)
     l, m = robot.half_length, robot.mass
     ml2 = m * l**2
     environment = robot.environment
@@ -277,13 +276,6 @@ def torque_step(
         *_, impulses, warm_normal = contact_forces(environment, contact, force[joints_end:], h, n)
         converged = converged & ~contact.overflow
     y_new = next_state(
-        term,
-        y,
-        h,
-        theta_dot,
-        jnp.concatenate([theta_mid, p_mid]),
-        jnp.concatenate([theta_dot_new, p_dot_new]),
-        u,
-        impulses,
+        term, y, h, theta_dot, (theta_mid, p_mid), (theta_dot_new, p_dot_new), u, impulses
     )
     return y_new, (change, modes, warm_normal), converged

@@ -127,6 +127,49 @@ def add_output_arguments(parser: argparse.ArgumentParser) -> None:
     add_dpi_argument(parser)
 
 
+def add_config_arguments(parser: argparse.ArgumentParser, config: str, example: str) -> None:
+    """`--config FILE` (`config` says what it holds), `--out DIR` and `--print-config`
+    (which prints `example`), as `configuration_to_run` reads them."""
+    parser.add_argument("--config", metavar="FILE", help=config)
+    parser.add_argument("--out", metavar="DIR", help="the folder to write the results to")
+    parser.add_argument(
+        "--print-config",
+        action="store_true",
+        help=f"print {example} (TOML) to start from, and exit",
+    )
+
+
+def output_options(args) -> dict:
+    """The options that `add_output_arguments` added, as the keyword arguments of
+    `jaxsnake.commands.simulate.simulate_and_write`."""
+    return dict(
+        animation=not args.no_animation, max_frames=args.max_frames, fps=args.fps, dpi=args.dpi
+    )
+
+
+def configuration_to_run(args, example) -> dict | None:
+    """The configuration that a command reads from `--config FILE` and writes to `--out
+    DIR` (both required), in float64; None after `--print-config`, which prints
+    `example()` (the configuration to start from) instead.
+
+    **Raises:** `CommandLineError` when `--config` or `--out` is missing, and
+    `jaxsnake.config.ConfigError` for a configuration that does not load.
+    """
+    import sys
+
+    from ..config import dump_config, load_config
+
+    if args.print_config:
+        sys.stdout.write(dump_config(example()))
+        return None
+    if not args.config or not args.out:
+        raise CommandLineError(
+            "--config FILE and --out DIR are required (start from --print-config)"
+        )
+    enable_float64()
+    return load_config(args.config)
+
+
 def enable_float64() -> None:
     """The command line computes in float64, as the physics is checked in."""
     import jax

@@ -13,7 +13,13 @@ from __future__ import annotations
 
 import argparse
 
-from ._common import add_output_arguments, enable_float64, positive_float, positive_int
+from ._common import (
+    add_output_arguments,
+    enable_float64,
+    output_options,
+    positive_float,
+    positive_int,
+)
 
 HELP = "simulate a built-in example and write its pictures, animation and data"
 
@@ -53,12 +59,4 @@ def run(args) -> int:
     if args.n_save is not None:
         config["simulation"]["n_save"] = args.n_save
     config = validate(config)
-    return simulate_and_write(
-        config,
-        args.out,
-        animation=not args.no_animation,
-        animation_name="demo.gif",
-        max_frames=args.max_frames,
-        fps=args.fps,
-        dpi=args.dpi,
-    )
+    return simulate_and_write(config, args.out, animation_name="demo.gif", **output_options(args))

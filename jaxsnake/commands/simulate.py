@@ -24,48 +24,31 @@ import sys
 import time
 
 from ._common import (
-    CommandLineError,
     RunError,
+    add_config_arguments,
     add_output_arguments,
-    enable_float64,
+    configuration_to_run,
     failure_reason,
     output_directory,
+    output_options,
 )
 
 HELP = "simulate a rollout from a TOML configuration; write pictures, an animation and data"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--config", metavar="FILE", help="the TOML configuration to simulate")
-    parser.add_argument("--out", metavar="DIR", help="the folder to write the results to")
-    parser.add_argument(
-        "--print-config",
-        action="store_true",
-        help="print the default configuration (TOML) to start from, and exit",
-    )
+    add_config_arguments(parser, "the TOML configuration to simulate", "the default configuration")
     add_output_arguments(parser)
 
 
 def run(args) -> int:
-    from ..config import default_config, dump_config, load_config
+    from ..config import default_config
 
-    if args.print_config:
-        sys.stdout.write(dump_config(default_config()))
+    config = configuration_to_run(args, default_config)
+    if config is None:
         return 0
-    if not args.config or not args.out:
-        raise CommandLineError(
-            "--config FILE and --out DIR are required (start from --print-config)"
-        )
-    enable_float64()
-    config = load_config(args.config)
     return simulate_and_write(
-        config,
-        args.out,
-        animation=not args.no_animation,
-        animation_name="animation.gif",
-        max_frames=args.max_frames,
-        fps=args.fps,
-        dpi=args.dpi,
+        config, args.out, animation_name="animation.gif", **output_options(args)
     )
 
 

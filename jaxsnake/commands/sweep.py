@@ -23,16 +23,16 @@ from __future__ import annotations
 import argparse
 import os
 import shutil
-import sys
 import time
 import warnings
 
 from ._common import (
     CommandLineError,
     RunError,
+    add_config_arguments,
     add_dpi_argument,
     check_output_path,
-    enable_float64,
+    configuration_to_run,
 )
 
 HELP = "sweep a grid of parameters from a TOML configuration; write a dataset and heatmaps"
@@ -41,13 +41,7 @@ VARIABLES = ("average_forward_velocity", "cost_of_transport")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--config", metavar="FILE", help="the TOML sweep configuration")
-    parser.add_argument("--out", metavar="DIR", help="the folder to write the results to")
-    parser.add_argument(
-        "--print-config",
-        action="store_true",
-        help="print an example sweep configuration (TOML) to start from, and exit",
-    )
+    add_config_arguments(parser, "the TOML sweep configuration", "an example sweep configuration")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     add_dpi_argument(parser)
 
@@ -62,7 +56,6 @@ def run(args) -> int:
     from ..config import (
         ConfigError,
         build,
-        dump_config,
         example_sweep_config,
         load_config,
         save_config,
@@ -71,15 +64,9 @@ def run(args) -> int:
     )
     from .simulate import describe
 
-    if args.print_config:
-        sys.stdout.write(dump_config(example_sweep_config()))
+    config = configuration_to_run(args, example_sweep_config)
+    if config is None:
         return 0
-    if not args.config or not args.out:
-        raise CommandLineError(
-            "--config FILE and --out DIR are required (start from --print-config)"
-        )
-    enable_float64()
-    config = load_config(args.config)
     if "sweep" not in config:
         raise ConfigError(
             f"{args.config}: [sweep] is missing; a sweep needs a table of parameter values, "
