@@ -230,6 +230,29 @@ def map_jacobian_and_ends(r, robot, gait, controller, options):
 _map_jacobian_and_ends = eqx.filter_jit(map_jacobian_and_ends)
 
 
+def _newton_step(jacobian, residual, newton_steps: int):
+    """Newton's step on P(r) - r = 0: the solution of (J - I) s = -(P(r) - r).
+
+    **Raises:** `RuntimeError`, saying why, where the Jacobian is not finite or J - I is
+    singular (a multiplier of exactly 1: a direction in which the period map is neutral).
+    """
+    if not (np.all(np.isfinite(jacobian)) and np.all(np.isfinite(residual))):
+        raise RuntimeError(
+            f"periodic_orbit: the period map or its Jacobian is not finite at Newton step "
+            f"{newton_steps}; the gait may not settle to a periodic orbit from this start"
+        )
+    try:
+        return np.linalg.solve(jacobian - np.eye(residual.size), -residual)
+    except np.linalg.LinAlgError:
+        raise RuntimeError(
+            f"periodic_orbit: at Newton step {newton_steps} the period map's Jacobian has a "
+            "multiplier of exactly 1 (J - I is singular), so Newton's step is undefined: "
+            "the period map has a neutral direction there, as when a steering gait does not "
+            "feed its error back (gain 0, or its offset held at max_offset); give the gait "
+            "a gain, or start nearer its orbit (settle_periods, x0)"
+        ) from None
+
+
 def check_newton_settings(settle_periods, max_newton_steps) -> None:
     """ValueErrors naming `settle_periods` (a non-negative integer) or `max_newton_steps`
     (a positive one)."""
@@ -276,10 +299,11 @@ def periodic_orbit(
     **Returns:** a `PeriodicOrbit`.
 
     **Raises:** `ValueError` for ground or a gait without a symmetry (slopes, obstacles, a
-    path of more than one segment) or a gait without a period; `RuntimeError`, saying which, when the
-    rollout fails or Newton does not converge within `max_newton_steps` (the gait may not
-    settle, or the start is too far from the orbit: simulate longer with
-    `settle_periods`).
+    path of more than one segment) or a gait without a period; `RuntimeError`, saying
+    which, when the rollout fails, when Newton's step is undefined (the period map or its
+    Jacobian not finite, or a multiplier of exactly 1, as for a steering gait of gain 0),
+    or when Newton does not converge within `max_newton_steps` (the gait may not settle,
+    or the start is too far from the orbit: simulate longer with `settle_periods`).
     """
     robot = check_robot(robot)
     controller = check_controller(controller)
@@ -345,7 +369,7 @@ def periodic_orbit(
         newton_steps += 1
         mapped, jacobian, _ = map_at(r)
         residual = mapped - r
-        step = np.linalg.solve(jacobian - np.eye(r.size), -residual)
+        step = _newton_step(jacobian, residual, newton_steps)
         scale = atol + rtol * np.abs(r)
         r = r + step
         if not np.all(np.isfinite(r)):

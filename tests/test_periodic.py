@@ -226,6 +226,16 @@ def test_newton_that_does_not_converge_says_so():
         js.periodic_orbit(_robot(), GAIT, CONTROLLER, settle_periods=0, max_newton_steps=1)
 
 
+def test_a_neutral_direction_stops_newton_with_the_reason():
+    # Without a gain the guidance never feeds the cross-track offset back: the period map
+    # moves the offset by the same amount wherever it starts, a multiplier of exactly 1,
+    # and Newton's system J - I is singular at its first step.
+    path = jnp.asarray([[-1.0, 0.0], [9.0, 0.0]])
+    gait = js.PathFollowing(GAIT, path, look_ahead=1.0, gain=0.0)
+    with pytest.raises(RuntimeError, match="at Newton step 1 .* multiplier of exactly 1"):
+        js.periodic_orbit(_robot(), gait, CONTROLLER)
+
+
 def test_a_batch_of_orbits_is_each_orbit_found_alone():
     """`periodic_orbits`, Newton inside one vmapped program, against `periodic_orbit`'s
     Newton on the host, gait by gait."""
