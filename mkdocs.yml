@@ -104,6 +104,7 @@ nav:
       - notebooks/04_friction_identification.ipynb
       - notebooks/05_stick_slip.ipynb
       - notebooks/06_obstacle_aided_locomotion.ipynb
+      - notebooks/07_gait_stability.ipynb
   - API reference:
       - Models: api/models.md
       - Friction: api/friction.md

@@ -93,7 +93,7 @@ def quick_runs(tmp_path_factory) -> dict[str, subprocess.CompletedProcess]:
         return {name: futures[name].result() for name in paths}
 
 
-def test_the_six_notebooks_have_sources_and_saved_notebooks():
+def test_the_seven_notebooks_have_sources_and_saved_notebooks():
     assert NAMES == [
         "01_model_tour",
         "02_gait_maps",
@@ -101,6 +101,7 @@ def test_the_six_notebooks_have_sources_and_saved_notebooks():
         "04_friction_identification",
         "05_stick_slip",
         "06_obstacle_aided_locomotion",
+        "07_gait_stability",
     ]
     saved = sorted(path.stem for path in NOTEBOOK_DIR.glob("[0-9][0-9]_*.ipynb"))
     assert saved == NAMES
