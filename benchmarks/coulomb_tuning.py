@@ -36,6 +36,7 @@ import os
 import sys
 import time
 
+import diffrax
 import jax
 
 jax.config.update("jax_enable_x64", True)
@@ -99,6 +100,9 @@ def run_optimiser(method, steps):
         bounds=bounds,
         steps=steps,
         method=method,
+        # Reverse mode, named: the committed results were measured so (SLSQP's default for
+        # at most eight variables is now forward mode).
+        adjoint=diffrax.RecursiveCheckpointAdjoint(),
     )
     wall = time.perf_counter() - start
     h = result.history

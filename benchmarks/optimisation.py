@@ -307,9 +307,13 @@ def evaluate(gaits, robot, controller, objective, constraint, ts, solver):
 
 
 def gradient_options(name) -> dict:
-    """The tolerances, and forward-mode Jacobians where the problem's settings ask."""
+    """The tolerances, and the adjoint: forward-mode Jacobians where the problem's settings
+    ask, else reverse mode, named rather than left to `optimise_gait` (whose SLSQP takes
+    forward mode by default for at most eight variables), so that the committed results
+    of G3C, measured in reverse mode, stay what this script runs."""
     forward = FULL[name].get("forward", False)
-    return dict(TOL, **({"adjoint": diffrax.ForwardMode()} if forward else {}))
+    adjoint = diffrax.ForwardMode() if forward else diffrax.RecursiveCheckpointAdjoint()
+    return dict(TOL, adjoint=adjoint)
 
 
 def run_gradient(name, starts, steps, seed=0, gait=None, method="adam"):

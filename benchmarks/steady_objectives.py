@@ -30,6 +30,7 @@ import json
 import os
 import time
 
+import diffrax
 import jax
 
 jax.config.update("jax_enable_x64", True)
@@ -118,6 +119,9 @@ def run(name, label, objective, constraints, steps, limit, absolute):
     result = jaxsnake.optimise_gait(
         robot, gait, controller, objective, constraints=constraints, bounds=bounds,
         steps=steps, method=METHODS[name],
+        # Reverse mode, named: the committed results were measured so (SLSQP's default for
+        # at most eight variables is now forward mode).
+        adjoint=diffrax.RecursiveCheckpointAdjoint(),
     )  # fmt: skip
     wall = time.perf_counter() - start
     return dict(

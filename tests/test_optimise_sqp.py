@@ -66,9 +66,10 @@ def optimise_amplitude(limit, **kwargs):
 
 @pytest.fixture(scope="module")
 def amplitude_only():
-    """The amplitude alone is free; the power limit is the power at amplitude 0.5."""
+    """The amplitude alone is free; the power limit is the power at amplitude 0.5. Reverse
+    mode, named (one variable would take forward mode by default)."""
     _, limit = speed_and_power(0.5)
-    return limit, optimise_amplitude(limit)
+    return limit, optimise_amplitude(limit, adjoint=diffrax.RecursiveCheckpointAdjoint())
 
 
 def test_slsqp_finds_the_amplitude_at_which_the_power_meets_its_limit(amplitude_only):
@@ -91,7 +92,7 @@ def test_forward_mode_jacobians_take_the_same_path(amplitude_only):
     values up to rounding (the adaptive solve's steps agree to about 1e-7), so the same
     iterates while SLSQP converges, and the same optimum."""
     limit, reverse = amplitude_only
-    forward = optimise_amplitude(limit, adjoint=diffrax.ForwardMode())
+    forward = optimise_amplitude(limit)  # forward mode: the default for one variable
     n = min(forward.history.steps, reverse.history.steps)
     assert n >= 4
     for field in ("objective", "grad_norm"):
@@ -101,6 +102,30 @@ def test_forward_mode_jacobians_take_the_same_path(amplitude_only):
     assert forward.feasible
     assert float(forward.gait.amplitude) == pytest.approx(float(reverse.gait.amplitude), rel=1e-6)
     assert forward.objective == pytest.approx(reverse.objective, rel=1e-6)
+
+
+def test_slsqp_takes_forward_mode_for_few_variables_unless_an_adjoint_is_given():
+    from jaxsnake._optimise.bounds import _make_spec
+    from jaxsnake._optimise.sqp import FORWARD_MODE_MAX_VARIABLES, sqp_options, variable_count
+
+    def options_for(bounds, **given):
+        joint_gait = js.JointGait.from_lateral_undulation(gait(), N - 1)
+        spec, values = _make_spec(joint_gait, bounds)
+        return variable_count(spec, values), sqp_options(js.SolveOptions(**given), spec, values)
+
+    # JointGait's amplitudes, phases and offsets have one entry a joint, N - 1 = 3 each.
+    frozen = {"amplitudes": None, "phases": None, "angular_frequency": None, "offsets": None}
+    few = dict(frozen, amplitudes=(0.1, 0.8))
+    count, options = options_for(few)
+    assert count == 3 <= FORWARD_MODE_MAX_VARIABLES
+    assert isinstance(options.adjoint, diffrax.ForwardMode)
+    many = dict(few, phases=(0.0, 6.0), offsets=(-1.0, 1.0))
+    count, options = options_for(many)
+    assert count == 9 > FORWARD_MODE_MAX_VARIABLES
+    assert options.adjoint is None  # the reverse-mode default
+    reverse = diffrax.RecursiveCheckpointAdjoint()
+    _, options = options_for(few, adjoint=reverse)
+    assert options.adjoint is reverse
 
 
 def test_slsqp_history_keeps_the_bounds_and_returns_its_best_row():

@@ -48,7 +48,7 @@ from .bounds import _draw_starts, _from_unconstrained, _frozen_values, _make_spe
 from .constraints import AbstractConstraint
 from .objectives import AbstractObjective
 from .rollout import check_terms, evaluate_terms, make_rollout, save_times, strongly_typed
-from .sqp import optimise_sqp
+from .sqp import optimise_sqp, sqp_options
 from .steady import make_steady_rollout, steady_terms
 
 __all__ = ["OptimisationHistory", "OptimisationResult", "optimise_gait"]
@@ -241,9 +241,10 @@ def optimise_gait(
       constraints and bounds as they are (`jaxsnake._optimise.sqp`), one start, `steps`
       rollouts at most (each with its Jacobian); `optimizer`, `learning_rate` and
       `penalty` do not apply, and the history's `penalty_weight` and `multipliers` are
-      NaN. For a few to a few tens of parameters it needs far fewer rollouts. With
-      `adjoint=diffrax.ForwardMode()` its Jacobians are taken in forward mode, about
-      three times cheaper for three parameters.
+      NaN. For a few to a few tens of parameters it needs far fewer rollouts. Its
+      Jacobians are taken in forward mode (`diffrax.ForwardMode`), about three times
+      cheaper for three parameters, where no adjoint is given and at most eight entries
+      of the gait are free; pass an adjoint to choose.
 
     **Returns:** an `OptimisationResult`.
     """
@@ -284,6 +285,8 @@ def optimise_gait(
     dtype = values[0].dtype
     shortcuts = dict(solver=solver, rtol=rtol, atol=atol, max_steps=max_steps, adjoint=adjoint)
     options = solve_options(options, dt0=dt0, **shortcuts)
+    if method == "slsqp":
+        options = sqp_options(options, spec, values)
     if steady_terms(objective, constraints):
         if t1 is not None or ts is not None:
             raise ValueError(

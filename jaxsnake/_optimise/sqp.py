@@ -30,11 +30,13 @@ the bounds, to gaits of zero speed, and the run never left its start; bounded, i
 taken by `jax.jacfwd`, one tangent a variable, with no stored trajectory. On G3C (three
 variables, 20 s at 1 ms, one core) it costs 0.40 s against reverse mode's 1.16 s (and
 compiles in 9 s against 18 s), with the same values; a forward rollout costs 0.14 s, so
-forward mode pays off below about eight variables.
+forward mode pays off below about eight variables. So it is the default up to
+`FORWARD_MODE_MAX_VARIABLES` variables, where no adjoint is given (`sqp_options`).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import diffrax
@@ -51,6 +53,9 @@ __all__: list[str] = []
 
 MARGIN = AugmentedLagrangian().margin
 FIRST_STEP = 0.05  # the longest first step, in the variables (fractions of the bounds)
+# Up to this many variables SLSQP's Jacobians are taken in forward mode unless an adjoint
+# is given: one tangent a variable costs less than a backward pass below about eight.
+FORWARD_MODE_MAX_VARIABLES = 8
 
 
 class _Stop(Exception):
@@ -86,6 +91,23 @@ def _leaves(spec, spans, values, x):
             part = _at_fraction(lo, hi, part)
         out.append(part[None])
     return out
+
+
+def variable_count(spec, values) -> int:
+    """How many variables SLSQP moves: the entries of the gait's leaves that are not
+    frozen."""
+    spans, _, _ = _layout(spec, values)
+    return sum(stop - start for start, stop in filter(None, spans))
+
+
+def sqp_options(options, spec, values):
+    """`options` for SLSQP's rollouts: given no adjoint, forward mode
+    (`diffrax.ForwardMode`) for at most `FORWARD_MODE_MAX_VARIABLES` variables; else as
+    they are (an adjoint given is kept, and more variables keep the reverse-mode
+    default)."""
+    if options.adjoint is not None or variable_count(spec, values) > FORWARD_MODE_MAX_VARIABLES:
+        return options
+    return dataclasses.replace(options, adjoint=diffrax.ForwardMode())
 
 
 def _variables(spec, spans, values) -> np.ndarray:
