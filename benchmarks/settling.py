@@ -113,9 +113,11 @@ def run_case(robot, ctrl, gait, periods):
     period = 2 * math.pi / float((gait.gait if steered else gait).angular_frequency)
     x0 = jnp.zeros(2 * n + 4).at[n + 1].set(OFFSET)
 
-    orbit_s, orbit = timed(
-        lambda: jaxsnake.periodic_orbit(robot, gait, ctrl, x0=x0, solve_rtol=RTOL, solve_atol=ATOL)
-    )
+    def solve():
+        return jaxsnake.periodic_orbit(robot, gait, ctrl, x0=x0, solve_rtol=RTOL, solve_atol=ATOL)
+
+    orbit_s, orbit = timed(solve)
+    jacobians, plain = evaluations(solve)
     # The CM's advance per period (frame-free), and on a path the cross-track offset at
     # the period's start.
     speed_orbit = float(jnp.linalg.norm(orbit.displacement[:2])) / period
@@ -159,6 +161,8 @@ def run_case(robot, ctrl, gait, periods):
         "period_s": period,
         "orbit_wall_s": orbit_s,
         "orbit_newton_steps": int(orbit.newton_steps),
+        "orbit_jacobians": jacobians,
+        "orbit_plain_periods": plain,
         "orbit_speed": speed_orbit,
         "orbit_offset": offset_orbit,
         "spectral_radius": float(orbit.spectral_radius),
@@ -175,12 +179,36 @@ def run_case(robot, ctrl, gait, periods):
     }
 
 
+def evaluations(solve) -> tuple[int, int]:
+    """How many forward-mode Jacobians of the period map, and how many plain periods
+    (chord steps), one call of `solve` evaluates: counted on a further call, untimed."""
+    periodic = jaxsnake._periodic
+    counts = {"jacobian": 0, "plain": 0}
+    originals = periodic._map_jacobian_and_ends, periodic._map_and_success
+
+    def counted(kind, function):
+        def call(*args):
+            counts[kind] += 1
+            return function(*args)
+
+        return call
+
+    periodic._map_jacobian_and_ends = counted("jacobian", originals[0])
+    periodic._map_and_success = counted("plain", originals[1])
+    try:
+        solve()
+    finally:
+        periodic._map_jacobian_and_ends, periodic._map_and_success = originals
+    return counts["jacobian"], counts["plain"]
+
+
 def jacobian_periods(entry) -> float:
-    """The plain-rollout periods one Newton step of the orbit solve costs: the orbit's
-    time less its settling periods, over its Newton steps."""
+    """The plain-rollout periods one Jacobian evaluation of the orbit solve costs: the
+    orbit's time less its settling periods and its chord steps (a period each), over its
+    Jacobians."""
     settle = jaxsnake._periodic.DEFAULT_SETTLE_PERIODS
-    steps = max(entry["orbit_newton_steps"], 1)
-    return (entry["orbit_in_rollout_periods"] - settle) / steps
+    rest = entry["orbit_in_rollout_periods"] - settle - entry["orbit_plain_periods"]
+    return rest / max(entry["orbit_jacobians"], 1)
 
 
 def report(results) -> str:
@@ -207,7 +235,8 @@ def report(results) -> str:
                 f"{entry['orbit_speed']:.7f}",
                 "–" if entry["orbit_offset"] is None else f"{entry['orbit_offset']:.2e}",
                 f"{entry['spectral_radius']:.4f}",
-                f"{entry['orbit_wall_s']:.3g} ({entry['orbit_newton_steps']} Newton)",
+                f"{entry['orbit_wall_s']:.3g} ({entry['orbit_newton_steps']} steps, "
+                f"{entry['orbit_jacobians']} Jacobians)",
                 f"{entry['rollout_periods_to_tolerance']} "
                 f"(predicted {entry['predicted_settling_periods']:.0f})",
                 f"{entry['rollout_wall_s']:.3g}",
@@ -240,17 +269,18 @@ def report(results) -> str:
         f"Target, the slow case's orbit at least {TARGET:g}x faster than the rollout: "
         f"{verdict} ({slow['speedup']:.3g}x).",
         "",
-        "Where the orbit's time goes: each Newton step integrates one period with the "
+        "Where the orbit's time goes: a Jacobian evaluation integrates one period with the "
         "forward-mode Jacobian of the reduced state (2N + 3 tangents on a path, 2N + 2 "
-        "without), which costs "
+        "without); Newton's steps are chord steps, which keep the last Jacobian while the "
+        "residual contracts and cost one plain period each. A Jacobian costs "
         + ", ".join(
             f"{name} {jacobian_periods(entry):.3g}" for name, entry in results["cases"].items()
         )
         + " periods of plain rollout, after "
         f"{jaxsnake._periodic.DEFAULT_SETTLE_PERIODS} settling periods; and the multipliers "
         "need that Jacobian at the orbit. So an orbit costs at least the settling periods "
-        "and one or two such steps whatever the start, and a fivefold gain needs a rollout "
-        "that takes five times that to settle.",
+        "and two Jacobians (the first step's and the multipliers') whatever the start, and "
+        "a fivefold gain needs a rollout that takes five times that to settle.",
         "",
         "A plain rollout is the quicker where it settles to 1e-6 in fewer periods than the "
         "orbit solve costs (the column P), that is for a largest multiplier below the "

@@ -23,9 +23,11 @@ $(\Delta x, \Delta y)$ of the CM in the heading frame at the start and the turn
 $\Delta\bar\theta$, an element of SE(2) (Hatton and Choset's reading of a gait), which
 gives the exact steady forward and lateral velocities and turning rate. The fixed point is
 found by Newton's method on $\mathbf P(\mathbf r) - \mathbf r$, with the Jacobian by
-forward-mode differentiation through the rollout ($2N+1$ directions): each step is one
-call of one compiled program that gives the map and its Jacobian together, and its last
-call, at the orbit, gives the multipliers. The eigenvalues of
+forward-mode differentiation through the rollout ($2N+1$ directions): one compiled
+program gives the map and its Jacobian together, and its last call, at the orbit, gives
+the multipliers. Between, the steps are chord steps: the Jacobian is kept, and a step
+costs one plain period, while the residual shrinks by `CHORD_CONTRACTION` a step; a
+slower step takes it afresh. The eigenvalues of
 $\partial\mathbf P/\partial\mathbf r$ at the fixed point are the orbit's Floquet
 multipliers: the orbit is exponentially stable when every one lies inside the unit circle
 (Liljebäck, Pettersen, Stavdahl and Gravdahl, IEEE TAC 56(6), 2011, estimated them by
@@ -103,7 +105,7 @@ class PeriodicOrbit(eqx.Module):
       largest modulus first (complex, one per entry of `reduced`).
     - `jacobian`: that Jacobian, square in the size of `reduced`.
     - `residual`: $\\max|\\mathbf P(\\mathbf r) - \\mathbf r|$ at the returned state.
-    - `newton_steps`: Newton's steps.
+    - `newton_steps`: Newton's steps (chord steps, which reuse the last Jacobian, count).
     - `converged`: whether Newton's method found the orbit (always, from `periodic_orbit`,
       which raises otherwise; per gait from `periodic_orbits`, whose other fields are NaN
       where it did not).
@@ -230,6 +232,20 @@ def map_jacobian_and_ends(r, robot, gait, controller, options):
 _map_jacobian_and_ends = eqx.filter_jit(map_jacobian_and_ends)
 
 
+@eqx.filter_jit
+def _map_and_success(r, robot, gait, controller, options):
+    """The period map at `r` and the rollout's success, without the Jacobian: one period's
+    plain rollout, the chord steps' evaluation."""
+    reduction = reduction_of(robot, gait)
+    trajectory = one_period(robot, gait, controller, reduction.lift(r), options)
+    return reduction.reduce(trajectory.x[-1]), trajectory.success
+
+
+# A chord step keeps the last Jacobian while the residual shrinks at least this much per
+# step; a slower contraction takes a fresh Jacobian at the next step.
+CHORD_CONTRACTION = 0.25
+
+
 def _newton_step(jacobian, residual, newton_steps: int):
     """Newton's step on P(r) - r = 0: the solution of (J - I) s = -(P(r) - r).
 
@@ -282,8 +298,8 @@ def periodic_orbit(
     r"""The periodic orbit of a steady gait on open, level ground, found directly.
 
     The start is the reduced state after `settle_periods` periods from `x0` (default: at
-    rest, straight); Newton's method (the exact Jacobian by
-    forward-mode differentiation through one period's rollout) then solves
+    rest, straight); Newton's method (the exact Jacobian by forward-mode differentiation
+    through one period's rollout, kept over chord steps while they contract) then solves
     $\mathbf P(\mathbf r) = \mathbf r$ for the reduced state (see `jaxsnake._periodic`).
 
     **Arguments:** the robot, a periodic gait (one of time alone, or one steered by
@@ -357,20 +373,39 @@ def periodic_orbit(
             raise RuntimeError("periodic_orbit: the rollout over one period failed")
         return np.asarray(reduced), np.asarray(jacobian), ends
 
+    def map_only(r):
+        """P(r) alone: a plain rollout, a fraction of the Jacobian's cost."""
+        reduced, success = _map_and_success(jnp.asarray(r), robot, gait, controller, map_options)
+        if not bool(success):
+            raise RuntimeError("periodic_orbit: the rollout over one period failed")
+        return np.asarray(reduced)
+
     # Newton on P(r) - r = 0, with optimistix.Newton's test: the step and the residual both
     # within atol + rtol |r| in every component. Written here rather than through
     # optimistix.root_find, which compiles its own loop around the Jacobian: the multipliers
     # at the end would then need a second compilation of the forward-mode rollout, the
     # costliest program of the solve (one compilation fewer: the exact-ground orbits' test
-    # took 23 s instead of 29 s).
+    # took 23 s instead of 29 s). The steps are chord steps: the Jacobian, which costs a
+    # tangent per reduced coordinate, is kept from step to step while the residual shrinks
+    # by at least `CHORD_CONTRACTION` a step, and each step then costs one plain period.
     r = np.asarray(r0)
-    converged, newton_steps = False, 0
+    converged, newton_steps, jacobian, last = False, 0, None, np.inf
     while newton_steps < max_newton_steps:
         newton_steps += 1
-        mapped, jacobian, _ = map_at(r)
+        if jacobian is None:
+            mapped, jacobian, _ = map_at(r)
+        else:
+            mapped = map_only(r)
         residual = mapped - r
-        step = _newton_step(jacobian, residual, newton_steps)
         scale = atol + rtol * np.abs(r)
+        size = float(np.max(np.abs(residual))) if np.all(np.isfinite(residual)) else np.inf
+        within = np.all(np.abs(residual) < scale)
+        if newton_steps > 1 and size > CHORD_CONTRACTION * last and not within:
+            # Too slow a contraction for the kept Jacobian: take it afresh here.
+            mapped, jacobian, _ = map_at(r)
+            residual = mapped - r
+        last = size
+        step = _newton_step(jacobian, residual, newton_steps)
         r = r + step
         if not np.all(np.isfinite(r)):
             break

@@ -226,6 +226,36 @@ def test_newton_that_does_not_converge_says_so():
         js.periodic_orbit(_robot(), GAIT, CONTROLLER, settle_periods=0, max_newton_steps=1)
 
 
+def test_chord_steps_reach_newtons_orbit_with_fewer_jacobians(monkeypatch):
+    """The chord steps keep the period map's Jacobian while the residual contracts; with
+    `CHORD_CONTRACTION` 0 every step takes a fresh one (Newton's method). Both find the
+    same orbit and multipliers, the chord steps with fewer forward-mode rollouts."""
+    from jaxsnake import _periodic
+
+    path = jnp.asarray([[-1.0, 0.2], [9.0, 0.2]])
+    gait = js.PathFollowing(GAIT, path, look_ahead=1.0, gain=0.2)
+    x0 = jnp.zeros(2 * N + 4).at[N + 1].set(0.7)  # 0.5 m off the path
+    jacobians = []
+    original = _periodic._map_jacobian_and_ends
+
+    def counted(*args):
+        jacobians.append(1)
+        return original(*args)
+
+    monkeypatch.setattr(_periodic, "_map_jacobian_and_ends", counted)
+    chord = js.periodic_orbit(_robot(), gait, CONTROLLER, x0=x0)
+    chord_jacobians = len(jacobians)
+    jacobians.clear()
+    monkeypatch.setattr(_periodic, "CHORD_CONTRACTION", 0.0)
+    newton = js.periodic_orbit(_robot(), gait, CONTROLLER, x0=x0)
+    assert int(newton.newton_steps) >= 2
+    assert chord_jacobians < len(jacobians)
+    np.testing.assert_allclose(chord.reduced, newton.reduced, atol=1e-8)
+    np.testing.assert_allclose(
+        np.sort(np.abs(chord.multipliers)), np.sort(np.abs(newton.multipliers)), atol=1e-8
+    )
+
+
 def test_a_neutral_direction_stops_newton_with_the_reason():
     # Without a gain the guidance never feeds the cross-track offset back: the period map
     # moves the offset by the same amount wherever it starts, a multiplier of exactly 1,
