@@ -15,8 +15,9 @@ decide everything about solvers, and nothing else in jaxsnake does:
 them (the configuration names a key from the refusal's `part`); the documentation's
 tables of the rules and of the support matrix are generated from them
 (`jaxsnake._solver_docs`), and the tests check every cell of that matrix. The thresholds were
-measured: `benchmarks/results/solver-table.md` (every friction law and controller
-against every solver; `benchmarks/solver_table.py` checks `default_solver` against it)
+measured: `benchmarks/results/solver-table.md` (every ground, friction law and
+controller against every solver these rules allow; `benchmarks/solver_table.py` checks
+`default_solver` against it)
 and `benchmarks/results/torque-scheme.md`.
 """
 

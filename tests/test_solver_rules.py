@@ -278,6 +278,42 @@ def test_the_solver_page_is_generated_from_the_table():
     assert solver_docs.support_matrix().count("\n| ") == 1 + 12
 
 
+def test_the_measured_solver_table_is_that_of_the_rules():
+    """Each row of `benchmarks/results/solver-table.json` measured exactly the solvers that
+    the rules allow for its case, and names the default that `default_solver` picks now;
+    every ground, friction law and controller has its rows. A change of the rules fails
+    here until the table is measured again (or relabelled, where only the default moved)."""
+    import json
+
+    from benchmarks import solver_table
+
+    out = json.loads((ROOT / "benchmarks" / "results" / "solver-table.json").read_text())
+    gains = sorted({row["kp"] for row in out["rows"]})
+    made = {(kind, kp): controller for kind, kp, controller in solver_table.controllers(gains)}
+    seen = set()
+    for row in out["rows"]:
+        ground, friction, kind, kp = key = solver_table.row_key(row)
+        robot = solver_table.make_robot(ground, friction)
+        controller = made[(kind, kp)]
+        allowed = solver_table.candidates(robot, controller)
+        assert list(row["results"]) == list(allowed), key
+        assert row["default"] == solver_table.default_name(robot, controller), key
+        seen.add(key)
+    every = {
+        (ground, friction, kind, kp)
+        for ground in solver_table.GROUNDS
+        for friction in solver_table.FRICTIONS
+        for kind, kp in made
+    }
+    assert seen == every
+    # Among pegs only the implicit step applies, so its rows have one candidate.
+    assert all(
+        list(row["results"]) == ["MoreauTimeStepping"]
+        for row in out["rows"]
+        if row["ground"] == "pegs"
+    )
+
+
 # ----------------------------------------------------------------------------------------
 # What a solver declares to the engine
 # ----------------------------------------------------------------------------------------
