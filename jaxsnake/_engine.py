@@ -20,8 +20,9 @@ solver becomes.
 **The batch-minor layout.** The state is held as `(rows, B)` (`jaxsnake.ClosedLoopTerm`
 owns its rows): every component's rollouts lie contiguous in memory. A gait, controller
 or friction law whose code is written for trailing batch axes (elementwise, with sums
-and products along the link axis only) declares it in its own class body with `supports_batch_minor = True`, and a batch of them
-is evaluated directly in that layout. The declaration is not inherited, since a subclass
+and products along the link axis only) declares it in its own class body with
+`supports_batch_minor = True`, and a batch of them is evaluated directly in that
+layout. The declaration is not inherited, since a subclass
 may override the methods it vouches for. Anything else is mapped over the rollouts with
 `jax.vmap`, which gives the same numbers more slowly.
 

@@ -218,7 +218,8 @@ def smoothed_friction(robot: SnakeRobot) -> bool:
 
 
 # The first row whose case holds gives `MoreauTimeStepping`'s default step; in every other
-# case it is the solver's own, `jaxsnake._solvers.moreau_time_stepping.DEFAULT_STEP`. Each step is the
+# case it is the solver's own, `jaxsnake._solvers.moreau_time_stepping.DEFAULT_STEP`.
+# Each step is the
 # largest of those measured at which the case's average forward velocity is within 0.3 %
 # of its reference (`benchmarks/results/torque-stepping.md`,
 # `benchmarks/results/smoothed-stepping.md`).

@@ -31,7 +31,8 @@ step's end) and takes a constant step; it has no stability bound, however large 
 friction. A sliding law's force does not depend on the speed, so between transitions the
 impulse is exact up to the midpoint geometry.
 
-**The convex step** (`jaxsnake._solvers.piecewise`). The function is quadratic on each piece where every component is
+**The convex step** (`jaxsnake._solvers.piecewise`). The function is quadratic on each
+piece where every component is
 either sliding (a fixed sign) or stuck; a stuck component is held by a stiff quadratic
 within $|v| < \delta$ (`stick_velocity`, $10^{-8}$ m/s by default), the only
 regularisation, so a stuck link creeps at most at $\delta$. The minimiser is found by an
@@ -100,7 +101,8 @@ class MoreauTimeStepping(diffrax.AbstractSolver):
     controller) joint-torque impulses solved as one convex problem every step, so that
     links stick and slip exactly as the set-valued sign of (2.17)–(2.19) says. Under a
     linearising controller (2.44) the shape is prescribed and the problem has the three
-    unknowns $(\dot\theta_N, \dot{\mathbf p})$ (see `jaxsnake._solvers.moreau_time_stepping`); under a
+    unknowns $(\dot\theta_N, \dot{\mathbf p})$ (see
+    `jaxsnake._solvers.moreau_time_stepping`); under a
     torque controller such as `TorquePD` it has all N + 2 velocities, with the torques
     implicit and a `max_torque` exact (see `jaxsnake._solvers.torque_step`). A smoothed Coulomb
     law enters the same problem through its log-cosh dissipation, minimised by an outer

@@ -1,6 +1,7 @@
 r"""The step of `MoreauTimeStepping` under a linearising controller: the shape is
 prescribed by (2.45a), and friction and contacts act through the three unactuated
-velocities $(\dot\theta_N, \dot{\mathbf p})$ of (2.45b) (see `jaxsnake._solvers.moreau_time_stepping`
+velocities $(\dot\theta_N, \dot{\mathbf p})$ of (2.45b) (see
+`jaxsnake._solvers.moreau_time_stepping`
 for the scheme)."""
 
 from __future__ import annotations

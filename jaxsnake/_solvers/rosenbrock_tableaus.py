@@ -1,4 +1,5 @@
-"""The Rosenbrock tableaus of `ClosedLoopRosenbrock` (`jaxsnake._solvers.closed_loop_rosenbrock`): Rodas5P
+"""The Rosenbrock tableaus of `ClosedLoopRosenbrock`
+(`jaxsnake._solvers.closed_loop_rosenbrock`): Rodas5P
 (order 5, eight stages) and ROS34PW2 (order 3, four stages), in the transformed form of
 Hairer and Wanner that its stages read.
 """

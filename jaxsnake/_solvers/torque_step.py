@@ -40,7 +40,8 @@ $\mathbf M(\mathbf v_{n+1} - \mathbf v_n) = h(\mathbf b + \mathbf D^T\mathbf u
 + \mathbf J^T\mathbf f_R)$, with each friction component in the subdifferential of its
 dissipation: stick is exact. Every term is piecewise quadratic (a smoothed law's log-cosh
 dissipation is not, and `jaxsnake._solvers.smooth_impulse` wraps the walk in a Newton loop for
-it), so the active-set walk of `jaxsnake._solvers.piecewise` minimises it exactly, with a dense $(N+2)\times(N+2)$ Cholesky
+it), so the active-set walk of `jaxsnake._solvers.piecewise` minimises it exactly, with
+a dense $(N+2)\times(N+2)$ Cholesky
 factorisation per iteration; its gradients pass through the optimality conditions on the
 final piece. The torques the `Trajectory` reports are the scheme's own, the limit
 included. First order in $h$.
