@@ -287,6 +287,9 @@ def main():
                 row = dict(ground=ground, friction=friction, controller=kind, kp=kp)
                 row["default"] = default_name(robot, controller)
                 row.update(measure_row(robot, params, controller, t1, ts))
+                refused = refused_measurements(kept.get(key), row["results"])
+                if refused:
+                    row["refused"] = refused
                 rows.append(row)
                 summary = ", ".join(
                     f"{k} {v['cpu_ms']:.2f} ms{'' if v['met'] else ' (misses)'}"
@@ -302,6 +305,41 @@ def main():
                 write(table, {"machine": info, "batch": batch, "t1": t1, "rows": rows})
     write(table, {"machine": info, "batch": batch, "t1": t1, "rows": rows})
     log(f"wrote benchmarks/results/{table}.json and .md")
+
+
+def refused_measurements(previous: dict | None, results: dict) -> dict:
+    """What an earlier run of the row measured for solvers the rules no longer allow (kept
+    as the evidence for the refusal): `{name: result}`."""
+    if previous is None:
+        return {}
+    earlier = {**previous.get("refused", {}), **previous["results"]}
+    return {name: result for name, result in earlier.items() if name not in results}
+
+
+def refused_section(rows) -> list[str]:
+    """The measurements behind the rules' refusals, per solver: in how many rows it ran,
+    how many reached t1, and the most steps it took."""
+    runs: dict[str, list] = {}
+    for row in rows:
+        for name, result in row.get("refused", {}).items():
+            runs.setdefault(name, []).append((row, result))
+    if not runs:
+        return []
+    lines = [
+        "",
+        "## Solvers the rules now refuse, as measured before the refusal",
+        "",
+        "| solver | rows (ground, friction) | runs that reached t1 | most steps (budget) |",
+        "|---|---|---|---|",
+    ]
+    for name, entries in runs.items():
+        cases = sorted({(row["ground"], row["friction"]) for row, _ in entries})
+        reached = sum(bool(result.get("all_succeeded")) for _, result in entries)
+        steps = max(result.get("steps_max", 0) for _, result in entries)
+        budget = max(result.get("max_steps", 0) for _, result in entries)
+        where = "; ".join(f"{ground} {friction}" for ground, friction in cases)
+        lines.append(f"| {name} | {len(entries)} ({where}) | {reached} | {steps} ({budget}) |")
+    return lines
 
 
 def write(table: str, out: dict) -> None:
@@ -367,6 +405,7 @@ def markdown(out) -> str:
             f"{row['kp']:g} | {'; '.join(cells) or 'none applies'} | {row['best'] or '–'} | "
             f"{short} | {same} |"
         )
+    lines += refused_section(rows)
     return "\n".join(lines) + "\n"
 
 

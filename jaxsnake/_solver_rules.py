@@ -318,7 +318,7 @@ def _time_stepping_refusal(robot, controller, solver) -> str:
             f"{type(controller).__name__}: exact Coulomb friction is resolved by "
             "MoreauTimeStepping, which needs a linearising controller (such as LinearisingPD) "
             "or a torque controller (such as TorquePD); give the friction law a smoothing "
-            "(m/s), or pass a solver yourself"
+            "(m/s)"
         )
     return (
         f"solver MoreauTimeStepping needs {TIME_STEPPING_FRICTION}, and a linearising "
@@ -353,7 +353,34 @@ def _is_time_stepping(solver) -> bool:
     return isinstance(solver, MoreauTimeStepping)
 
 
+def _is_ode_solver(solver) -> bool:
+    """Diffrax's own solvers and `ClosedLoopRosenbrock`: the methods for a smooth closed
+    loop (a solver of one's own is not judged here)."""
+    return isinstance(solver, ClosedLoopRosenbrock) or type(solver).__module__.startswith("diffrax")
+
+
+def _exact_friction_refusal(robot, controller, solver) -> str:
+    return (
+        f"solver {type(solver).__name__} cannot integrate {type(robot.friction).__name__} "
+        "without smoothing: exact Coulomb-type friction is set-valued at zero slip, where "
+        "an ODE solver's steps shrink without end (measured: no ODE solver reaches the "
+        "horizon in any exact-friction case of benchmarks/results/solver-table.md); leave "
+        "the solver to its default, MoreauTimeStepping, which resolves stick and slip "
+        "exactly, or give the friction law a smoothing (m/s)"
+    )
+
+
 REQUIREMENTS: tuple[Requirement, ...] = (
+    Requirement(
+        "exact friction",
+        _is_ode_solver,
+        lambda robot, controller: not exact_friction(robot),
+        lambda robot, controller: "solver",
+        _exact_friction_refusal,
+        "an ODE solver (Diffrax's, or `ClosedLoopRosenbrock`) cannot integrate exact "
+        "Coulomb-type friction, set-valued at zero slip: none reaches the horizon in the "
+        "[measured](benchmarks/solver-table.md) exact-friction cases",
+    ),
     Requirement(
         "time-stepping case",
         _is_time_stepping,

@@ -82,6 +82,13 @@ def test_each_refusal_names_the_part_to_change():
     refusal = _refusal(pegs, pd, diffrax.Tsit5())
     assert (refusal.part, refusal.reason) == ("solver", "contacts")
     assert "cannot resolve obstacle contacts" in str(refusal)
+    # An ODE solver, Diffrax's or the Rosenbrock solver, on exact friction: the solver;
+    # a solver of one's own is not judged.
+    for solver in (diffrax.Tsit5(), diffrax.Kvaerno5(), ROSENBROCK()):
+        refusal = _refusal(exact, js.TorquePD(5.0, 0.5), solver)
+        assert (refusal.part, refusal.reason) == ("solver", "exact friction")
+        assert "set-valued at zero slip" in str(refusal) and "smoothing" in str(refusal)
+    rules.check_solver(exact, pd, _ConstantStepHeun())
     # The implicit step takes a smoothed law, but not one whose force is not monotone
     # (tangential coefficients 0.1 and 0.5): the friction, with the reason.
     rules.check_solver(smoothed, pd, MOREAU())
@@ -130,8 +137,9 @@ def test_each_cell_steps_moreau_time_stepping_at_its_measured_step(cell):
     assert options.max_steps >= 2.0 / options.dt0
     given = resolve_options(robot, controller, solver=MOREAU(), dt0=2e-3)
     assert given.dt0 == 2e-3
-    # An ODE solver has no default step (and is refused among obstacles).
-    if not robot.has_obstacles:
+    # An ODE solver has no default step (and is refused among obstacles and on exact
+    # friction).
+    if not robot.has_obstacles and not cell[0].startswith("exact"):
         assert resolve_options(robot, controller, solver=diffrax.Tsit5()).dt0 is None
 
 
@@ -297,6 +305,9 @@ def test_the_measured_solver_table_is_that_of_the_rules():
         controller = made[(kind, kp)]
         allowed = solver_table.candidates(robot, controller)
         assert list(row["results"]) == list(allowed), key
+        # What an earlier run measured for solvers the rules now refuse is kept as the
+        # refusal's evidence, and is refused indeed.
+        assert not set(row.get("refused", {})) & set(allowed), key
         assert row["default"] == solver_table.default_name(robot, controller), key
         seen.add(key)
     every = {
@@ -306,6 +317,9 @@ def test_the_measured_solver_table_is_that_of_the_rules():
         for kind, kp in made
     }
     assert seen == every
+    # On exact ground no ODE solver reached the horizon before the rules refused them.
+    refused = [r for row in out["rows"] for r in row.get("refused", {}).values()]
+    assert refused and not any(r["all_succeeded"] for r in refused)
     # Among pegs only the implicit step applies, so its rows have one candidate.
     assert all(
         list(row["results"]) == ["MoreauTimeStepping"]
