@@ -64,11 +64,6 @@ RESULTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
 POSITION_TARGET = 1e-5  # m
 VELOCITY_TARGET = 3e-3  # relative
 MAX_STEPS = 2**18
-# An ODE solver on an exact law meets the set-valued sign at zero slip with ever smaller
-# steps: measured on open ground (kp = 5, every controller), Tsit5 and Dopri8 used all
-# 2**18 steps in every rollout without reaching 3 s. A smaller budget records the same
-# failure at a sixteenth of the cost.
-EXACT_ODE_MAX_STEPS = 2**14
 GROUNDS = {
     "open": lambda: None,
     "slope": lambda: jaxsnake.Environment(slope=0.1),
@@ -186,12 +181,9 @@ def measure_row(robot, params, controller, t1, ts) -> dict:
     for name, solver in candidates(robot, controller).items():
         # An implicit Diffrax solver integrates each rollout alone: time one.
         rollouts = 1 if name == "Kvaerno5" else batch
-        exact = robot.friction.sliding_force_bounds(robot.mass) is not None
-        ode_on_exact = exact and not isinstance(solver, jaxsnake.MoreauTimeStepping)
-        budget = EXACT_ODE_MAX_STEPS if ode_on_exact else MAX_STEPS
         try:
             trajectory, timing = run_case(
-                robot, make_gait(params[:rollouts]), controller, solver, t1, ts, budget
+                robot, make_gait(params[:rollouts]), controller, solver, t1, ts
             )
         except Exception as error:  # a solver that cannot run this case
             results[name] = {"error": f"{type(error).__name__}: {error}"[:200]}
@@ -204,7 +196,7 @@ def measure_row(robot, params, controller, t1, ts) -> dict:
             "wall_ms": 1e3 * timing.wall_median / rollouts,
             "compile_s": timing.first,
             "steps_max": int(np.max(np.asarray(trajectory.num_steps))),
-            "max_steps": budget,
+            "max_steps": MAX_STEPS,
             "all_succeeded": succeeded,
             "error": error if np.isfinite(error) else None,
             "met": bool(met and succeeded),
@@ -375,9 +367,8 @@ def markdown(out) -> str:
         "ground and on the slope, the final CM position (m), target 1e-5 m; for the exact "
         "laws and among pegs, the relative error of the average forward velocity over the "
         "second half, target 0.3 %. Kvaerno5 integrates each rollout alone and is timed on "
-        f"1. An ODE solver on an exact law is given {EXACT_ODE_MAX_STEPS} steps "
-        f"(every other run {MAX_STEPS}); 'failed' marks a run in which a rollout did not "
-        "reach t1. 'best' is the cheapest candidate within the target.",
+        f"1. Every run is given {MAX_STEPS} steps; 'failed' marks a run in which a rollout "
+        "did not reach t1. 'best' is the cheapest candidate within the target.",
         "",
         f"**The default is the best in {agree} of the {len(measured)} rows in which a "
         f"candidate meets the target** ({len(rows) - len(measured)} rows have none that "
