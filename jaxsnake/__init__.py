@@ -51,6 +51,7 @@ from ._periodic import periodic_orbit as periodic_orbit
 from ._schema import Parameter as Parameter
 from ._simulate import simulate as simulate
 from ._solve_options import SolveOptions as SolveOptions
+from ._solve_options import SolveShortcuts as SolveShortcuts
 from ._solver_rules import SolverRefusal as SolverRefusal
 from ._solver_rules import default_solver as default_solver
 from ._solvers.base import EngineLayout as EngineLayout

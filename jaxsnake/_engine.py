@@ -92,6 +92,16 @@ def check_controller(controller) -> AbstractController:
     return controller
 
 
+def check_gait(gait) -> AbstractGait:
+    """`gait`, or TypeError if it is not a jaxsnake gait: what is tuned or held fixed by
+    its parameters (`optimise_gait`, `fit_friction`), where a callable of time will not do."""
+    if not isinstance(gait, AbstractGait):
+        raise TypeError(
+            f"gait must be a jaxsnake gait such as LateralUndulation, got {type(gait).__name__}"
+        )
+    return gait
+
+
 def check_times(t0, t1, ts):
     """Validate the horizon and the save times; returns `(t0, t1, ts)` as arrays.
 

@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 import warnings
 from collections.abc import Mapping
+from typing import Unpack
 
 import diffrax
 import equinox as eqx
@@ -26,6 +27,7 @@ import numpy as np
 import optax
 
 from ._checks import refuse_non_numeric
+from ._engine import check_controller, check_gait, check_robot
 from ._fit_methods import (
     _fit_trajectory,
     _FitProblem,
@@ -36,7 +38,7 @@ from ._fit_methods import (
     _with_coefficients,
 )
 from ._optimise.rollout import make_rollout
-from ._solve_options import SolveOptions, solve_options
+from ._solve_options import SolveOptions, SolveShortcuts, solve_options
 from ._trajectory import Trajectory
 from .control import AbstractController
 from .friction import (
@@ -116,12 +118,7 @@ def fit_friction(
     x0=None,
     t0=0.0,
     options: SolveOptions | None = None,
-    solver: diffrax.AbstractSolver | None = None,
-    rtol: float | None = None,
-    atol: float | None = None,
-    max_steps: int | None = None,
-    adjoint: diffrax.AbstractAdjoint | None = None,
-    dt0: float | None = None,
+    **shortcuts: Unpack[SolveShortcuts],
 ) -> FitResult:
     r"""Identify the friction coefficients from observed positions by least squares through
     the rollout.
@@ -174,14 +171,9 @@ def fit_friction(
 
     **Returns:** a `FitResult`.
     """
-    if not isinstance(robot, SnakeRobot):
-        raise TypeError(f"robot must be a SnakeRobot, got {type(robot).__name__}")
-    if not isinstance(gait, AbstractGait):
-        raise TypeError(f"gait must be a jaxsnake gait, got {type(gait).__name__}")
-    if not isinstance(controller, AbstractController):
-        raise TypeError(
-            f"controller must be a jaxsnake controller, got {type(controller).__name__}"
-        )
+    check_robot(robot)
+    check_gait(gait)
+    check_controller(controller)
     if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
         raise ValueError(f"steps must be a positive integer, got {steps!r}")
     if isinstance(initial, AbstractFriction):
@@ -219,7 +211,6 @@ def fit_friction(
     target = jnp.asarray(
         np.concatenate([a.reshape(-1) for a in (cm, links) if a is not None]), dtype
     )
-    shortcuts = dict(solver=solver, rtol=rtol, atol=atol, max_steps=max_steps, adjoint=adjoint)
     rollout = make_rollout(
         robot,
         controller,
@@ -228,7 +219,7 @@ def fit_friction(
         t0,
         ts_np[-1],
         jnp.asarray(ts_np, dtype),
-        solve_options(options, dt0=dt0, **shortcuts),
+        solve_options(options, **shortcuts),
         default_tolerances=DEFAULT_TOLERANCES,
     )
     problem = _FitProblem(rollout, gait, target, names, cm is not None, links is not None)

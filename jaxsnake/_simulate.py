@@ -3,7 +3,8 @@ as a pure function that `jax.jit`, `jax.vmap` and `jax.grad` transform."""
 
 from __future__ import annotations
 
-import diffrax
+from typing import Unpack
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -20,7 +21,7 @@ from ._engine import (
 )
 from ._memory import check_rollouts_fit
 from ._parameters import ROOTS, batched_parameters, path_name
-from ._solve_options import SolveOptions, resolve_options
+from ._solve_options import SolveOptions, SolveShortcuts, resolve_options
 from ._solvers.base import engine_layout
 from ._timescales import rate_order, reference_rates
 from ._trajectory import PER_ROLLOUT_FIELDS, Trajectory
@@ -48,13 +49,8 @@ def simulate(
     ts=None,
     t0=0.0,
     options: SolveOptions | None = None,
-    solver: diffrax.AbstractSolver | None = None,
-    rtol: float | None = None,
-    atol: float | None = None,
-    max_steps: int | None = None,
-    adjoint: diffrax.AbstractAdjoint | None = None,
-    dt0=None,
     chunk_size: int | None = None,
+    **shortcuts: Unpack[SolveShortcuts],
 ) -> Trajectory:
     r"""Simulate the robot under a gait and a joint controller from `t0` to `t1`: one
     rollout, or a batch of B rollouts in one call.
@@ -86,8 +82,8 @@ def simulate(
     - `options`: how the rollout is integrated, a `SolveOptions` (the solver, the
       tolerances, the step budget, the adjoint, the initial step); every field left out
       takes its default.
-    - `solver`, `rtol`, `atol`, `max_steps`, `adjoint`, `dt0`: shortcuts for the fields of
-      `options` (not both). The solver defaults to `default_solver(robot, controller)`
+    - `**shortcuts`: `solver`, `rtol`, `atol`, `max_steps`, `adjoint`, `dt0`, the fields of
+      `options` as keywords (`SolveShortcuts`; not both). The solver defaults to `default_solver(robot, controller)`
       (Dopri8; `MoreauTimeStepping` under exact Coulomb friction or among obstacles, Tsit5
       under smoothed; `ClosedLoopRosenbrock` or Tsit5 for `TorquePD`, by how stiff its
       gains make it); the tolerances of the adaptive step to 1e-6 and 1e-8; the step
@@ -117,8 +113,7 @@ def simulate(
         x0 = as_initial_states(robot, x0)
     x0_shape = jax.ShapeDtypeStruct((state_size,) if x0 is None else x0.shape, ts.dtype)
     batch, batched = batched_parameters((robot, gait, controller), x0_shape, state_size)
-    shortcuts = dict(solver=solver, rtol=rtol, atol=atol, max_steps=max_steps, adjoint=adjoint)
-    options = resolve_options(robot, controller, options, horizon=(t0, t1), dt0=dt0, **shortcuts)
+    options = resolve_options(robot, controller, options, horizon=(t0, t1), **shortcuts)
     chunk = (
         default_chunk_size(options.solver)
         if chunk_size is None

@@ -8,6 +8,8 @@ options that `jaxsnake._engine.integrate` reads.
 
 from __future__ import annotations
 
+from typing import TypedDict
+
 import diffrax
 import equinox as eqx
 import jax
@@ -27,6 +29,7 @@ __all__ = [
     "DEFAULT_RTOL",
     "SOLVE_FIELDS",
     "SolveOptions",
+    "SolveShortcuts",
     "resolve_options",
     "solve_options",
 ]
@@ -92,6 +95,19 @@ class SolveOptions(eqx.Module):
 SOLVE_FIELDS = ("solver", "rtol", "atol", "max_steps", "adjoint", "dt0")
 
 
+class SolveShortcuts(TypedDict, total=False):
+    """The keyword shortcuts of `SolveOptions`: each of its fields as a keyword of the
+    calling function (`simulate(..., rtol=1e-9)`), typed for `**shortcuts:
+    Unpack[SolveShortcuts]`; None, or left out, for not given."""
+
+    solver: diffrax.AbstractSolver | None
+    rtol: float | Array | None
+    atol: float | Array | None
+    max_steps: int | None
+    adjoint: diffrax.AbstractAdjoint | None
+    dt0: float | Array | None
+
+
 def solve_options(
     options: SolveOptions | None = None, *, names: dict[str, str] | None = None, **shortcuts
 ) -> SolveOptions:
@@ -105,14 +121,17 @@ def solve_options(
     """
     unknown = set(shortcuts) - set(SOLVE_FIELDS)
     if unknown:
-        raise TypeError(f"unknown solve options: {', '.join(sorted(unknown))}")
+        raise TypeError(
+            f"unknown solve options: {', '.join(sorted(unknown))} (the keyword shortcuts are "
+            f"{', '.join(SOLVE_FIELDS)}, the fields of SolveOptions)"
+        )
     given = {name: value for name, value in shortcuts.items() if value is not None}
     if options is None:
         return SolveOptions(**given)
     if not isinstance(options, SolveOptions):
         raise TypeError(f"options must be a jaxsnake.SolveOptions, got {type(options).__name__}")
     if given:
-        named = [(names or {}).get(name, name) for name in given]
+        named = [(names or {}).get(name, name) for name in SOLVE_FIELDS if name in given]
         raise TypeError(
             "give the solve options either as options= or as keywords, not both: got "
             f"options and {', '.join(named)}"

@@ -93,8 +93,8 @@ from __future__ import annotations
 import math
 import os
 import warnings
+from typing import Unpack
 
-import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -116,7 +116,7 @@ from ._files import remove_stale_temporaries
 from ._memory import check_rollouts_fit
 from ._parameters import batch_size, parameter_leaves, take_rollouts
 from ._simulate import default_chunk_size
-from ._solve_options import SolveOptions, resolve_options
+from ._solve_options import SolveOptions, SolveShortcuts, resolve_options
 from ._solvers.base import DEFAULT_CHUNK_SIZE
 from ._timescales import rate_order, reference_rates
 from ._trajectory import Trajectory
@@ -294,18 +294,13 @@ def sweep(
     x0=None,
     t0=0.0,
     options: SolveOptions | None = None,
-    solver: diffrax.AbstractSolver | None = None,
-    rtol: float | None = None,
-    atol: float | None = None,
-    max_steps: int | None = None,
-    adjoint: diffrax.AbstractAdjoint | None = None,
     chunk_size: int | None = None,
     progress: bool = False,
     checkpoint_dir: str | os.PathLike | None = None,
     devices=None,
-    dt0=None,
     engine: str = "shared",
     group_by_timescale: bool = True,
+    **shortcuts: Unpack[SolveShortcuts],
 ) -> Trajectory:
     r"""Simulate a batch of B rollouts that differ in any parameters and initial states.
 
@@ -371,8 +366,7 @@ def sweep(
         not isinstance(checkpoint_dir, (str, os.PathLike)) or not os.fspath(checkpoint_dir)
     ):
         raise TypeError(f"checkpoint_dir must be None or a folder's path, got {checkpoint_dir!r}")
-    shortcuts = dict(solver=solver, rtol=rtol, atol=atol, max_steps=max_steps, adjoint=adjoint)
-    options = resolve_options(robot, controller, options, horizon=(t0, t1), dt0=dt0, **shortcuts)
+    options = resolve_options(robot, controller, options, horizon=(t0, t1), **shortcuts)
     try:
         devices = list(jax.devices() if devices is None else devices)
     except TypeError:

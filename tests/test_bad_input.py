@@ -723,7 +723,12 @@ _EXPLICIT_ROLLOUT_ARGUMENTS = ["t1", "t0", "ts", "x0", "rtol", "atol", "max_step
     ],
 )
 def test_rollouts_refuse_explicit_non_numeric_values_before_solving(run, argument):
-    default = inspect.signature(getattr(js, run)).parameters[argument].default
+    parameters = inspect.signature(getattr(js, run)).parameters
+    if argument in parameters:
+        default = parameters[argument].default
+    else:  # a keyword shortcut of `SolveOptions` (`**shortcuts`), None when not given
+        assert argument in js.SolveShortcuts.__annotations__, argument
+        default = None
     for value in EXPLICIT_NON_NUMERIC:
         if value is None and default is None:
             continue  # None is this argument's default

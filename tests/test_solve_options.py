@@ -59,14 +59,18 @@ def test_fields_left_out_take_the_calling_functions_defaults():
 
 
 def test_misuse_is_refused_by_name():
-    with pytest.raises(TypeError, match="not both: got options and dt0, rtol"):
-        js.simulate(ROBOT, GAIT, CONTROLLER, 0.5, options=TIGHT, rtol=1e-8, dt0=1e-3)
+    with pytest.raises(TypeError, match="not both: got options and rtol, dt0"):
+        js.simulate(ROBOT, GAIT, CONTROLLER, 0.5, options=TIGHT, dt0=1e-3, rtol=1e-8)
     with pytest.raises(TypeError, match="options must be a jaxsnake.SolveOptions, got dict"):
         js.sweep(ROBOT, GAIT, CONTROLLER, 0.5, options={"rtol": 1e-9})
     with pytest.raises(ValueError, match="rtol"):
         js.simulate(ROBOT, GAIT, CONTROLLER, 0.5, options=js.SolveOptions(rtol=-1.0))
     with pytest.raises(TypeError, match="unknown solve options: rtl"):
         solve_options(None, rtl=1e-6)
+    # The public functions take the shortcuts as `**shortcuts`: a misspelt one is named.
+    for run in (js.simulate, js.sweep):
+        with pytest.raises(TypeError, match=r"unknown solve options: rtl \(the keyword shortcuts"):
+            run(ROBOT, GAIT, CONTROLLER, 0.5, rtl=1e-6)
     with pytest.raises(js.SolverRefusal, match="cannot resolve obstacle contacts"):
         robot = js.SnakeRobot(3, 0.07, 1.0, js.ViscousFriction(1.0, 10.0),
                               environment=js.Environment(pegs=[[0.0, 0.2, 0.03]]))  # fmt: skip

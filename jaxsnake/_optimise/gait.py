@@ -31,15 +31,16 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Mapping, Sequence
+from typing import Unpack
 
-import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
 
-from .._solve_options import SolveOptions, solve_options
+from .._engine import check_controller, check_gait, check_robot
+from .._solve_options import SolveOptions, SolveShortcuts, solve_options
 from ..control import AbstractController
 from ..gaits import AbstractGait
 from ..robot import SnakeRobot
@@ -192,13 +193,8 @@ def optimise_gait(
     t1=None,
     ts=None,
     options: SolveOptions | None = None,
-    solver: diffrax.AbstractSolver | None = None,
-    rtol: float | None = None,
-    atol: float | None = None,
-    max_steps: int | None = None,
-    adjoint: diffrax.AbstractAdjoint | None = None,
-    dt0: float | None = None,
     method: str = "adam",
+    **shortcuts: Unpack[SolveShortcuts],
 ) -> OptimisationResult:
     r"""Maximise `objective` over the gait's parameters, subject to `constraints` and bounds.
 
@@ -248,14 +244,9 @@ def optimise_gait(
 
     **Returns:** an `OptimisationResult`.
     """
-    if not isinstance(robot, SnakeRobot):
-        raise TypeError(f"robot must be a SnakeRobot, got {type(robot).__name__}")
-    if not isinstance(gait, AbstractGait):
-        raise TypeError(f"gait must be a jaxsnake gait, got {type(gait).__name__}")
-    if not isinstance(controller, AbstractController):
-        raise TypeError(
-            f"controller must be a jaxsnake controller, got {type(controller).__name__}"
-        )
+    check_robot(robot)
+    check_gait(gait)
+    check_controller(controller)
     objective, constraints = check_terms(objective, constraints)
     if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
         raise ValueError(f"steps must be a positive integer, got {steps!r}")
@@ -283,8 +274,7 @@ def optimise_gait(
     if all(mode == "frozen" for mode in spec.modes):
         raise ValueError("every gait leaf is frozen: nothing to optimise")
     dtype = values[0].dtype
-    shortcuts = dict(solver=solver, rtol=rtol, atol=atol, max_steps=max_steps, adjoint=adjoint)
-    options = solve_options(options, dt0=dt0, **shortcuts)
+    options = solve_options(options, **shortcuts)
     if method == "slsqp":
         options = sqp_options(options, spec, values)
     if steady_terms(objective, constraints):

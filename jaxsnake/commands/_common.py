@@ -17,6 +17,9 @@ import os
 import re
 import shutil
 import tempfile
+import time
+from collections.abc import Callable
+from typing import TypeVar
 
 from .._files import current_umask
 
@@ -72,6 +75,20 @@ def failure_reason(error: BaseException) -> str:
     if len(reason) > 1 and reason[0].isupper() and not reason[1].isupper():
         reason = reason[0].lower() + reason[1:]
     return reason or type(error).__name__
+
+
+Result = TypeVar("Result")
+
+
+def timed_run(what: str, run: Callable[[], Result]) -> tuple[Result, float]:
+    """`run()` and its wall time (s). A `RuntimeError` from it, a failed rollout or solve,
+    becomes the command's one-line `RunError`: "the {what} failed: {reason}"."""
+    started = time.perf_counter()
+    try:
+        result = run()
+    except RuntimeError as error:
+        raise RunError(f"the {what} failed: {failure_reason(error)}") from error
+    return result, time.perf_counter() - started
 
 
 def positive_int(text: str) -> int:

@@ -38,17 +38,15 @@ import math
 import os
 import re
 import sys
-import time
 
 from ..config import check_value, read_toml, split_table, suggest
 from ._common import (
     CommandLineError,
-    RunError,
     add_dpi_argument,
     enable_float64,
-    failure_reason,
     output_directory,
     positive_int,
+    timed_run,
 )
 
 HELP = "fit friction coefficients to observed positions (CSV) through the rollout"
@@ -274,9 +272,9 @@ def fit_and_write(
     )
     # The output folder is claimed first: one that cannot be written fails before the fit.
     with output_directory(out) as folder:
-        started = time.perf_counter()
-        try:
-            result = fit_friction(
+        result, elapsed = timed_run(
+            "fit",
+            lambda: fit_friction(
                 robot,
                 gait,
                 controller,
@@ -290,10 +288,8 @@ def fit_and_write(
                 solver=sim_kwargs["solver"],
                 max_steps=sim_kwargs["max_steps"],
                 dt0=sim_kwargs["dt0"],
-            )
-        except RuntimeError as error:
-            raise RunError(f"the fit failed: {failure_reason(error)}") from error
-        elapsed = time.perf_counter() - started
+            ),
+        )
         say(f"  done in {elapsed:.1f} s, {len(result.history.rms)} steps (compilation included)")
         errors = result.standard_errors or {}
         for n in names:

@@ -57,16 +57,15 @@ import json
 import math
 import os
 import sys
-import time
 
 from ._common import (
     CommandLineError,
     RunError,
     add_dpi_argument,
     enable_float64,
-    failure_reason,
     output_directory,
     positive_int,
+    timed_run,
 )
 from ._optimise_config import (
     _STEPS,
@@ -188,9 +187,9 @@ def optimise_and_write(
     )
     # The output folder is claimed first: one that cannot be written fails before the run.
     with output_directory(out) as folder:
-        started = time.perf_counter()
-        try:
-            result = optimise_gait(
+        result, elapsed = timed_run(
+            "optimisation",
+            lambda: optimise_gait(
                 robot,
                 gait,
                 controller,
@@ -205,10 +204,8 @@ def optimise_and_write(
                 progress=progress,
                 method=options.get("method", METHODS[0]),
                 **kwargs,
-            )
-        except RuntimeError as error:  # every rollout failed
-            raise RunError(f"the optimisation failed: {failure_reason(error)}") from error
-        elapsed = time.perf_counter() - started
+            ),
+        )
         unit = _OBJECTIVE_UNITS[options["objective"]]
         say(f"  done in {elapsed:.1f} s (compilation included)")
         status = "best feasible" if result.feasible else "no feasible gait found; least violating"

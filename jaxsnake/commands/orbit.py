@@ -24,15 +24,13 @@ import argparse
 import json
 import os
 import sys
-import time
 
 from ._common import (
     CommandLineError,
-    RunError,
     add_dpi_argument,
     enable_float64,
-    failure_reason,
     output_directory,
+    timed_run,
 )
 
 HELP = "find the periodic orbit of a configured gait: its steady speed and Floquet multipliers"
@@ -91,19 +89,24 @@ def run(args) -> int:
     settle = {} if args.settle_periods is None else {"settle_periods": args.settle_periods}
     with output_directory(args.out) as folder:
         say("finding the periodic orbit")
-        start = time.perf_counter()
         try:
-            orbit = periodic_orbit(
-                robot, gait, controller, solver=sim_kwargs["solver"], dt0=sim_kwargs["dt0"],
-                max_steps=sim_kwargs["max_steps"], **settle,
-            )  # fmt: skip
+            orbit, elapsed = timed_run(
+                "orbit search",
+                lambda: periodic_orbit(
+                    robot,
+                    gait,
+                    controller,
+                    solver=sim_kwargs["solver"],
+                    dt0=sim_kwargs["dt0"],
+                    max_steps=sim_kwargs["max_steps"],
+                    **settle,
+                ),
+            )
         except ValueError as error:
             raise CommandLineError(str(error)) from error
-        except RuntimeError as error:
-            raise RunError(failure_reason(error)) from error
         summary = orbit_summary(orbit)
-        say(f"  found in {time.perf_counter() - start:.1f} s, {summary['newton_steps']} Newton "
-            "steps (compilation included)")  # fmt: skip
+        say(f"  found in {elapsed:.1f} s, {summary['newton_steps']} Newton steps (compilation "
+            "included)")  # fmt: skip
         say(f"  period                 {summary['period_s']:.4g} s")
         say(f"  forward velocity       {summary['forward_velocity_m_per_s']:.6g} m/s")
         say(f"  lateral velocity       {summary['lateral_velocity_m_per_s']:.3g} m/s")
