@@ -29,7 +29,7 @@ import jax
 import jax.numpy as jnp
 import jax.tree_util as jtu
 
-from ._periodic import period_map
+from ._period_map import period_map
 from ._solve_options import SolveOptions
 
 __all__ = ["FixedPointSetup", "fixed_point", "newton_fixed_point"]
@@ -37,11 +37,14 @@ __all__ = ["FixedPointSetup", "fixed_point", "newton_fixed_point"]
 
 class FixedPointSetup(eqx.Module):
     """What the fixed point's solve holds fixed: the period map's options (with a
-    forward-mode adjoint, for the Jacobian), Newton's tolerance and its step budget."""
+    forward-mode adjoint, for the Jacobian), Newton's tolerance and its step budget, and
+    the contraction per step below which a batch's chord steps take a fresh Jacobian
+    (`jaxsnake._orbit_batch`; 0, a Jacobian every step)."""
 
     options: SolveOptions
     tolerance: float = eqx.field(static=True)
     max_steps: int = eqx.field(static=True)
+    chord_contraction: float = eqx.field(static=True, default=0.0)
 
 
 def newton_fixed_point(gait, r0, robot, controller, setup: FixedPointSetup):

@@ -27,7 +27,10 @@ forward-mode differentiation through the rollout ($2N+1$ directions): one compil
 program gives the map and its Jacobian together, and its last call, at the orbit, gives
 the multipliers. Between, the steps are chord steps: the Jacobian is kept, and a step
 costs one plain period, while the residual shrinks by `CHORD_CONTRACTION` a step; a
-slower step takes it afresh. The eigenvalues of
+slower step takes it afresh. Or, with `method="anderson"`, Anderson acceleration of the
+plain map finds it with no Jacobian at all, in one compiled program
+(`jaxsnake._orbit_methods`): the quicker way where a few multipliers near the unit circle
+make a gait settle slowly. The eigenvalues of
 $\partial\mathbf P/\partial\mathbf r$ at the fixed point are the orbit's Floquet
 multipliers: the orbit is exponentially stable when every one lies inside the unit circle
 (Liljebäck, Pettersen, Stavdahl and Gravdahl, IEEE TAC 56(6), 2011, estimated them by
@@ -52,20 +55,20 @@ multipliers are those of the piece the orbit lies on.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
 
 import diffrax
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from ._engine import add_batch_axis, check_controller, check_robot, drop_batch_axis, integrate
+from ._engine import check_controller, check_robot
+from ._orbit_methods import METHOD_NAMES, anderson_orbit, chord_newton
+from ._period_map import map_and_ends, map_jacobian_and_ends
 from ._reductions import check_reducible, heading_frame_displacement, reduction_of
 from ._simulate import simulate
 from ._solve_options import SolveOptions, resolve_options, solve_options
-from ._trajectory import STANDARD_GRAVITY, Trajectory
+from ._trajectory import STANDARD_GRAVITY
 from .control import AbstractController
 from .gaits import AbstractGait
 from .robot import SnakeRobot
@@ -73,13 +76,17 @@ from .robot import SnakeRobot
 __all__ = [
     "PeriodicOrbit",
     "check_newton_settings",
-    "map_jacobian_and_ends",
-    "one_period",
-    "period_map",
     "periodic_orbit",
 ]
 
 DEFAULT_SETTLE_PERIODS = 4
+# Per method, the periods settled before the solve and its budget (Newton's steps, or
+# Anderson's map evaluations). Anderson's iteration is itself a settling that learns, so it
+# starts at once.
+METHOD_DEFAULTS = {
+    "newton": dict(settle_periods=DEFAULT_SETTLE_PERIODS, max_newton_steps=20),
+    "anderson": dict(settle_periods=0, max_newton_steps=200),
+}
 # The period map's tolerances when the options leave them out.
 DEFAULT_SOLVE_RTOL, DEFAULT_SOLVE_ATOL = 1e-10, 1e-12
 
@@ -102,10 +109,15 @@ class PeriodicOrbit(eqx.Module):
       and the turn (rad), an element of SE(2).
     - `work`, `absolute_work`: the actuators' net and absolute work over one period (J).
     - `multipliers`: the Floquet multipliers, the eigenvalues of the period map's Jacobian,
-      largest modulus first (complex, one per entry of `reduced`).
+      largest modulus first (complex, one per entry of `reduced`); NaN, as is `jacobian`,
+      from `periodic_orbit(..., multipliers=False)`, which does not evaluate it.
     - `jacobian`: that Jacobian, square in the size of `reduced`.
     - `residual`: $\\max|\\mathbf P(\\mathbf r) - \\mathbf r|$ at the returned state.
-    - `newton_steps`: Newton's steps (chord steps, which reuse the last Jacobian, count).
+    - `newton_steps`: Newton's steps (chord steps, which reuse the last Jacobian, count),
+      or Anderson acceleration's map evaluations (a plain period each).
+    - `jacobians`: the period map's Jacobians those steps evaluated (each a period with a
+      forward-mode tangent per reduced coordinate, the costliest part of a solve); the
+      multipliers' Jacobian at the orbit is one more.
     - `converged`: whether Newton's method found the orbit (always, from `periodic_orbit`,
       which raises otherwise; per gait from `periodic_orbits`, whose other fields are NaN
       where it did not).
@@ -125,6 +137,7 @@ class PeriodicOrbit(eqx.Module):
     jacobian: Float[Array, "2*n+1 2*n+1"]
     residual: Float[Array, ""]
     newton_steps: Array
+    jacobians: Array
     converged: Array
     robot: SnakeRobot
 
@@ -187,86 +200,18 @@ class PeriodicOrbit(eqx.Module):
         return float(max(1.0, np.ceil(np.log(tolerance) / np.log(radius))))
 
 
-def one_period(robot, gait, controller, x, options: SolveOptions, periods=1) -> Trajectory:
-    """`periods` gait periods from the state `x` at t = 0, saved at both ends (one rollout,
-    unbatched); the period may be traced. `options` are resolved (`resolve_options`), with
-    a step budget that covers the horizon. Its states, work and success are read; its
-    torques `u` are not evaluated (NaN), unless the solver carries them."""
-    t1 = periods * gait.period
-    ts = jnp.stack([0.0 * t1, t1])
-    trajectory = integrate(
-        add_batch_axis(robot), add_batch_axis(gait), add_batch_axis(controller), x[None],
-        jnp.zeros((), x.dtype), t1, ts, options, throw=False, torques=False,
-    )  # fmt: skip
-    return drop_batch_axis(trajectory)
-
-
-def period_map(robot, gait, controller, options: SolveOptions) -> Callable:
-    """The one-period map of the reduced state, `r -> P(r)` (traceable)."""
-    reduction = reduction_of(robot, gait)
-
-    def mapped(r):
-        return reduction.reduce(
-            one_period(robot, gait, controller, reduction.lift(r), options).x[-1]
-        )
-
-    return mapped
-
-
-def map_jacobian_and_ends(r, robot, gait, controller, options):
-    """The period map at `r`, its Jacobian (forward mode, one tangent a component of `r`)
-    and the rollout's end state, net and absolute work and success (traceable)."""
-    reduction = reduction_of(robot, gait)
-
-    def map_and_ends(r):
-        trajectory = one_period(robot, gait, controller, reduction.lift(r), options)
-        reduced = reduction.reduce(trajectory.x[-1])
-        ends = (trajectory.x[-1], trajectory.work[-1], trajectory.absolute_work[-1])
-        return reduced, (reduced, ends, trajectory.success)
-
-    return jax.jacfwd(map_and_ends, has_aux=True)(r)
-
-
 # One compiled program, shared by every Newton step, the multipliers, and later calls of
 # the same shapes.
 _map_jacobian_and_ends = eqx.filter_jit(map_jacobian_and_ends)
 
 
-@eqx.filter_jit
-def _map_and_success(r, robot, gait, controller, options):
-    """The period map at `r` and the rollout's success, without the Jacobian: one period's
-    plain rollout, the chord steps' evaluation."""
-    reduction = reduction_of(robot, gait)
-    trajectory = one_period(robot, gait, controller, reduction.lift(r), options)
-    return reduction.reduce(trajectory.x[-1]), trajectory.success
+# The chord steps' evaluation, and the ends at an orbit whose multipliers are not asked for.
+_map_and_success = eqx.filter_jit(map_and_ends)
 
 
 # A chord step keeps the last Jacobian while the residual shrinks at least this much per
 # step; a slower contraction takes a fresh Jacobian at the next step.
 CHORD_CONTRACTION = 0.25
-
-
-def _newton_step(jacobian, residual, newton_steps: int):
-    """Newton's step on P(r) - r = 0: the solution of (J - I) s = -(P(r) - r).
-
-    **Raises:** `RuntimeError`, saying why, where the Jacobian is not finite or J - I is
-    singular (a multiplier of exactly 1: a direction in which the period map is neutral).
-    """
-    if not (np.all(np.isfinite(jacobian)) and np.all(np.isfinite(residual))):
-        raise RuntimeError(
-            f"periodic_orbit: the period map or its Jacobian is not finite at Newton step "
-            f"{newton_steps}; the gait may not settle to a periodic orbit from this start"
-        )
-    try:
-        return np.linalg.solve(jacobian - np.eye(residual.size), -residual)
-    except np.linalg.LinAlgError:
-        raise RuntimeError(
-            f"periodic_orbit: at Newton step {newton_steps} the period map's Jacobian has a "
-            "multiplier of exactly 1 (J - I is singular), so Newton's step is undefined: "
-            "the period map has a neutral direction there, as when a steering gait does not "
-            "feed its error back (gain 0, or its offset held at max_offset); give the gait "
-            "a gain, or start nearer its orbit (settle_periods, x0)"
-        ) from None
 
 
 def check_newton_settings(settle_periods, max_newton_steps) -> None:
@@ -284,10 +229,12 @@ def periodic_orbit(
     controller: AbstractController,
     *,
     x0=None,
-    settle_periods: int = DEFAULT_SETTLE_PERIODS,
+    method: str = "newton",
+    multipliers: bool = True,
+    settle_periods: int | None = None,
     rtol: float = 1e-9,
     atol: float = 1e-9,
-    max_newton_steps: int = 20,
+    max_newton_steps: int | None = None,
     options: SolveOptions | None = None,
     solver: diffrax.AbstractSolver | None = None,
     solve_rtol: float | None = None,
@@ -300,13 +247,21 @@ def periodic_orbit(
     The start is the reduced state after `settle_periods` periods from `x0` (default: at
     rest, straight); Newton's method (the exact Jacobian by forward-mode differentiation
     through one period's rollout, kept over chord steps while they contract) then solves
-    $\mathbf P(\mathbf r) = \mathbf r$ for the reduced state (see `jaxsnake._periodic`).
+    $\mathbf P(\mathbf r) = \mathbf r$ for the reduced state (see `jaxsnake._periodic`),
+    or Anderson acceleration, with no Jacobian (`jaxsnake._orbit_methods`).
 
     **Arguments:** the robot, a periodic gait (one of time alone, or one steered by
     `HeadingControl` or by `PathFollowing` on a straight path), and a controller; `x0`,
-    the state to settle from; `settle_periods`, the periods simulated before Newton starts
-    (0 starts from `x0` itself); `rtol`, `atol`, Newton's tolerances on the reduced state;
-    `max_newton_steps`; `options`, a `SolveOptions` for how each period is integrated, or
+    the state to settle from; `method`, `"newton"` (the default: quadratic convergence
+    near the orbit, stable or not) or `"anderson"` (one plain period an iteration, in one
+    compiled program: the quicker way to a slowly settling gait's orbit, such as a steering
+    gait's whose offset rings); `multipliers`, whether to evaluate the period map's
+    Jacobian at the orbit for its Floquet multipliers (True by default; False spares that
+    forward-mode period, and leaves `multipliers` and `jacobian` NaN); `settle_periods`,
+    the periods simulated before the solve starts (0 starts from `x0` itself; default 4
+    for Newton, 0 for Anderson); `rtol`, `atol`, the tolerances on the reduced state;
+    `max_newton_steps`, Newton's steps or Anderson's map evaluations (default 20 and
+    200); `options`, a `SolveOptions` for how each period is integrated, or
     its shortcuts `solver`, `solve_rtol`, `solve_atol`, `dt0`, `max_steps` (not both; as
     for `jaxsnake.simulate`, with tighter tolerances by default, 1e-10 and 1e-12, since
     Newton converges only as far as the map is accurate; `MoreauTimeStepping` takes `dt0`
@@ -325,6 +280,16 @@ def periodic_orbit(
     controller = check_controller(controller)
     check_reducible(robot, gait)
     reduction = reduction_of(robot, gait)
+    if method not in METHOD_DEFAULTS:
+        raise ValueError(
+            f"method must be one of {', '.join(map(repr, METHOD_DEFAULTS))}, got {method!r}"
+        )
+    if not isinstance(multipliers, (bool, np.bool_)):
+        raise TypeError(f"multipliers must be True or False, got {multipliers!r}")
+    defaults = METHOD_DEFAULTS[method]
+    settle_periods = defaults["settle_periods"] if settle_periods is None else settle_periods
+    if max_newton_steps is None:
+        max_newton_steps = defaults["max_newton_steps"]
     check_newton_settings(settle_periods, max_newton_steps)
     period = jnp.asarray(gait.period, float)
     if period.ndim != 0:
@@ -374,56 +339,44 @@ def periodic_orbit(
         return np.asarray(reduced), np.asarray(jacobian), ends
 
     def map_only(r):
-        """P(r) alone: a plain rollout, a fraction of the Jacobian's cost."""
-        reduced, success = _map_and_success(jnp.asarray(r), robot, gait, controller, map_options)
+        """P(r) alone and the rollout's ends: a plain period, a fraction of the Jacobian's
+        cost."""
+        reduced, ends, success = _map_and_success(
+            jnp.asarray(r), robot, gait, controller, map_options
+        )
         if not bool(success):
             raise RuntimeError("periodic_orbit: the rollout over one period failed")
-        return np.asarray(reduced)
+        return np.asarray(reduced), ends
 
-    # Newton on P(r) - r = 0, with optimistix.Newton's test: the step and the residual both
-    # within atol + rtol |r| in every component. Written here rather than through
-    # optimistix.root_find, which compiles its own loop around the Jacobian: the multipliers
-    # at the end would then need a second compilation of the forward-mode rollout, the
-    # costliest program of the solve (one compilation fewer: the exact-ground orbits' test
-    # took 23 s instead of 29 s). The steps are chord steps: the Jacobian, which costs a
-    # tangent per reduced coordinate, is kept from step to step while the residual shrinks
-    # by at least `CHORD_CONTRACTION` a step, and each step then costs one plain period.
-    r = np.asarray(r0)
-    converged, newton_steps, jacobian, last = False, 0, None, np.inf
-    while newton_steps < max_newton_steps:
-        newton_steps += 1
-        if jacobian is None:
-            mapped, jacobian, _ = map_at(r)
-        else:
-            mapped = map_only(r)
-        residual = mapped - r
-        scale = atol + rtol * np.abs(r)
-        size = float(np.max(np.abs(residual))) if np.all(np.isfinite(residual)) else np.inf
-        within = np.all(np.abs(residual) < scale)
-        if newton_steps > 1 and size > CHORD_CONTRACTION * last and not within:
-            # Too slow a contraction for the kept Jacobian: take it afresh here.
-            mapped, jacobian, _ = map_at(r)
-            residual = mapped - r
-        last = size
-        step = _newton_step(jacobian, residual, newton_steps)
-        r = r + step
-        if not np.all(np.isfinite(r)):
-            break
-        if np.max(np.abs(step) / scale) < 1 and np.max(np.abs(residual) / scale) < 1:
-            converged = True
-            break
-    if not converged:
+    tolerances = dict(rtol=rtol, atol=atol, max_steps=max_newton_steps)
+    if method == "newton":
+        r, newton_steps, jacobians = chord_newton(
+            map_at, map_only, r0, contraction=CHORD_CONTRACTION, **tolerances
+        )
+        evaluated = None
+    else:
+        r, evaluated, newton_steps = anderson_orbit(
+            r0, robot, gait, controller, map_options, **tolerances
+        )
+        jacobians = 0
+    if r is None:
         raise RuntimeError(
-            f"periodic_orbit: Newton's method did not converge within max_newton_steps = "
-            f"{max_newton_steps}; the gait may not settle to a periodic orbit, or the start "
-            f"after settle_periods = {settle_periods} periods is too far from it: raise "
-            "settle_periods"
+            f"periodic_orbit: {METHOD_NAMES[method]} did not converge within "
+            f"max_newton_steps = {max_newton_steps}; the gait may not settle to a periodic "
+            f"orbit, or the start after settle_periods = {settle_periods} periods is too far "
+            "from it: raise settle_periods"
         )
     r = jnp.asarray(r)
     state = reduction.lift(r)
-    mapped, jacobian, (end, work, absolute_work) = map_at(r)
-    multipliers = np.linalg.eigvals(np.asarray(jacobian))
-    multipliers = multipliers[np.argsort(-np.abs(multipliers))]
+    size = r.shape[0]
+    if multipliers:
+        mapped, jacobian, (end, work, absolute_work) = map_at(r)
+        eigenvalues = np.linalg.eigvals(np.asarray(jacobian))
+        eigenvalues = eigenvalues[np.argsort(-np.abs(eigenvalues))]
+    else:  # the stability not asked for: no Jacobian at the orbit
+        mapped, (end, work, absolute_work) = map_only(r) if evaluated is None else evaluated
+        jacobian = jnp.full((size, size), jnp.nan)
+        eigenvalues = np.full(size, np.nan + 0j)
     end_residual = jnp.max(jnp.abs(jnp.asarray(mapped) - r))
     if not bool(jnp.isfinite(end_residual)):
         raise RuntimeError("periodic_orbit: the period map is not finite at the orbit")
@@ -434,10 +387,11 @@ def periodic_orbit(
         displacement=heading_frame_displacement(n, state, end),
         work=work,
         absolute_work=absolute_work,
-        multipliers=jnp.asarray(multipliers),
+        multipliers=jnp.asarray(eigenvalues),
         jacobian=jacobian,
         residual=end_residual,
         newton_steps=jnp.asarray(newton_steps),
+        jacobians=jnp.asarray(jacobians),
         converged=jnp.asarray(True),
         robot=robot,
     )

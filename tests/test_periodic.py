@@ -250,6 +250,10 @@ def test_chord_steps_reach_newtons_orbit_with_fewer_jacobians(monkeypatch):
     newton = js.periodic_orbit(_robot(), gait, CONTROLLER, x0=x0)
     assert int(newton.newton_steps) >= 2
     assert chord_jacobians < len(jacobians)
+    # What the orbit reports: its steps' Jacobians, the multipliers' one not counted; with
+    # no chord steps a fresh one at every step but the last, whose residual passed the test.
+    assert int(chord.jacobians) == chord_jacobians - 1
+    assert int(newton.jacobians) == len(jacobians) - 1 == int(newton.newton_steps) - 1
     np.testing.assert_allclose(chord.reduced, newton.reduced, atol=1e-8)
     np.testing.assert_allclose(
         np.sort(np.abs(chord.multipliers)), np.sort(np.abs(newton.multipliers)), atol=1e-8
@@ -289,6 +293,33 @@ def test_a_batch_of_orbits_is_each_orbit_found_alone():
         js.periodic_orbits(robot, js.LateralUndulation(amplitudes, 2.0, 0.6), CONTROLLER)
 
 
+def test_a_batch_takes_chord_steps_to_newtons_orbits(monkeypatch):
+    """The batch's chord steps (kept Jacobians, refreshed batch-wide where a gait's
+    residual contracts too slowly) find the orbits and multipliers that a fresh Jacobian
+    at every step finds (`CHORD_CONTRACTION` 0: Newton's method), with fewer Jacobians."""
+    from jaxsnake import _orbit_batch
+
+    robot = _robot()
+    # From rest (no settling) Newton takes several steps to these orbits.
+    gaits = js.LateralUndulation(
+        np.array([0.3, 0.5]), np.full(2, 2.0), np.array([0.6, 0.8]), np.zeros(2)
+    )
+    chord = js.periodic_orbits(robot, gaits, CONTROLLER, settle_periods=0)
+    monkeypatch.setattr(_orbit_batch, "CHORD_CONTRACTION", 0.0)
+    newton = js.periodic_orbits(robot, gaits, CONTROLLER, settle_periods=0)
+    assert np.all(np.asarray(chord.converged)) and np.all(np.asarray(newton.converged))
+    # A fresh Jacobian at every step but the last, whose residual passed the test.
+    assert np.all(np.asarray(newton.newton_steps) >= 3)
+    np.testing.assert_array_equal(newton.jacobians, np.asarray(newton.newton_steps) - 1)
+    assert np.all(np.asarray(chord.jacobians) < np.asarray(newton.jacobians))
+    np.testing.assert_allclose(chord.reduced, newton.reduced, rtol=1e-8, atol=1e-10)
+    np.testing.assert_allclose(chord.forward_velocity, newton.forward_velocity, rtol=1e-9)
+    np.testing.assert_allclose(
+        np.sort(np.abs(chord.multipliers), -1), np.sort(np.abs(newton.multipliers), -1),
+        atol=1e-8,
+    )  # fmt: skip
+
+
 def test_a_batch_marks_the_gaits_whose_orbit_newton_did_not_find():
     """From rest with one Newton step, a gait of zero amplitude has its orbit (rest maps to
     rest) and an undulating one has not: the batch says so, and what Newton found is NaN
@@ -299,6 +330,7 @@ def test_a_batch_marks_the_gaits_whose_orbit_newton_did_not_find():
     batch = js.periodic_orbits(_robot(), gaits, CONTROLLER, settle_periods=0, max_newton_steps=1)
     np.testing.assert_array_equal(batch.converged, [True, False])
     np.testing.assert_array_equal(batch.newton_steps, [1, 1])
+    np.testing.assert_array_equal(batch.jacobians, [1, 1])
     np.testing.assert_allclose(batch.period, 2 * np.pi / 2.0)
     for name in ("state", "reduced", "displacement", "work", "absolute_work", "multipliers",
                  "jacobian", "residual"):  # fmt: skip
@@ -308,3 +340,41 @@ def test_a_batch_marks_the_gaits_whose_orbit_newton_did_not_find():
     np.testing.assert_allclose(batch.reduced[0], 0.0, atol=1e-14)
     assert np.isfinite(batch.spectral_radius[0]) and np.isnan(batch.spectral_radius[1])
     assert np.isnan(batch.forward_velocity[1])
+
+
+def test_anderson_finds_newtons_orbit_with_no_jacobian():
+    """Anderson acceleration of the plain period map (no Jacobian, one compiled program)
+    finds the orbit Newton finds, for a steering gait whose cross-track offset rings
+    (multipliers near 0.8) from 0.5 m off the path; without the multipliers it evaluates no
+    Jacobian at all, and says so with NaN."""
+    path = jnp.asarray([[-1.0, 0.2], [9.0, 0.2]])
+    gait = js.PathFollowing(GAIT, path, look_ahead=2.0, gain=0.05, max_offset=0.3)
+    x0 = jnp.zeros(2 * N + 4).at[N + 1].set(0.7)  # 0.5 m off the path
+    newton = js.periodic_orbit(_robot(), gait, CONTROLLER, x0=x0)
+    anderson = js.periodic_orbit(_robot(), gait, CONTROLLER, x0=x0, method="anderson")
+    assert float(newton.spectral_radius) > 0.5  # a slowly settling orbit
+    # A plain rollout would take log(1e-9) / log(rho) periods; Anderson takes far fewer.
+    assert int(anderson.newton_steps) < 0.5 * newton.settling_periods(1e-9)
+    assert int(anderson.jacobians) == 0
+    np.testing.assert_allclose(anderson.reduced, newton.reduced, atol=1e-8)
+    np.testing.assert_allclose(anderson.displacement, newton.displacement, atol=1e-9)
+    np.testing.assert_allclose(
+        np.sort(np.abs(anderson.multipliers)), np.sort(np.abs(newton.multipliers)), atol=1e-8
+    )
+    bare = js.periodic_orbit(
+        _robot(), gait, CONTROLLER, x0=x0, method="anderson", multipliers=False
+    )
+    np.testing.assert_array_equal(bare.reduced, anderson.reduced)
+    np.testing.assert_allclose(bare.work, newton.work, rtol=1e-7)
+    assert np.all(np.isnan(np.asarray(bare.multipliers)))
+    assert np.all(np.isnan(np.asarray(bare.jacobian)))
+    assert float(bare.residual) < 1e-9
+
+
+def test_the_orbit_methods_refuse_bad_settings_and_say_when_they_do_not_converge():
+    with pytest.raises(ValueError, match="method must be one of 'newton', 'anderson'"):
+        js.periodic_orbit(_robot(), GAIT, CONTROLLER, method="picard")
+    with pytest.raises(TypeError, match="multipliers must be True or False"):
+        js.periodic_orbit(_robot(), GAIT, CONTROLLER, multipliers="yes")
+    with pytest.raises(RuntimeError, match="Anderson acceleration did not converge within"):
+        js.periodic_orbit(_robot(), GAIT, CONTROLLER, method="anderson", max_newton_steps=2)

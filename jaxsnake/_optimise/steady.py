@@ -35,7 +35,7 @@ from jaxtyping import Array, Float
 from .._checks import as_flag, as_float_array, check_positive, check_scalar
 from .._engine import add_batch_axis, drop_batch_axis, initial_state
 from .._fixed_point import FixedPointSetup, fixed_point
-from .._periodic import one_period
+from .._period_map import one_period
 from .._reductions import check_reducible, heading_frame_displacement, reduction_of
 from .._solve_options import SolveOptions, resolve_options
 from .._trajectory import STANDARD_GRAVITY, Trajectory
