@@ -10,13 +10,17 @@ For three gaits of the book's robot (W's: N = 10, viscous $c_t = 1$, $c_n = 10$,
 - **quick**: G3's optimal gait (the best feasible gait of `results/optimisation.json`),
   open loop, which settles in a few periods.
 
-For each: `jaxsnake.periodic_orbit` from that start, and a plain `jaxsnake.simulate` of
-K periods saved at every period's start. The rollout's per-period speed (the CM's
+For each: `jaxsnake.periodic_orbit` from that start, three ways (Newton with chord steps,
+the default; Anderson acceleration, `method="anderson"`; and Anderson without the
+multipliers' Jacobian, `multipliers=False`, which finds the steady motion alone), and a
+plain `jaxsnake.simulate` of K periods saved at every period's start. The rollout's per-period speed (the CM's
 advance along x over the period) and its cross-track offset at each period's start are
 compared with the orbit's; the rollout *reaches* 1e-6 at the first period after which
 both stay within 1e-6 (m/s, m). That rollout, just that long, is then timed beside the
-orbit solve, both at rtol 1e-10, atol 1e-12, compilation excluded (each timed on its
-second call with the same shapes). The orbit's own prediction of that length is
+orbit solves (each to `ORBIT_TOLERANCE` in the reduced state, which gives the speed and
+offset to 1e-6, checked), all at rtol 1e-10, atol 1e-12, compilation excluded (each the median of
+`REPEATS` calls after one that compiles). Each orbit's speed and offset are checked
+against Newton's to the same 1e-6. The orbit's own prediction of that length is
 `PeriodicOrbit.settling_periods(1e-6)` = ⌈log 1e-6 / log ρ⌉, ρ its largest multiplier.
 
 The crossover: the orbit solve costs as much as a rollout of P periods (its time over a
@@ -55,8 +59,19 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 RESULTS = os.path.join(HERE, "results")
 TOLERANCE = 1e-6  # m/s and m
 RTOL, ATOL = 1e-10, 1e-12
+# The timed orbit solves' tolerance on the reduced state (their rtol and atol): enough for
+# the steady speed and offset to 1e-6, as the rollout is timed to (each solve's error is
+# checked against a reference orbit at periodic_orbit's default 1e-9, untimed).
+ORBIT_TOLERANCE = 1e-7
 OFFSET = 0.5  # m, the start's distance from the path
 TARGET = 5.0  # the slow case: the orbit at least 5x faster
+REPEATS = 5
+# The orbit solves timed: label -> periodic_orbit's keywords.
+METHODS = {
+    "newton": dict(),
+    "anderson": dict(method="anderson"),
+    "anderson, speed only": dict(method="anderson", multipliers=False),
+}
 PATH = [[-1.0, 0.0], [1000.0, 0.0]]
 
 
@@ -101,9 +116,10 @@ def cases():
 
 
 def timed(fn):
-    """The wall time of `fn()` after one untimed call with the same shapes (which
-    compiles), and its result: the shared harness, `benchmarks._util.measure`."""
-    timing, result = measure(fn, repeats=1)
+    """The median wall time of `REPEATS` calls of `fn()` after one untimed call with the
+    same shapes (which compiles), and its result: the shared harness,
+    `benchmarks._util.measure`."""
+    timing, result = measure(fn, repeats=REPEATS)
     return timing.wall_median, result
 
 
@@ -113,19 +129,46 @@ def run_case(robot, ctrl, gait, periods):
     period = 2 * math.pi / float((gait.gait if steered else gait).angular_frequency)
     x0 = jnp.zeros(2 * n + 4).at[n + 1].set(OFFSET)
 
-    def solve():
-        return jaxsnake.periodic_orbit(robot, gait, ctrl, x0=x0, solve_rtol=RTOL, solve_atol=ATOL)
+    def solver(keywords, tolerance=ORBIT_TOLERANCE):
+        return lambda: jaxsnake.periodic_orbit(
+            robot, gait, ctrl, x0=x0, rtol=tolerance, atol=tolerance,
+            solve_rtol=RTOL, solve_atol=ATOL, **keywords,
+        )  # fmt: skip
 
-    orbit_s, orbit = timed(solve)
-    jacobians, plain = evaluations(solve)
-    # The CM's advance per period (frame-free), and on a path the cross-track offset at
-    # the period's start.
-    speed_orbit = float(jnp.linalg.norm(orbit.displacement[:2])) / period
-    offset_orbit = float(orbit.reduced[n]) if steered else None
-    log(
-        f"  orbit: {orbit_s:.3g} s, speed {speed_orbit:.9f}, offset {offset_orbit}, "
-        f"rho {float(orbit.spectral_radius):.4f}, {int(orbit.newton_steps)} Newton steps"
-    )
+    def speed_and_offset(orbit):
+        """The CM's advance per period (frame-free), and on a path the cross-track offset
+        at the period's start."""
+        speed = float(jnp.linalg.norm(orbit.displacement[:2])) / period
+        return speed, (float(orbit.reduced[n]) if steered else None)
+
+    solves = {}
+    for label, keywords in METHODS.items():
+        wall_s, orbit = timed(solver(keywords))
+        speed, offset = speed_and_offset(orbit)
+        solves[label] = dict(
+            wall_s=wall_s,
+            steps=int(orbit.newton_steps),
+            jacobians=int(orbit.jacobians) + (0 if keywords.get("multipliers") is False else 1),
+            speed=speed,
+            offset=offset,
+            orbit=orbit,
+        )
+        log(
+            f"  {label}: {wall_s:.3g} s, speed {speed:.9f}, offset {offset}, "
+            f"{int(orbit.newton_steps)} steps, {solves[label]['jacobians']} Jacobians"
+        )
+    orbit_s = solves["newton"]["wall_s"]
+    jacobians, plain = evaluations(solver({}))
+    # The reference: Newton at periodic_orbit's default tolerance, untimed.
+    orbit = solver({}, tolerance=1e-9)()
+    speed_orbit, offset_orbit = speed_and_offset(orbit)
+    for entry in solves.values():  # each solve's steady motion within the tolerance
+        entry.pop("orbit")
+        entry["speed_error"] = abs(entry["speed"] - speed_orbit)
+        entry["offset_error"] = abs(entry["offset"] - offset_orbit) if steered else None
+        worst = max(entry["speed_error"], entry["offset_error"] or 0.0)
+        if worst > TOLERANCE:
+            raise RuntimeError(f"an orbit solve is {worst:.2g} from the reference orbit")
 
     # The long rollout, saved at every period's start.
     ts = jnp.asarray(period * np.arange(periods + 1))
@@ -157,7 +200,12 @@ def run_case(robot, ctrl, gait, periods):
     one_period_s = rollout_s / reached
     equivalent = orbit_s / one_period_s
     log(f"  rollout to {TOLERANCE:g}: {reached} periods, {rollout_s:.3g} s")
+    for entry in solves.values():
+        entry["speedup"] = rollout_s / entry["wall_s"]
+        entry["in_rollout_periods"] = entry["wall_s"] / one_period_s
+        entry["crossover_spectral_radius"] = TOLERANCE ** (1.0 / entry["in_rollout_periods"])
     return {
+        "solves": solves,
         "period_s": period,
         "orbit_wall_s": orbit_s,
         "orbit_newton_steps": int(orbit.newton_steps),
@@ -220,29 +268,48 @@ def report(results) -> str:
         f"{', '.join(f'{a:.1f}' for a in machine['load_average'])} at start; JAX "
         f"{machine['jax']}, float64. Written by `benchmarks/settling.py`.",
         "",
-        "W's robot and controller, from rest 0.5 m off the x axis; both methods at rtol "
-        "1e-10, atol 1e-12; wall times with compilation excluded. The rollout reaches 1e-6 "
-        "at the first period after which its per-period speed (the CM's advance over the "
-        "period) and, on a path, its cross-track offset at each period's start stay within "
-        "1e-6 of the orbit's.",
+        "W's robot and controller, from rest 0.5 m off the x axis; every solve at rtol "
+        "1e-10, atol 1e-12; wall times the median of "
+        f"{REPEATS} calls, compilation excluded. The rollout reaches 1e-6 at the first "
+        "period after which its per-period speed (the CM's advance over the period) and, "
+        "on a path, its cross-track offset at each period's start stay within 1e-6 of the "
+        "orbit's. The orbit solves: Newton with chord steps (the default; its steps and "
+        "the Jacobians it evaluates, the multipliers' included), Anderson acceleration "
+        '(`method="anderson"`; its map evaluations, one plain period each, and the '
+        "multipliers' Jacobian) and Anderson for the steady motion alone "
+        f"(`multipliers=False`, no Jacobian), each to {ORBIT_TOLERANCE:g} in the reduced "
+        "state (its residual test), enough for the speed and offset to 1e-6: each one's "
+        "speed and offset agree with a reference orbit (Newton at `periodic_orbit`'s "
+        "default 1e-9, untimed) to within the largest error in brackets.",
         "",
     ]
     rows = []
     for name, entry in results["cases"].items():
+        solves = entry["solves"]
+
+        def cell(label, solves=solves):
+            solve = solves[label]
+            worst = max(solve["speed_error"], solve["offset_error"] or 0.0)
+            what = (
+                f"{solve['steps']} steps, {solve['jacobians']} Jacobians"
+                if label == "newton"
+                else f"{solve['steps']} periods, {solve['jacobians']} Jacobians"
+            )
+            return f"{solve['wall_s']:.3g} ({what}; {worst:.0e}): {solve['speedup']:.3g}x"
+
         rows.append(
             [
                 f"{name}: {entry['description']}",
                 f"{entry['orbit_speed']:.7f}",
                 "–" if entry["orbit_offset"] is None else f"{entry['orbit_offset']:.2e}",
                 f"{entry['spectral_radius']:.4f}",
-                f"{entry['orbit_wall_s']:.3g} ({entry['orbit_newton_steps']} steps, "
-                f"{entry['orbit_jacobians']} Jacobians)",
                 f"{entry['rollout_periods_to_tolerance']} "
                 f"(predicted {entry['predicted_settling_periods']:.0f})",
                 f"{entry['rollout_wall_s']:.3g}",
-                f"{entry['speedup']:.3g}x",
-                f"{entry['orbit_in_rollout_periods']:.3g}",
-                f"{entry['crossover_spectral_radius']:.3f}",
+                *(cell(label) for label in METHODS),
+                " / ".join(
+                    f"{solves[label]['crossover_spectral_radius']:.3f}" for label in METHODS
+                ),
             ]
         )
     lines.append(
@@ -252,40 +319,43 @@ def report(results) -> str:
                 "orbit speed (m/s)",
                 "orbit offset (m)",
                 "ρ",
-                "orbit solve (s)",
                 "rollout periods to 1e-6",
                 "rollout (s)",
-                "orbit's speed-up",
-                "orbit = rollout of P periods",
-                "crossover ρ",
+                *(f"{label} (s): speed-up" for label in METHODS),
+                "crossover ρ (" + " / ".join(METHODS) + ")",
             ],
             rows,
         )
     )
-    slow = results["cases"]["slow"]
-    verdict = "met" if slow["speedup"] >= TARGET else "not met"
+    slow = results["cases"]["slow"]["solves"]
+    best = max(METHODS, key=lambda label: slow[label]["speedup"])
+    verdict = "met" if slow[best]["speedup"] >= TARGET else "not met"
     lines += [
         "",
         f"Target, the slow case's orbit at least {TARGET:g}x faster than the rollout: "
-        f"{verdict} ({slow['speedup']:.3g}x).",
+        f"{verdict} ({slow[best]['speedup']:.3g}x, {best}; Newton "
+        f"{slow['newton']['speedup']:.3g}x, Anderson with the multipliers "
+        f"{slow['anderson']['speedup']:.3g}x).",
         "",
-        "Where the orbit's time goes: a Jacobian evaluation integrates one period with the "
+        "Where the time goes. Newton's Jacobian evaluation integrates one period with the "
         "forward-mode Jacobian of the reduced state (2N + 3 tangents on a path, 2N + 2 "
-        "without); Newton's steps are chord steps, which keep the last Jacobian while the "
+        "without); its steps are chord steps, which keep the last Jacobian while the "
         "residual contracts and cost one plain period each. A Jacobian costs "
         + ", ".join(
             f"{name} {jacobian_periods(entry):.3g}" for name, entry in results["cases"].items()
         )
         + " periods of plain rollout, after "
-        f"{jaxsnake._periodic.DEFAULT_SETTLE_PERIODS} settling periods; and the multipliers "
-        "need that Jacobian at the orbit. So an orbit costs at least the settling periods "
-        "and two Jacobians (the first step's and the multipliers') whatever the start, and "
-        "a fivefold gain needs a rollout that takes five times that to settle.",
+        f"{jaxsnake._periodic.DEFAULT_SETTLE_PERIODS} settling periods, and the multipliers "
+        "need one at the orbit; so a Newton solve costs at least the settling periods and "
+        "two Jacobians. Anderson's iteration costs one plain period an evaluation and "
+        "needs about as many as the period map has multipliers that matter, plus a few for "
+        "the start's nonlinearity, whatever their size (it is GMRES on a linear map); the "
+        "multipliers, when asked for, add one Jacobian at the orbit.",
         "",
-        "A plain rollout is the quicker where it settles to 1e-6 in fewer periods than the "
-        "orbit solve costs (the column P), that is for a largest multiplier below the "
-        "crossover ρ = 1e-6^(1/P); `PeriodicOrbit.settling_periods(1e-6)` says how many "
-        "periods that is for a given gait.",
+        "A plain rollout is the quicker where it settles to 1e-6 in fewer periods than an "
+        "orbit solve costs, that is for a largest multiplier below that solve's crossover "
+        "ρ = 1e-6^(1/P), P its time in rollout periods; `PeriodicOrbit.settling_periods(1e-6)` "
+        "says how many periods that is for a given gait.",
     ]
     return "\n".join(lines) + "\n"
 
