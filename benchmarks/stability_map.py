@@ -65,6 +65,9 @@ def stability_map(problem, points, calls):
         forward_velocity=np.asarray(orbits.forward_velocity).reshape(shape).tolist(),
         converged=np.asarray(orbits.converged).reshape(shape).tolist(),
         newton_steps=np.asarray(orbits.newton_steps).reshape(shape).tolist(),
+        # The Jacobians each gait's Newton steps used (chord steps keep one), the
+        # multipliers' at the orbit not counted.
+        jacobians=np.asarray(orbits.jacobians).reshape(shape).tolist(),
         wall_first_s=timings[0],
         wall_s=timings[1] if calls > 1 else None,
     )
@@ -107,17 +110,29 @@ def report(maps, machine) -> str:
             entry["problem"], f"{len(entry['amplitudes'])} x {len(entry['phase_shifts'])}",
             f"{int(converged.sum())} / {converged.size}",
             f"{finite.min():.3g}" if finite.size else "–", f"{finite.max():.4g}" if finite.size else "–",
-            str(int(np.sum(finite >= 1.0))), f"{np.max(np.asarray(entry['newton_steps']))}",
+            str(int(np.sum(finite >= 1.0))),
+            f"{np.max(np.asarray(entry['newton_steps']))} / "
+            + ("–" if "jacobians" not in entry else f"{np.max(np.asarray(entry['jacobians']))}"),
             f"{entry['wall_first_s']:.1f}",
             "–" if entry["wall_s"] is None else f"{entry['wall_s']:.1f}",
         ])  # fmt: skip
     lines.append(markdown_table(
         ["ground", "grid", "orbits found", "smallest spectral radius", "largest spectral radius",
-         "not stable (spectral radius ≥ 1)", "most Newton steps", "wall, first call (s)",
+         "not stable (spectral radius ≥ 1)", "most Newton steps / their Jacobians",
+         "wall, first call (s)",
          "wall, second call (s)"],
         rows,
     ))  # fmt: skip
-    lines += ["", "The maps are in `stability-map.png` beside this file.", ""]
+    lines += [
+        "",
+        "Newton's steps inside the batch are chord steps, batch-wide: a step integrates the "
+        "batch's plain period, and the batch's forward-mode Jacobian as well only where some "
+        "gait's residual contracted less than fourfold; the multipliers take one more "
+        "Jacobian at the orbits.",
+        "",
+        "The maps are in `stability-map.png` beside this file.",
+        "",
+    ]
     return "\n".join(lines)
 
 
