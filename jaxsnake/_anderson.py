@@ -45,26 +45,27 @@ def anderson_fixed_point(
     atol: float,
     max_iterations: int,
     depth: int = ANDERSON_DEPTH,
+    active=True,
 ):
     """The fixed point of `mapping` from `r0` by Anderson acceleration (traceable).
 
     `mapping(r) -> (g(r), aux)`. The test: the residual g(r) - r within atol + rtol |r| in
     every component (Newton's residual test in `jaxsnake.periodic_orbit`), at an iterate
-    whose map was evaluated, so that its `aux` comes back with it.
+    whose map was evaluated, so that its `aux` comes back with it. `active` False (a
+    traced flag) runs no iteration at all, not even the first evaluation: under `vmap` the
+    loop then costs nothing unless some member of the batch is active.
 
     **Returns:** `(r, aux, iterations, converged)`: the last iterate, the `aux` of its
-    evaluation, the map evaluations, and whether the test passed (False also where an
-    iterate stops being finite; the last finite one is returned).
+    evaluation (zeros where none was made), the map evaluations, and whether the test
+    passed (False also where an iterate stops being finite; the last finite one is
+    returned).
     """
     r0 = jnp.asarray(r0)
     size = r0.shape[-1]
-    g0, aux0 = mapping(r0)  # the first evaluation, which also fixes aux's structure
     history = jnp.zeros((depth + 1, size), r0.dtype)
-
-    def test(r, g):
-        residual = g - r
-        finite = jnp.all(jnp.isfinite(residual))
-        return finite, finite & jnp.all(jnp.abs(residual) < atol + rtol * jnp.abs(r))
+    aux0 = jax.tree_util.tree_map(
+        lambda leaf: jnp.zeros(leaf.shape, leaf.dtype), jax.eval_shape(lambda r: mapping(r)[1], r0)
+    )
 
     def accelerated(r, g, maps, residuals, count):
         """The next iterate from the newest evaluation (r, g) and the histories."""
@@ -80,21 +81,30 @@ def anderson_fixed_point(
         return g - d_maps.T @ gamma, maps, residuals
 
     def searching(carry):
-        _, _, _, _, _, count, finite, converged = carry
-        return ~converged & finite & (count < max_iterations)
+        *_, count, finite, converged = carry
+        return active & ~converged & finite & (count < max_iterations)
 
     def iteration(carry):
         r, g, aux, maps, residuals, count, _, _ = carry
-        r_next, maps, residuals = accelerated(r, g, maps, residuals, count)
+        # The first evaluation is at r0 itself; each later one at the accelerated iterate.
+        stepped, stepped_maps, stepped_residuals = accelerated(r, g, maps, residuals, count)
+        first = count == 0
+        r_next = jnp.where(first, r, stepped)
+        maps = jnp.where(first, maps, stepped_maps)
+        residuals = jnp.where(first, residuals, stepped_residuals)
         g_next, aux_next = mapping(r_next)
-        finite, converged = test(r_next, g_next)
+        residual = g_next - r_next
+        finite = jnp.all(jnp.isfinite(residual))
+        converged = finite & jnp.all(jnp.abs(residual) < atol + rtol * jnp.abs(r_next))
         # A non-finite iterate stops the loop; the last finite one is kept.
         keep = lambda new, old: jnp.where(finite, new, old)
         r, g = keep(r_next, r), keep(g_next, g)
         aux = jax.tree_util.tree_map(keep, aux_next, aux)
         return r, g, aux, maps, residuals, count + 1, finite, converged
 
-    finite, converged = test(r0, g0)
-    start = (r0, g0, aux0, history, history, jnp.ones((), int), finite, converged)
+    start = (
+        r0, jnp.zeros_like(r0), aux0, history, history,
+        jnp.zeros((), int), jnp.ones((), bool), jnp.zeros((), bool),
+    )  # fmt: skip
     r, _, aux, _, _, count, _, converged = jax.lax.while_loop(searching, iteration, start)
     return r, aux, count, converged

@@ -2,9 +2,12 @@ r"""The fixed point of a gait's period map inside a compiled program, and its de
 
 `newton_fixed_point` runs Newton's method on $\mathbf P(\mathbf r) - \mathbf r = 0$ for
 the reduced state (`jaxsnake._reductions`) as a `lax.while_loop`, each step one period
-with $2N+1$ forward-mode tangents (`jaxsnake._periodic.period_map`), so that it can be
-vmapped over a batch of gaits (`jaxsnake.periodic_orbits`) and sit inside an objective
-(`jaxsnake._optimise.steady`).
+with $2N+1$ forward-mode tangents (`jaxsnake._period_map.period_map`), so that it can sit
+inside an objective (`jaxsnake._optimise.steady`) and be vmapped over its starts. Where
+Newton does not converge, Anderson acceleration of the plain map takes over
+(`jaxsnake._anderson`): on exact ground the scheme's period map is piecewise smooth, and
+Newton's full steps can cycle between its pieces where the plain iteration, accelerated,
+follows the orbit's contraction.
 
 `fixed_point` is that solve, differentiable in the gait. Its derivative is that of the
 implicit function theorem,
@@ -29,10 +32,14 @@ import jax
 import jax.numpy as jnp
 import jax.tree_util as jtu
 
+from ._anderson import anderson_fixed_point
 from ._period_map import period_map
 from ._solve_options import SolveOptions
 
 __all__ = ["FixedPointSetup", "fixed_point", "newton_fixed_point"]
+
+# Anderson acceleration's map evaluations where Newton did not converge.
+ANDERSON_FALLBACK_ITERATIONS = 100
 
 
 class FixedPointSetup(eqx.Module):
@@ -48,10 +55,13 @@ class FixedPointSetup(eqx.Module):
 
 
 def newton_fixed_point(gait, r0, robot, controller, setup: FixedPointSetup):
-    """The fixed point of the period map from `r0`, NaN if Newton's method does not find
-    it within `setup.max_steps` steps (its test: the step and the residual within
-    `setup.tolerance` (1 + |r|) in every component), the map's Jacobian at Newton's last
-    iterate, and the steps taken. Traceable: the loop is a `lax.while_loop`."""
+    """The fixed point of the period map from `r0` by Newton's method (its test: the step
+    and the residual within `setup.tolerance` (1 + |r|) in every component, within
+    `setup.max_steps` steps), or where Newton does not converge by Anderson acceleration
+    from `r0` (the residual within `setup.tolerance` (1 + |r|), within
+    `ANDERSON_FALLBACK_ITERATIONS` periods); NaN where neither finds it. Also the map's
+    Jacobian at the fixed point (at Newton's last iterate), and Newton's steps.
+    Traceable: the loops are `lax.while_loop`s."""
     mapped_by = period_map(robot, gait, controller, setup.options)
     map_and_jacobian = jax.jacfwd(lambda r: (mapped_by(r),) * 2, has_aux=True)
     eye = jnp.eye(r0.size, dtype=r0.dtype)
@@ -77,7 +87,24 @@ def newton_fixed_point(gait, r0, robot, controller, setup: FixedPointSetup):
     start = (r0, jnp.zeros_like(eye), jnp.zeros((), int), jnp.zeros((), bool))
     r, jacobian, steps, done = jax.lax.while_loop(searching, newton_step, start)
     done = done & jnp.all(jnp.isfinite(r))
-    return jnp.where(done, r, jnp.nan), jacobian, steps
+
+    # Where Newton did not converge (on exact ground its full steps can cycle between the
+    # pieces of the scheme's period map), Anderson acceleration of the plain map from the
+    # start, which follows the contraction of a stable orbit; and there the Jacobian at
+    # its fixed point, for the derivative. Both loops run no iteration where Newton
+    # converged, under `vmap` too, unless some member of the batch needs them.
+    fallback, _, _, found = anderson_fixed_point(
+        lambda r: (mapped_by(r), None), r0, rtol=setup.tolerance, atol=setup.tolerance,
+        max_iterations=ANDERSON_FALLBACK_ITERATIONS, active=~done,
+    )  # fmt: skip
+    rescued = ~done & found
+
+    def jacobian_at_fallback(carry):
+        return jnp.zeros((), bool), map_and_jacobian(fallback)[0]
+
+    _, jacobian = jax.lax.while_loop(lambda c: c[0], jacobian_at_fallback, (rescued, jacobian))
+    r = jnp.where(done, r, jnp.where(rescued, fallback, jnp.nan))
+    return r, jacobian, steps
 
 
 @eqx.filter_custom_jvp

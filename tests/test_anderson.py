@@ -58,3 +58,26 @@ def test_a_map_that_stops_being_finite_stops_the_iteration_unconverged():
     assert not bool(converged)
     assert int(evaluations) == 2
     np.testing.assert_array_equal(r, np.zeros(5))  # the last finite iterate
+
+
+def test_an_inactive_member_makes_no_evaluation_and_a_batch_solves_the_active_ones():
+    a, b, fixed = _affine(0.95, seed=2)
+    calls = []
+
+    def mapping(r):
+        jax.debug.callback(lambda: calls.append(1))
+        return a @ r + b, None
+
+    r, _, evaluations, converged = anderson_fixed_point(
+        mapping, jnp.ones(5), rtol=1e-12, atol=1e-12, max_iterations=50, active=False
+    )
+    assert (int(evaluations), bool(converged), len(calls)) == (0, False, 0)
+    np.testing.assert_array_equal(r, np.ones(5))
+    solve = lambda r0, active: anderson_fixed_point(
+        mapping, r0, rtol=1e-12, atol=1e-12, max_iterations=50, active=active
+    )
+    r, _, evaluations, converged = jax.vmap(solve)(jnp.zeros((2, 5)), jnp.array([True, False]))
+    np.testing.assert_array_equal(converged, [True, False])
+    np.testing.assert_allclose(r[0], fixed, atol=1e-10)
+    np.testing.assert_array_equal(r[1], np.zeros(5))
+    assert int(evaluations[1]) == 0

@@ -378,3 +378,28 @@ def test_the_orbit_methods_refuse_bad_settings_and_say_when_they_do_not_converge
         js.periodic_orbit(_robot(), GAIT, CONTROLLER, multipliers="yes")
     with pytest.raises(RuntimeError, match="Anderson acceleration did not converge within"):
         js.periodic_orbit(_robot(), GAIT, CONTROLLER, method="anderson", max_newton_steps=2)
+
+
+def test_where_newton_does_not_converge_anderson_finds_the_orbit_and_its_jacobian():
+    """The fixed point inside the steady terms' program (`newton_fixed_point`) falls back
+    on Anderson acceleration where Newton's steps run out: from rest with one Newton step
+    it still finds the orbit, with the period map's Jacobian there for the derivative."""
+    import diffrax
+
+    from jaxsnake._fixed_point import FixedPointSetup, newton_fixed_point
+    from jaxsnake._solve_options import SolveOptions, resolve_options
+
+    robot = _robot()
+    orbit = js.periodic_orbit(robot, GAIT, CONTROLLER)
+    options = resolve_options(
+        robot, CONTROLLER, SolveOptions(rtol=1e-10, atol=1e-12, adjoint=diffrax.ForwardMode()),
+        horizon=(0.0, PERIOD),
+    )  # fmt: skip
+    rest = jnp.zeros(2 * N + 1)
+    for max_steps, rescued in ((1, True), (20, False)):
+        r, jacobian, steps = newton_fixed_point(
+            GAIT, rest, robot, CONTROLLER, FixedPointSetup(options, 1e-10, max_steps)
+        )
+        assert int(steps) == max_steps if rescued else int(steps) < max_steps
+        np.testing.assert_allclose(r, orbit.reduced, atol=1e-8)
+        np.testing.assert_allclose(jacobian, orbit.jacobian, atol=1e-6)
