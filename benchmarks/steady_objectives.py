@@ -128,6 +128,10 @@ def run(name, label, objective, constraints, steps, limit, absolute):
         problem=name,
         formulation=label,
         evaluations=int(result.history.steps),
+        # Whether the run ended at a failed evaluation (SLSQP stops there) or otherwise
+        # (its budget, or its own convergence test).
+        failed_evaluations=int(np.sum(~np.asarray(result.history.success))),
+        ended_at_a_failure=not bool(np.asarray(result.history.success)[-1].all()),
         wall_s=wall,
         reported=result.objective,
         feasible=bool(result.feasible),
@@ -208,13 +212,21 @@ def report(rows, settings, machine) -> str:
         else:
             lines.append(f"- {drawn}: within the limit of {steady['limit']:g} W.")
         if steady["evaluations"] < settings["steps"][name]:
+            if "ended_at_a_failure" not in steady:
+                why = "."
+            elif steady["ended_at_a_failure"]:
+                why = (
+                    ": SLSQP stops at a failed evaluation, and the last gait's orbit was found "
+                    "neither by Newton's method nor by Anderson acceleration."
+                )
+            else:
+                why = (
+                    f"; its last evaluation succeeded ({steady['failed_evaluations']} of them "
+                    "failed): SLSQP's own convergence test ended it."
+                )
             lines.append(
                 f"- The steady run stopped after {steady['evaluations']} of its "
-                f"{settings['steps'][name]} evaluations: SLSQP stops at a failed evaluation, "
-                "and one gait's orbit was not found (Newton's method on the exact scheme's "
-                "piecewise-smooth period map)."
-                if METHODS[name] == "slsqp"
-                else f"- The steady run took {steady['evaluations']} evaluations."
+                f"{settings['steps'][name]} evaluations{why}"
             )
         if gaps:
             lines.append(
