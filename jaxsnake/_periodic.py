@@ -273,8 +273,9 @@ def periodic_orbit(
     path of more than one segment) or a gait without a period; `RuntimeError`, saying
     which, when the rollout fails, when Newton's step is undefined (the period map or its
     Jacobian not finite, or a multiplier of exactly 1, as for a steering gait of gain 0),
-    or when Newton does not converge within `max_newton_steps` (the gait may not settle,
-    or the start is too far from the orbit: simulate longer with `settle_periods`).
+    or when Newton (or Anderson acceleration) does not converge within
+    `max_newton_steps` (the gait may not settle, or the start is too far from the orbit:
+    simulate longer with `settle_periods`).
     """
     robot = check_robot(robot)
     controller = check_controller(controller)
@@ -360,11 +361,16 @@ def periodic_orbit(
         )
         jacobians = 0
     if r is None:
+        advice = (
+            "raise settle_periods"
+            if method == "newton"
+            else "raise max_newton_steps, or take method='newton'"
+        )
         raise RuntimeError(
             f"periodic_orbit: {METHOD_NAMES[method]} did not converge within "
             f"max_newton_steps = {max_newton_steps}; the gait may not settle to a periodic "
             f"orbit, or the start after settle_periods = {settle_periods} periods is too far "
-            "from it: raise settle_periods"
+            f"from it: {advice}"
         )
     r = jnp.asarray(r)
     state = reduction.lift(r)
