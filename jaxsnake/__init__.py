@@ -14,6 +14,7 @@ Modelling, Mechatronics, and Control* (Springer 2013), chapter 2, as pure functi
 | `Environment` | slopes, pegs and walls beyond the chapter's level plane |
 | `periodic_orbit` | a steady gait as the fixed point of the one-period map, with its Floquet multipliers |
 | `periodic_orbits` | the orbits of a batch of gaits in one compiled program (stability maps) |
+| `steady_grid_sweep` | a grid of gait parameters read on each gait's orbit, as an `xarray.Dataset` |
 | `link_positions`, `link_velocities` | (2.11), (2.12)–(2.14) |
 | `heading`, `forward_velocity` | (2.2), (2.5) |
 | `friction_forces` | (2.16) |
@@ -28,6 +29,7 @@ from ._closed_loop_term import EngineState as EngineState
 from ._fit import FitResult as FitResult
 from ._fit import fit_friction as fit_friction
 from ._grid_sweep import grid_sweep as grid_sweep
+from ._grid_sweep import steady_grid_sweep as steady_grid_sweep
 from ._optimise import AbstractConstraint as AbstractConstraint
 from ._optimise import AbstractObjective as AbstractObjective
 from ._optimise import AugmentedLagrangian as AugmentedLagrangian

@@ -403,3 +403,32 @@ def test_where_newton_does_not_converge_anderson_finds_the_orbit_and_its_jacobia
         assert int(steps) == max_steps if rescued else int(steps) < max_steps
         np.testing.assert_allclose(r, orbit.reduced, atol=1e-8)
         np.testing.assert_allclose(jacobian, orbit.jacobian, atol=1e-6)
+
+
+def test_a_steady_grid_sweep_is_the_orbits_of_its_gaits_as_a_dataset(tmp_path):
+    """`steady_grid_sweep` over amplitude x phase shift: one dimension per parameter, each
+    cell the orbit `periodic_orbit` finds for that gait alone; a parameter that is not the
+    gait's is refused by name."""
+    import xarray as xr
+
+    robot = _robot()
+    grid = {"amplitude": [0.3, 0.5], "phase_shift": [0.6, 0.8, 1.0]}
+    path = tmp_path / "steady.nc"
+    dataset = js.steady_grid_sweep(robot, GAIT, CONTROLLER, grid, out=path)
+    assert dataset["forward_velocity"].dims == ("amplitude", "phase_shift")
+    assert dataset["forward_velocity"].shape == (2, 3)
+    assert bool(dataset["converged"].all())
+    assert dataset["spectral_radius"].attrs["units"] == "1"
+    alone = js.periodic_orbit(robot, js.LateralUndulation(0.5, 2.0, 0.8), CONTROLLER)
+    cell = dataset.sel(amplitude=0.5, phase_shift=0.8)
+    np.testing.assert_allclose(cell["forward_velocity"], alone.forward_velocity, rtol=1e-9)
+    # |u phi'| has a kink at every velocity reversal, which the batch's shared adaptive
+    # steps resolve a little differently from the gait's own: 6e-7 relative, measured.
+    np.testing.assert_allclose(cell["mean_power"], alone.mean_power, rtol=1e-5)
+    np.testing.assert_allclose(cell["spectral_radius"], alone.spectral_radius, rtol=1e-6)
+    # The same gait shape at a larger amplitude moves faster.
+    assert float(dataset["forward_velocity"][1, 1]) > float(dataset["forward_velocity"][0, 1])
+    saved = xr.load_dataset(path)
+    np.testing.assert_array_equal(saved["forward_velocity"], dataset["forward_velocity"])
+    with pytest.raises(ValueError, match="sweeps gait parameters only .* robot.friction.cn"):
+        js.steady_grid_sweep(robot, GAIT, CONTROLLER, {"cn": [5.0, 10.0]})
