@@ -13,14 +13,15 @@ For three gaits of the book's robot (W's: N = 10, viscous $c_t = 1$, $c_n = 10$,
 For each: `jaxsnake.periodic_orbit` from that start, three ways (Newton with chord steps,
 the default; Anderson acceleration, `method="anderson"`; and Anderson without the
 multipliers' Jacobian, `multipliers=False`, which finds the steady motion alone), and a
-plain `jaxsnake.simulate` of K periods saved at every period's start. The rollout's per-period speed (the CM's
-advance along x over the period) and its cross-track offset at each period's start are
-compared with the orbit's; the rollout *reaches* 1e-6 at the first period after which
-both stay within 1e-6 (m/s, m). That rollout, just that long, is then timed beside the
-orbit solves (each to `ORBIT_TOLERANCE` in the reduced state, which gives the speed and
-offset to 1e-6, checked), all at rtol 1e-10, atol 1e-12, compilation excluded (each the median of
-`REPEATS` calls after one that compiles). Each orbit's speed and offset are checked
-against Newton's to the same 1e-6. The orbit's own prediction of that length is
+plain `jaxsnake.simulate` of K periods saved at every period's start. The rollout's
+per-period speed (the CM's advance along x over the period) and its cross-track offset at
+each period's start are compared with the orbit's; the rollout *reaches* 1e-6 at the first
+period after which both stay within 1e-6 (m/s, m). That rollout, just that long, is then
+timed beside the orbit solves (each to `ORBIT_TOLERANCE` in the reduced state, which gives
+the speed and offset to 1e-6, checked), all at rtol 1e-10, atol 1e-12, compilation excluded
+(each the median of `REPEATS` calls after one that compiles). Each orbit's speed and offset
+are checked against a reference orbit (Newton at 1e-9) to 1e-6. The orbit's own prediction
+of that length is
 `PeriodicOrbit.settling_periods(1e-6)` = ⌈log 1e-6 / log ρ⌉, ρ its largest multiplier.
 
 The crossover: the orbit solve costs as much as a rollout of P periods (its time over a

@@ -14,7 +14,7 @@ Modelling, Mechatronics, and Control* (Springer 2013), chapter 2, as pure functi
 | `Environment` | slopes, pegs and walls beyond the chapter's level plane |
 | `periodic_orbit` | a steady gait as the fixed point of the one-period map, with its Floquet multipliers |
 | `periodic_orbits` | the orbits of a batch of gaits in one compiled program (stability maps) |
-| `steady_grid_sweep` | a grid of gait parameters read on each gait's orbit, as an `xarray.Dataset` |
+| `steady_grid_sweep` | a grid of gait parameters read on each gait's orbit, as a Dataset |
 | `link_positions`, `link_velocities` | (2.11), (2.12)–(2.14) |
 | `heading`, `forward_velocity` | (2.2), (2.5) |
 | `friction_forces` | (2.16) |

@@ -83,14 +83,15 @@ def simulate(
       tolerances, the step budget, the adjoint, the initial step); every field left out
       takes its default.
     - `**shortcuts`: `solver`, `rtol`, `atol`, `max_steps`, `adjoint`, `dt0`, the fields of
-      `options` as keywords (`SolveShortcuts`; not both). The solver defaults to `default_solver(robot, controller)`
-      (Dopri8; `MoreauTimeStepping` under exact Coulomb friction or among obstacles, Tsit5
-      under smoothed; `ClosedLoopRosenbrock` or Tsit5 for `TorquePD`, by how stiff its
-      gains make it); the tolerances of the adaptive step to 1e-6 and 1e-8; the step
-      budget to 65536. `adjoint`: how gradients pass through the solve, by default
-      `diffrax.RecursiveCheckpointAdjoint()` (reverse mode with checkpointing, bounded
-      memory and exact gradients of the discretised solve, suited to many parameters);
-      `diffrax.ForwardMode()` suits `jax.jacfwd` with few. `dt0`: the initial step
+      `options` as keywords (`SolveShortcuts`; not both). The solver defaults to
+      `default_solver(robot, controller)` (Dopri8; `MoreauTimeStepping` under exact
+      Coulomb friction or among obstacles, Tsit5 under smoothed; `ClosedLoopRosenbrock` or
+      Tsit5 for `TorquePD`, by how stiff its gains make it); the tolerances of the
+      adaptive step to 1e-6 and 1e-8; the step budget to 65536. `adjoint`: how gradients
+      pass through the solve, by default `diffrax.RecursiveCheckpointAdjoint()` (reverse
+      mode with checkpointing, bounded memory and exact gradients of the discretised
+      solve, suited to many parameters); `diffrax.ForwardMode()` suits `jax.jacfwd` with
+      few. `dt0`: the initial step
       (chosen automatically), or `MoreauTimeStepping`'s constant step (1 ms).
     - `chunk_size`: for a batch, the rollouts integrated together as one system (default
       128, or 32 under `MoreauTimeStepping`: `jaxsnake.sweep`'s defaults per device).
