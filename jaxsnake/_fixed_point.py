@@ -51,7 +51,8 @@ class FixedPointSetup(eqx.Module):
     options: SolveOptions
     tolerance: float = eqx.field(static=True)
     max_steps: int = eqx.field(static=True)
-    chord_contraction: float = eqx.field(static=True, default=0.0)
+    # An array leaf, so that a change of it does not compile the batch's program again.
+    chord_contraction: float | jax.Array = 0.0
 
 
 def newton_fixed_point(gait, r0, robot, controller, setup: FixedPointSetup):

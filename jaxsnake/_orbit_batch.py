@@ -225,6 +225,7 @@ def periodic_orbits(
         default_rtol=DEFAULT_SOLVE_RTOL, default_atol=DEFAULT_SOLVE_ATOL,
     )  # fmt: skip
     map_options = dataclasses.replace(options, adjoint=diffrax.ForwardMode())
-    setup = FixedPointSetup(map_options, float(tolerance), max_newton_steps, CHORD_CONTRACTION)
+    contraction = jnp.asarray(CHORD_CONTRACTION, float)
+    setup = FixedPointSetup(map_options, float(tolerance), max_newton_steps, contraction)
     fields = _orbits(robot, gaits, controller, options, setup, settle_periods)
     return PeriodicOrbit(**fields, robot=robot)
