@@ -49,7 +49,8 @@ last `SETTLE_FRACTION` (10 %) of the iterations, their speeds span (max - min) l
 **Exact Coulomb ground (``--problems coulomb``).** G3C and G19C (`benchmark_problem`) pose
 the same problems on `CoulombFriction(0.1, 1.0)`, integrated by `MoreauTimeStepping` at
 its 1 ms step, with the mean *net* actuator power at most 5 W. There the gradient
-methods are
+methods (SLSQP's Jacobians by `optimise_gait`'s default: forward mode for G3C's three
+free variables, reverse mode for G19C's nineteen) are
 
 - ``slsqp``: `optimise_gait(..., method="slsqp")` on the exact ground from the initial
   gait;
@@ -66,7 +67,7 @@ The grid reference of G3C is `benchmarks/coulomb_tuning.py`.
 
 **Servos (``--problems servo``).** G3R is G3C with the linearising controller replaced by
 `TorquePD(50, 5, max_torque=3)`: the step over all N + 2 velocities at 0.5 ms. Its
-gradient methods take forward-mode Jacobians (three tangents); from its 4 random starts
+gradient methods take forward-mode Jacobians (three tangents); from its 8 random starts
 the homotopy alone runs beside CMA-ES (plain SLSQP stops at a kink of the exact ground
 from the initial gait).
 
@@ -137,7 +138,7 @@ FULL = {
         random_starts=8,
     ),
     # G3R's rollouts are ~25x G3C's (0.5 ms steps over N + 2 unknowns): forward-mode
-    # Jacobians (3 tangents); from 4 random starts the homotopy alone (plain SLSQP stops at
+    # Jacobians (3 tangents); from 8 random starts the homotopy alone (plain SLSQP stops at
     # the exact ground's kinks, measured from the initial gait) against CMA-ES.
     "G3R": dict(
         adam_steps=None,
@@ -147,7 +148,7 @@ FULL = {
         forward=True,
         cma_generations=100,
         cma_seeds=(1,),
-        random_starts=4,
+        random_starts=8,
         random_slsqp=False,
     ),
 }
@@ -308,12 +309,10 @@ def evaluate(gaits, robot, controller, objective, constraint, ts, solver):
 
 def gradient_options(name) -> dict:
     """The tolerances, and the adjoint: forward-mode Jacobians where the problem's settings
-    ask, else reverse mode, named rather than left to `optimise_gait` (whose SLSQP takes
-    forward mode by default for at most eight variables), so that the committed results
-    of G3C, measured in reverse mode, stay what this script runs."""
+    ask, else `optimise_gait`'s default (reverse mode, but forward mode for SLSQP with at
+    most eight free variables: G3C's three)."""
     forward = FULL[name].get("forward", False)
-    adjoint = diffrax.ForwardMode() if forward else diffrax.RecursiveCheckpointAdjoint()
-    return dict(TOL, adjoint=adjoint)
+    return dict(TOL, adjoint=diffrax.ForwardMode()) if forward else dict(TOL)
 
 
 def run_gradient(name, starts, steps, seed=0, gait=None, method="adam"):
