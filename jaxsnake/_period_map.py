@@ -43,24 +43,21 @@ def period_map(robot, gait, controller, options: SolveOptions) -> Callable:
     return mapped
 
 
-def map_jacobian_and_ends(r, robot, gait, controller, options):
-    """The period map at `r`, its Jacobian (forward mode, one tangent a component of `r`)
-    and the rollout's end state, net and absolute work and success (traceable)."""
-    reduction = reduction_of(robot, gait)
-
-    def map_and_ends(r):
-        trajectory = one_period(robot, gait, controller, reduction.lift(r), options)
-        reduced = reduction.reduce(trajectory.x[-1])
-        ends = (trajectory.x[-1], trajectory.work[-1], trajectory.absolute_work[-1])
-        return reduced, (reduced, ends, trajectory.success)
-
-    return jax.jacfwd(map_and_ends, has_aux=True)(r)
-
-
 def map_and_ends(r, robot, gait, controller, options):
     """The period map at `r`, without the Jacobian: one period's plain rollout, and its end
-    state, net and absolute work and success, as `map_jacobian_and_ends` (traceable)."""
+    state, net and absolute work and success (traceable)."""
     reduction = reduction_of(robot, gait)
     trajectory = one_period(robot, gait, controller, reduction.lift(r), options)
     ends = (trajectory.x[-1], trajectory.work[-1], trajectory.absolute_work[-1])
     return reduction.reduce(trajectory.x[-1]), ends, trajectory.success
+
+
+def map_jacobian_and_ends(r, robot, gait, controller, options):
+    """The period map at `r`, its Jacobian (forward mode, one tangent a component of `r`)
+    and, as `map_and_ends`, the map, the rollout's ends and success (traceable)."""
+
+    def with_ends(r):
+        reduced, ends, success = map_and_ends(r, robot, gait, controller, options)
+        return reduced, (reduced, ends, success)
+
+    return jax.jacfwd(with_ends, has_aux=True)(r)
