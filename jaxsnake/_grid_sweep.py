@@ -155,9 +155,10 @@ def _grid_trees(robot, gait, controller, grid: dict) -> _Grid:
     return _Grid(trees, paths, coords, sizes, follow_inertia)
 
 
-def _attributes_and_coordinates(robot, gait, controller, grid: _Grid, dims):
+def _attributes_and_coordinates(robot, gait, controller, grid: _Grid):
     """The Dataset's attributes that name the grid's parameters and the fixed ones, and its
     coordinates with their units."""
+    dims = tuple(grid.coords)
     labels = {path: "swept" for path in grid.paths}
     if grid.follow_inertia:
         labels["robot.inertia"] = "mass * half_length**2 / 3"
@@ -274,12 +275,11 @@ def grid_sweep(
 
     values = jax.vmap(measures)(trajectory)
     values["success"] = trajectory.success
-    dims = tuple(grid.coords)
     # The options the sweep ran with, recorded with the dataset (defaults filled in).
     shortcuts = {k: sweep_kwargs.get(k) for k in SOLVE_FIELDS}
     chosen = solve_options(sweep_kwargs.get("options"), **shortcuts)
     solver = chosen.solver or default_solver(*trees[::2])
-    named, coordinates = _attributes_and_coordinates(robot, gait, controller, grid, dims)
+    named, coordinates = _attributes_and_coordinates(robot, gait, controller, grid)
     attrs = dict(
         t0=t0,
         t1=t1,
@@ -406,8 +406,7 @@ def steady_grid_sweep(
         newton_steps=orbits.newton_steps,
         converged=orbits.converged,
     )
-    dims = tuple(grid.coords)
-    named, coordinates = _attributes_and_coordinates(robot, gait, controller, grid, dims)
+    named, coordinates = _attributes_and_coordinates(robot, gait, controller, grid)
     attrs = dict(
         settle_periods=settle_periods,
         tolerance=float(tolerance),
