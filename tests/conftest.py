@@ -20,11 +20,21 @@ import sys
 # - Without the fusion emitters, XLA:CPU emits its fused loops with its older elemental
 #   emitter, which compiles the suite's rollouts about a quarter faster (and runs them no
 #   slower).
-# Neither changes the floating-point semantics: results agree to rounding (1e-14 on the
-# rollouts and gradients compared). Set in the environment, before JAX is imported, so that
-# the xdist workers and the subprocesses the tests start (the command line, the notebooks'
-# kernels) inherit them. A run may set XLA_FLAGS itself.
-QUICK_COMPILE_FLAGS = ("--xla_backend_optimization_level=0", "--xla_cpu_use_fusion_emitters=false")
+# - Without LLVM's expensive passes (loop and SLP vectorisation, among others), the
+#   backend compilation of three of the heaviest modules took 9 % less time (38.5 s
+#   against 42.5 s over 41 tests, side by side, one core each); viscous, exact-Coulomb
+#   and torque-limited rollouts and a gradient came out bitwise the same as without it.
+# None changes the floating-point semantics (no fast-math). Against XLA's defaults the
+# results differ by rounding alone, which an adaptive step carries on: 2e-8 relative in a
+# 5-s viscous rollout, 2e-13 on exact Coulomb ground, 6e-16 in a gradient. Set in the
+# environment, before JAX is imported, so that the xdist workers and the subprocesses the
+# tests start (the command line, the notebooks' kernels) inherit them. A run may set
+# XLA_FLAGS itself.
+QUICK_COMPILE_FLAGS = (
+    "--xla_backend_optimization_level=0",
+    "--xla_cpu_use_fusion_emitters=false",
+    "--xla_llvm_disable_expensive_passes=true",
+)
 
 
 def _xla_accepts(flags: str) -> bool:
