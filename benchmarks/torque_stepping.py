@@ -15,7 +15,12 @@ Parts (``--part``):
     uncertainty;
   - **WT**: W's viscous robot under `TorquePD(5, 0.5)`, by its default solver and by the
     scheme at several steps, against `ClosedLoopRosenbrock` at rtol 1e-10;
-  - **WR among 24 pegs**: WR's robot in the peg field of `docs/examples/peg-field.toml`.
+- ``obstacles``: what obstacles add to WR's cost, at WR's default step, B rollouts over
+  the peg field's 3 s (after which the head has left the field), side by side in one
+  run: WR on open ground; among the 24 pegs of `docs/examples/peg-field.toml`, with each
+  link resolving its 3 nearest (the default) or its nearest one; and among the same 24
+  pegs, or 4 of them, moved 100 m away, where no contact ever presses, so that what is
+  left is the cost of carrying the contacts through every step.
 - ``pegs``: `docs/examples/peg-field.toml` (amplitude 0.5 rad) under its linearising
   controller and under `TorquePD(50, 5, max_torque=3)`: the largest contact force and
   penetration, and how far the joints leave their reference.
@@ -60,6 +65,7 @@ from benchmarks.workload import (  # noqa: E402
     timed_sweep,
     wc_friction,
 )
+from jaxsnake._solver_rules import default_step  # noqa: E402
 from jaxsnake.control import joint_state  # noqa: E402
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -67,11 +73,11 @@ RESULTS = os.path.join(HERE, "results")
 PEG_FIELD = os.path.join(os.path.dirname(HERE), "docs", "examples", "peg-field.toml")
 FULL = dict(
     batch=256, reference=8, t1=10.0, steps_ms=(0.5, 1.0, 2.0, 4.0), repeats=1, peg_t1=3.0,
-    mujoco_batch=64, mujoco_probe=8,
+    mujoco_batch=64, mujoco_probe=8, obstacle_batch=64,
 )  # fmt: skip
 QUICK = dict(
     batch=8, reference=2, t1=2.0, steps_ms=(1.0, 2.0), repeats=1, peg_t1=0.5,
-    mujoco_batch=4, mujoco_probe=2,
+    mujoco_batch=4, mujoco_probe=2, obstacle_batch=4,
 )  # fmt: skip
 MUJOCO_REFERENCE_DT = 0.00025
 MUJOCO_CANDIDATE_DTS = (0.004, 0.003, 0.002, 0.0015, 0.001, 0.00075, 0.0005)
@@ -195,15 +201,50 @@ def run_cost(cfg):
         )
         out["WT"].append(entry)
 
-    # WR among the peg field's 24 pegs.
-    pegged = make_robot(friction=wc_friction())
-    pegged = jaxsnake.SnakeRobot(
-        pegged.n_links, pegged.half_length, pegged.mass, pegged.friction,
-        environment=peg_environment(),
-    )  # fmt: skip
-    entry, _ = timed("WR among 24 pegs", pegged, wr_controller())
-    entry["cost_ratio_to_WR_cpu"] = entry["cpu_ms"] / out["WR"][0]["cpu_ms"]
-    out["WR_pegs"] = entry
+    return out
+
+
+def run_obstacles(cfg):
+    """WR's cost on open ground and among pegs near and far, at WR's default step."""
+    batch, t1 = cfg["obstacle_batch"], cfg["peg_t1"]
+    params = draw_parameters(batch)
+    ts = jnp.asarray([t1 / 2, t1])
+    open_ground = make_robot(friction=wc_friction())
+    field = peg_environment()
+    away = np.asarray([0.0, 100.0, 0.0])  # (x, y, radius): 100 m off, the same radii
+
+    def among(pegs):
+        environment = jaxsnake.Environment(pegs=pegs, link_half_width=field.link_half_width)
+        return jaxsnake.SnakeRobot(
+            open_ground.n_links, open_ground.half_length, open_ground.mass,
+            open_ground.friction, environment=environment,
+        )  # fmt: skip
+
+    nearest_one = dict(solver=jaxsnake.MoreauTimeStepping(contacts_per_link=1))
+    pegs = np.asarray(field.pegs)
+    cases = [
+        ("open ground", open_ground, {}),
+        ("24 pegs, 3 nearest per link (default)", among(pegs), {}),
+        ("24 pegs, the nearest per link", among(pegs), nearest_one),
+        ("24 pegs 100 m away", among(pegs + away), {}),
+        ("4 pegs 100 m away", among(pegs[:4] + away), {}),
+    ]
+    step = default_step(open_ground, wr_controller(), jaxsnake.MoreauTimeStepping())
+    out = {"batch": batch, "t1": t1, "step_ms": float(step) * 1e3, "rows": []}
+    for label, robot, kwargs in cases:
+        timing, trajectory = timed_sweep(
+            robot, make_gait(params), wr_controller(), t1, ts=ts, repeats=cfg["repeats"],
+            **kwargs,
+        )  # fmt: skip
+        entry = {
+            "what": label,
+            **per_rollout(timing, batch),
+            "all_succeeded": bool(np.asarray(trajectory.success).all()),
+        }
+        open_cpu = out["rows"][0]["cpu_ms"] if out["rows"] else entry["cpu_ms"]
+        entry["cost_ratio_to_open_cpu"] = entry["cpu_ms"] / open_cpu
+        log(f"  WR, {label}: {entry['cpu_ms']:.3g} ms CPU / rollout")
+        out["rows"].append(entry)
     return out
 
 
@@ -397,19 +438,6 @@ def report(results, quick) -> str:
                     f"{entry['steps_max']} steps",
                 ]
             )
-        pegs = cost["WR_pegs"]
-        rows.append(
-            [
-                "WR among 24 pegs, 1 ms",
-                f"{pegs['cpu_ms']:.3g}",
-                f"{pegs['cpu_ms'] / w:.1f}",
-                "–",
-                f"≤ {TARGETS['WR_pegs']:g}x WR (1 ms): "
-                f"{'met' if pegs['cost_ratio_to_WR_cpu'] <= TARGETS['WR_pegs'] else 'not met'} "
-                f"({pegs['cost_ratio_to_WR_cpu']:.2f}x)",
-                "all succeeded" if pegs["all_succeeded"] else "some failed",
-            ]
-        )
         lines += [
             markdown_table(
                 ["what", "CPU ms / rollout", "x W", "speed error", "target", "notes"], rows
@@ -488,6 +516,37 @@ def report(results, quick) -> str:
             "agree in kind, not to tolerance.",
             "",
         ]
+    obstacles = results.get("obstacles")
+    if obstacles:
+        lines += [
+            f"## What obstacles cost (WR, B = {obstacles['batch']}, {obstacles['t1']:g} s at "
+            f"its default step, {obstacles['step_ms']:g} ms)",
+            "",
+            markdown_table(
+                ["WR", "CPU ms / rollout", "x WR on open ground", "target", "notes"],
+                [
+                    [
+                        row["what"],
+                        f"{row['cpu_ms']:.3g}",
+                        f"{row['cost_ratio_to_open_cpu']:.2f}",
+                        (
+                            f"≤ {TARGETS['WR_pegs']:g}x: "
+                            f"{'met' if row['cost_ratio_to_open_cpu'] <= TARGETS['WR_pegs'] else 'not met'}"
+                        )
+                        if k == 1
+                        else "–",
+                        "all succeeded" if row["all_succeeded"] else "some failed",
+                    ]
+                    for k, row in enumerate(obstacles["rows"])
+                ],
+            ),
+            "",
+            "The pegs moved 100 m away press nowhere: what they cost is that of carrying "
+            "every contact through every step (its gap to each peg, the nearest ones' rows "
+            "in the step's convex problem, and each peg's impulse on each link in the "
+            "state).",
+            "",
+        ]
     pegs = results.get("pegs")
     if pegs:
         lines += [
@@ -526,7 +585,9 @@ def report(results, quick) -> str:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true")
-    parser.add_argument("--part", choices=("cost", "pegs", "mujoco", "all"), default="all")
+    parser.add_argument(
+        "--part", choices=("cost", "obstacles", "pegs", "mujoco", "all"), default="all"
+    )
     args = parser.parse_args(argv)
     cfg = QUICK if args.quick else FULL
     suffix = "-quick" if args.quick else ""
@@ -543,6 +604,11 @@ def main(argv=None) -> int:
     if args.part in ("cost", "all"):
         log("Cost and accuracy")
         results["cost"] = run_cost(cfg)
+    if args.part in ("obstacles", "all"):
+        log("What obstacles cost")
+        results["obstacles"] = run_obstacles(cfg)
+        # Measured before this part: the peg field at 1 ms against WR at 0.5 ms.
+        results.get("cost", {}).pop("WR_pegs", None)
     if args.part in ("mujoco", "all"):
         log("Against MuJoCo")
         results["mujoco"] = run_mujoco(cfg)

@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 import jaxsnake
+from jaxsnake._solvers.step_terms import smallest
 from jaxsnake.environment import Environment, contact_geometry
 from jaxsnake.kinematics import contact_gaps, link_positions, link_velocities
 
@@ -368,6 +369,19 @@ def test_gradients_with_respect_to_the_gait_and_the_pegs_match_finite_difference
     fd_offset = (distance(0.5, eps) - distance(0.5, -eps)) / (2 * eps)
     assert float(d_amplitude) == pytest.approx(float(fd_amplitude), rel=1e-3, abs=1e-6)
     assert float(d_offset) == pytest.approx(float(fd_offset), rel=1e-3, abs=1e-6)
+
+
+@pytest.mark.parametrize("k", [1, 4, 7])
+def test_the_nearest_contacts_are_those_top_k_picks_ties_and_all(k):
+    # The step picks each link's nearest contacts by k passes of argmin; they must be
+    # exactly lax.top_k's of the negated gaps, order and ties included (equal gaps: the
+    # lower index first).
+    rng = np.random.default_rng(7)
+    gaps = jnp.asarray(rng.integers(-3, 6, size=(5, 3, 7)) * 0.01)  # many ties
+    values, indices = smallest(gaps, k)
+    negated, expected = jax.lax.top_k(-gaps, k)
+    np.testing.assert_array_equal(np.asarray(indices), np.asarray(expected))
+    np.testing.assert_array_equal(np.asarray(values), -np.asarray(negated))
 
 
 def test_resolving_only_the_nearest_contacts_changes_nothing_until_a_link_needs_more():

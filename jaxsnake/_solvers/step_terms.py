@@ -124,6 +124,23 @@ def step_impulse(
     )
 
 
+def smallest(values, k: int):
+    """The `k` smallest of `values` along its last axis, ascending, and their indices (the
+    lower index first among equal values), as `jax.lax.top_k` of `-values` gives them.
+
+    By `k` passes of `argmin`, each masking the one it found: for the few contacts a link
+    resolves, this is far quicker than `top_k`, which XLA:CPU lowers to a sort with a
+    called comparator (what obstacles cost: `benchmarks/results/torque-stepping.md`)."""
+    positions = jnp.arange(values.shape[-1])
+    found, indices = [], []
+    for _ in range(k):
+        index = jnp.argmin(values, axis=-1)
+        found.append(jnp.take_along_axis(values, index[..., None], axis=-1)[..., 0])
+        indices.append(index)
+        values = jnp.where(positions == index[..., None], jnp.inf, values)
+    return jnp.stack(found, axis=-1), jnp.stack(indices, axis=-1)
+
+
 def contacts_per_link_of(environment, contacts_per_link):
     """The number of contacts per link a step resolves: `"auto"` made a number for this
     environment's pegs and walls; None (all) and numbers as given."""
@@ -250,8 +267,8 @@ def contact_terms(
         # The nearest M contacts of each link; a link that penetrates the next one too
         # would need more, so that step fails.
         moved = [jnp.moveaxis(a, 0, -1) for a in (gap, nx, ny, lever_x, lever_y, warm_normal)]
-        nearest, order = jax.lax.top_k(-jax.lax.stop_gradient(moved[0]), contacts_per_link + 1)
-        overflow = jnp.any(nearest[..., -1] >= 0, axis=0)
+        nearest, order = smallest(jax.lax.stop_gradient(moved[0]), contacts_per_link + 1)
+        overflow = jnp.any(nearest[..., -1] <= 0, axis=0)
         selected = order[..., :-1]
         gap, nx, ny, lever_x, lever_y, warm_normal = (
             jnp.moveaxis(jnp.take_along_axis(a, selected, axis=-1), -1, 0) for a in moved
