@@ -15,12 +15,14 @@ cost.
   contact components), with 6 (120) and with all 24 (480), B = 32, t1 = 10 s.
 
 Writes `benchmarks/results/environments.{json,md}` atomically (`--quick`:
-`environments-quick.*`).
+`environments-quick.*`); `--part slope` or `--part obstacles` reruns one part and keeps
+the other's results from the file.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import time
 
@@ -119,20 +121,33 @@ def obstacle_cost(batch, t1):
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="a coarse grid and fewer steps")
+    parser.add_argument(
+        "--part",
+        choices=("slope", "obstacles", "all"),
+        default="all",
+        help="rerun one part, keeping the other's results from the existing file",
+    )
     args = parser.parse_args(argv)
-    grid = np.linspace(0.0, 0.08, 9 if args.quick else 17)
-    t1 = 8.0 if args.quick else 12.0
-    bisections = 2 if args.quick else 8
-    slope_rows = []
-    for amplitude in (0.3, 0.5, 0.7):
-        log(f"slope: amplitude {amplitude}")
-        slope_rows.append(reversal(amplitude, grid, t1, bisections))
-        log(f"  reversal at {slope_rows[-1].get('reversal')}")
-    log("obstacles")
-    cost = obstacle_cost(8 if args.quick else 32, 4.0 if args.quick else 10.0)
-    data = dict(machine=machine_info(), t1=t1, slope=slope_rows, obstacles=cost)
     suffix = "-quick" if args.quick else ""
-    atomic_write_json(os.path.join(RESULTS, f"environments{suffix}.json"), data)
+    path = os.path.join(RESULTS, f"environments{suffix}.json")
+    data = dict(machine=machine_info())
+    if args.part != "all":
+        with open(path) as file:
+            data = {**json.load(file), **data}
+    if args.part in ("slope", "all"):
+        grid = np.linspace(0.0, 0.08, 9 if args.quick else 17)
+        data["t1"] = 8.0 if args.quick else 12.0
+        bisections = 2 if args.quick else 8
+        data["slope"] = []
+        for amplitude in (0.3, 0.5, 0.7):
+            log(f"slope: amplitude {amplitude}")
+            data["slope"].append(reversal(amplitude, grid, data["t1"], bisections))
+            log(f"  reversal at {data['slope'][-1].get('reversal')}")
+    if args.part in ("obstacles", "all"):
+        log("obstacles")
+        data["obstacles"] = obstacle_cost(8 if args.quick else 32, 4.0 if args.quick else 10.0)
+    t1, slope_rows, cost = data["t1"], data["slope"], data["obstacles"]
+    atomic_write_json(path, data)
     lines = [
         "# Environments: uphill reversal and the cost of obstacles",
         "",

@@ -129,7 +129,8 @@ class MoreauTimeStepping(diffrax.AbstractSolver):
       step's problem, plus 32.
     - `contacts_per_link`: among obstacles (`jaxsnake.Environment`), each step resolves
       only the contacts of each link that are nearest (smallest gap at the step's
-      midpoint), this many of them, so that far obstacles cost nothing; a step in which
+      midpoint), this many of them, so that the step's problem does not grow with the
+      obstacles (each one's gap is still found every step); a step in which
       a link penetrates more obstacles than this fails (reported, never silent). Default
       `"auto"`: three pegs, and both ends of two walls (a link in a corner), so 3 among
       pegs alone and 7 among pegs and walls. None resolves every contact.
