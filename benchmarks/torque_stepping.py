@@ -229,12 +229,13 @@ def run_obstacles(cfg):
         ("24 pegs 100 m away", among(pegs + away), {}),
         ("4 pegs 100 m away", among(pegs[:4] + away), {}),
     ]
+    # Every row at open ground's default step, given: a comparison at one step.
     step = default_step(open_ground, wr_controller(), jaxsnake.MoreauTimeStepping())
     out = {"batch": batch, "t1": t1, "step_ms": float(step) * 1e3, "rows": []}
     for label, robot, kwargs in cases:
         timing, trajectory = timed_sweep(
             robot, make_gait(params), wr_controller(), t1, ts=ts, repeats=cfg["repeats"],
-            **kwargs,
+            dt0=jnp.asarray(step), **kwargs,
         )  # fmt: skip
         entry = {
             "what": label,
