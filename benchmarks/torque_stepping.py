@@ -608,8 +608,6 @@ def main(argv=None) -> int:
     if args.part in ("obstacles", "all"):
         log("What obstacles cost")
         results["obstacles"] = run_obstacles(cfg)
-        # Measured before this part: the peg field at 1 ms against WR at 0.5 ms.
-        results.get("cost", {}).pop("WR_pegs", None)
     if args.part in ("mujoco", "all"):
         log("Against MuJoCo")
         results["mujoco"] = run_mujoco(cfg)
