@@ -18,9 +18,12 @@ Parts (``--part``):
 - ``obstacles``: what obstacles add to WR's cost, at WR's default step, B rollouts over
   the peg field's 3 s (after which the head has left the field), side by side in one
   run: WR on open ground; among the 24 pegs of `docs/examples/peg-field.toml`, with each
-  link resolving its 3 nearest (the default) or its nearest one; and among the same 24
-  pegs, or 4 of them, moved 100 m away, where no contact ever presses, so that what is
-  left is the cost of carrying the contacts through every step.
+  link resolving its 3 nearest (the default) or its nearest one; with contacts that
+  have friction (`contact_friction = 0`: the same motion, with each contact's tangential
+  component in the step); and among the same 24 pegs, or 4 of them, moved 100 m away,
+  where no contact ever presses, so that what is left is the cost of carrying the
+  contacts through every step. The contacts are frictionless (the default) in every other
+  row.
 - ``pegs``: `docs/examples/peg-field.toml` (amplitude 0.5 rad) under its linearising
   controller and under `TorquePD(50, 5, max_torque=3)`: the largest contact force and
   penetration, and how far the joints leave their reference.
@@ -213,8 +216,10 @@ def run_obstacles(cfg):
     field = peg_environment()
     away = np.asarray([0.0, 100.0, 0.0])  # (x, y, radius): 100 m off, the same radii
 
-    def among(pegs):
-        environment = jaxsnake.Environment(pegs=pegs, link_half_width=field.link_half_width)
+    def among(pegs, **contact):
+        environment = jaxsnake.Environment(
+            pegs=pegs, link_half_width=field.link_half_width, **contact
+        )
         return jaxsnake.SnakeRobot(
             open_ground.n_links, open_ground.half_length, open_ground.mass,
             open_ground.friction, environment=environment,
@@ -226,6 +231,11 @@ def run_obstacles(cfg):
         ("open ground", open_ground, {}),
         ("24 pegs, 3 nearest per link (default)", among(pegs), {}),
         ("24 pegs, the nearest per link", among(pegs), nearest_one),
+        (
+            "24 pegs, contacts with friction (contact_friction = 0)",
+            among(pegs, contact_friction=0.0),
+            {},
+        ),
         ("24 pegs 100 m away", among(pegs + away), {}),
         ("4 pegs 100 m away", among(pegs[:4] + away), {}),
     ]
@@ -466,7 +476,10 @@ def report(results, quick) -> str:
                     + [f"{e['relative_errors'][k]:.2%}" for e in cost["WR"]]
                     for k, (gait, limit, spread, settled) in enumerate(
                         zip(
-                            ref["gaits"], ref["limit"], ref["spread_relative"], ref["settled"],
+                            ref["gaits"],
+                            ref["limit"],
+                            ref["spread_relative"],
+                            ref["settled"],
                             strict=True,
                         )
                     )
@@ -480,7 +493,14 @@ def report(results, quick) -> str:
             f"## WR against MuJoCo {peer['mujoco']}'s position-servoed chain on a plane",
             "",
             markdown_table(
-                ["what", "step", "CPU ms / rollout", "wall ms / rollout", "jaxsnake faster (CPU)", "target"],
+                [
+                    "what",
+                    "step",
+                    "CPU ms / rollout",
+                    "wall ms / rollout",
+                    "jaxsnake faster (CPU)",
+                    "target",
+                ],
                 [
                     [
                         f"jaxsnake WR, MoreauTimeStepping (B = {peer['batch']})",
@@ -508,7 +528,10 @@ def report(results, quick) -> str:
             "",
             "MuJoCo's step search (largest error of the final CM positions against its "
             "reference step, on the probe rollouts): "
-            + ", ".join(f"{row['dt'] * 1e3:g} ms {row['max_relative_error']:.1%}" for row in peer["step_search"])
+            + ", ".join(
+                f"{row['dt'] * 1e3:g} ms {row['max_relative_error']:.1%}"
+                for row in peer["step_search"]
+            )
             + ".",
             "",
             f"MuJoCo's forward speed over the second half is {peer['forward_speed_ratio_median']:.2f}x "

@@ -42,10 +42,14 @@ no stability bound on the step.
   first-order geometry. The damping $c = 2\zeta\sqrt{\kappa m}$ (critical for one link at
   $\zeta = 1$, the default) dissipates $c\,\dot g^2$; contact friction dissipates like the
   ground's.
-- **Contact friction.** Coulomb friction with coefficient `contact_friction` $\mu_c$
-  along the contact's tangent, bounded by $\mu_c$ times the contact's normal force of the
-  previous step (so the step's problem stays convex), with stick resolved as for the
-  ground.
+- **Contact friction.** Without `contact_friction` (the default) contacts are
+  frictionless, and each contributes its normal component alone to the step's problem.
+  With a coefficient $\mu_c \ge 0$, a contact adds Coulomb friction along its tangent,
+  bounded by $\mu_c$ times the contact's normal force of the previous step (so the
+  step's problem stays convex), with stick resolved as for the ground. `contact_friction=0`
+  moves as the frictionless default does but keeps the tangential components, so that a
+  gradient with respect to $\mu_c$ exists; the frictionless default is the cheaper step
+  among obstacles (`benchmarks/results/torque-stepping.md`).
 """
 
 from __future__ import annotations
@@ -100,7 +104,10 @@ class Environment(eqx.Module):
     - `contact_stiffness`: $\kappa$ (N/m), positive; default $10^5$.
     - `contact_damping_ratio`: $\zeta \ge 0$, the damping $c = 2\zeta\sqrt{\kappa m}$;
       default 1.
-    - `contact_friction`: the Coulomb coefficient $\mu_c \ge 0$ at a contact; default 0.
+    - `contact_friction`: the Coulomb coefficient $\mu_c \ge 0$ at a contact, or None
+      (the default) for frictionless contacts, whose step has no tangential components.
+      Whether contacts have friction is fixed with the environment's structure, so a
+      batch of environments either all have it (numbers, zeros included) or none.
     - `g`: the gravitational acceleration of the slope's in-plane pull (m/s²); default
       9.81. The normal load of a Coulomb law uses that law's own `g` times $\cos\beta$.
     """
@@ -127,7 +134,11 @@ class Environment(eqx.Module):
         Parameter(
             "contact_damping_ratio", "1", "of a contact; 1 is critical for one link", default=1.0
         ),
-        Parameter("contact_friction", "1", "Coulomb coefficient at a contact", default=0.0),
+        Parameter(
+            "contact_friction",
+            "1",
+            "Coulomb coefficient at a contact; leave it out for frictionless contacts",
+        ),
     )
 
     slope: Float[Array, "*batch"]
@@ -137,7 +148,7 @@ class Environment(eqx.Module):
     link_half_width: Float[Array, "*batch"]
     contact_stiffness: Float[Array, "*batch"]
     contact_damping_ratio: Float[Array, "*batch"]
-    contact_friction: Float[Array, "*batch"]
+    contact_friction: Float[Array, "*batch"] | None
     g: Float[Array, "*batch"]
 
     def __init__(
@@ -149,7 +160,7 @@ class Environment(eqx.Module):
         link_half_width=DEFAULT_LINK_HALF_WIDTH,
         contact_stiffness=DEFAULT_CONTACT_STIFFNESS,
         contact_damping_ratio=1.0,
-        contact_friction=0.0,
+        contact_friction=None,
         g=9.81,
     ):
         self.slope = as_float_array("slope", slope)
@@ -159,7 +170,11 @@ class Environment(eqx.Module):
         self.link_half_width = as_float_array("link_half_width", link_half_width)
         self.contact_stiffness = as_float_array("contact_stiffness", contact_stiffness)
         self.contact_damping_ratio = as_float_array("contact_damping_ratio", contact_damping_ratio)
-        self.contact_friction = as_float_array("contact_friction", contact_friction)
+        self.contact_friction = (
+            None
+            if contact_friction is None
+            else as_float_array("contact_friction", contact_friction)
+        )
         self.g = as_float_array("g", g)
 
     def __check_init__(self):
@@ -177,7 +192,8 @@ class Environment(eqx.Module):
         check_positive("link_half_width", self.link_half_width)
         check_positive("contact_stiffness", self.contact_stiffness)
         check_nonnegative("contact_damping_ratio", self.contact_damping_ratio)
-        check_nonnegative("contact_friction", self.contact_friction)
+        if self.contact_friction is not None:
+            check_nonnegative("contact_friction", self.contact_friction)
         check_positive("g", self.g)
 
     @property
@@ -196,6 +212,12 @@ class Environment(eqx.Module):
     @property
     def has_obstacles(self) -> bool:
         return self.n_obstacles > 0
+
+    @property
+    def has_contact_friction(self) -> bool:
+        """Whether a contact has a tangential (Coulomb) component: `contact_friction` is
+        given, even as 0."""
+        return self.contact_friction is not None
 
     def slope_acceleration(self):
         r"""The in-plane gravity per unit mass, $g\sin\beta\,\mathbf d$: `(a_x, a_y)`."""

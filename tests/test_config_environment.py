@@ -81,11 +81,15 @@ def test_a_table_starts_from_the_defaults_of_environment_and_writes_back(tmp_pat
     assert config["environment"]["contact_stiffness"] == float(default.contact_stiffness)
     assert config["environment"]["link_half_width"] == float(default.link_half_width)
     assert "walls" not in config["environment"]
+    # Contacts are frictionless unless the table gives them a coefficient.
+    assert "contact_friction" not in config["environment"]
     text = C.dump_config(config)
     assert "# N/m" in text and "rows [x, y, radius]" in text
     assert C.validate(C.merge(C.default_config(), tomllib.loads(text))) == config
     robot, _, _, _ = C.build(config)
     assert robot.environment.n_pegs == 1 and robot.environment.n_walls == 0
+    assert robot.environment.contact_friction is None
+    assert not robot.environment.has_contact_friction
 
 
 def test_without_the_table_the_plane_is_level_and_open_and_empty_rows_are_no_obstacles():

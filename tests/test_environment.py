@@ -17,7 +17,8 @@ import numpy as np
 import pytest
 
 import jaxsnake
-from jaxsnake._solvers.step_terms import smallest
+from jaxsnake._solvers.moreau_time_stepping import initial_solver_state
+from jaxsnake._solvers.step_terms import contacts_resolved, smallest
 from jaxsnake.environment import Environment, contact_geometry
 from jaxsnake.kinematics import contact_gaps, link_positions, link_velocities
 
@@ -327,6 +328,45 @@ def test_contact_friction_along_a_wall_decelerates_at_mu_c_g_sin_beta():
     speed = np.asarray(trajectory.velocity[:, 0])
     deceleration = -np.diff(speed[5:]) / np.diff(np.asarray(ts[5:]))
     np.testing.assert_allclose(deceleration, mu_c * G * np.sin(beta), rtol=1e-3)
+
+
+@pytest.mark.parametrize(
+    "controller",
+    [CONTROLLER, jaxsnake.TorquePD(50.0, 5.0, max_torque=3.0)],
+    ids=["linearising", "torque-limited"],
+)
+def test_frictionless_contacts_move_as_zero_contact_friction_with_a_smaller_step(controller):
+    # Without contact_friction the step drops each contact's tangential component; with
+    # contact_friction = 0 that component is there, its bound zero. The motion is the same.
+    near = peg_row(offset=0.1)[np.abs(peg_row()[:, 0]) < 0.5]
+    gait = jaxsnake.LateralUndulation(0.5, 2.0, 0.6)
+    ts = jnp.linspace(0, 0.8, 5)
+    friction = jaxsnake.ViscousFriction(1.0, 10.0)
+
+    def run(**contact):
+        robot = jaxsnake.SnakeRobot(
+            6, 0.07, 1.0, friction, environment=Environment(pegs=near, **contact)
+        )
+        trajectory = jaxsnake.simulate(
+            robot, gait, controller, 0.8, x0=state(6, angle=np.pi), ts=ts
+        )
+        assert bool(trajectory.success)
+        return robot, trajectory
+
+    frictionless, free = run()
+    zero, held = run(contact_friction=0.0)
+    _, rubbed = run(contact_friction=0.5)
+    assert not frictionless.environment.has_contact_friction
+    modes = lambda robot: initial_solver_state(robot, (), jnp.float64, "auto")[1].shape[0]
+    _, resolved, _ = contacts_resolved(frictionless, "auto")
+    assert resolved > 0
+    assert modes(zero) - modes(frictionless) == resolved * 6  # a component less per contact
+    assert float(jnp.max(jnp.abs(free.contact_impulse))) > 0.01  # the pegs are pressed
+    np.testing.assert_allclose(free.x, held.x, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(free.contact_impulse, held.contact_impulse, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(free.u, held.u, rtol=0, atol=1e-8)
+    # Contact friction, where there is some, changes the motion: the comparison can fail.
+    assert float(jnp.max(jnp.abs(rubbed.x[-1] - free.x[-1]))) > 1e-4
 
 
 def test_a_sweep_over_peg_layouts_matches_rollouts_one_by_one():

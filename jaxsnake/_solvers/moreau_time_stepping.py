@@ -218,14 +218,15 @@ def initial_solver_state(
 ):
     """The warm start before the first step: no impulse, every component classified by
     its velocity (mode 2), no contact force. The step's problem has 2N ground components,
-    N - 1 joint torques when the shape is not prescribed, and a normal and a tangential
-    one for each of the M N contacts it resolves; the contact forces are kept for all C N
-    contacts. Its unknowns are the three velocities of (2.45b) or all N + 2."""
-    every, resolved = contacts_resolved(robot, contacts_per_link)
+    N - 1 joint torques when the shape is not prescribed, and a normal one (and a
+    tangential one, where contacts have friction) for each of the M N contacts it
+    resolves; the contact forces are kept for all C N contacts. Its unknowns are the three
+    velocities of (2.45b) or all N + 2."""
+    every, resolved, rows = contacts_resolved(robot, contacts_per_link)
     n = robot.n_links
     unknowns, joints = (3, 0) if prescribed_shape else (n + 2, n - 1)
     return (
         jnp.zeros((unknowns,) + batch, dtype),
-        jnp.full((2 * n + joints + 2 * resolved * n,) + batch, 2, jnp.int32),
+        jnp.full((2 * n + joints + rows * resolved * n,) + batch, 2, jnp.int32),
         jnp.zeros((every * n,) + batch, dtype),
     )

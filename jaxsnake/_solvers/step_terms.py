@@ -150,15 +150,18 @@ def contacts_per_link_of(environment, contacts_per_link):
     return contacts_per_link
 
 
-def contacts_resolved(robot: SnakeRobot, contacts_per_link) -> tuple[int, int]:
-    """(C, M): the contacts of a link with every obstacle, and how many of them (the
-    nearest) each step resolves; (0, 0) without obstacles."""
+def contacts_resolved(robot: SnakeRobot, contacts_per_link) -> tuple[int, int, int]:
+    """(C, M, R): the contacts of a link with every obstacle, how many of them (the
+    nearest) each step resolves, and the step's components per resolved contact (its
+    normal, and a tangential one where contacts have friction); (0, 0, 0) without
+    obstacles."""
     if not robot.has_obstacles:
-        return 0, 0
+        return 0, 0, 0
     environment = robot.environment
     every = environment.n_pegs + 2 * environment.n_walls
     contacts_per_link = contacts_per_link_of(environment, contacts_per_link)
-    return every, every if contacts_per_link is None else min(every, contacts_per_link)
+    resolved = every if contacts_per_link is None else min(every, contacts_per_link)
+    return every, resolved, 2 if environment.has_contact_friction else 1
 
 
 class Contacts(eqx.Module):
@@ -175,21 +178,23 @@ class Contacts(eqx.Module):
 
 
 def contact_forces(environment, contact: Contacts, force, h, n):
-    """The contact components' forces `force` (normal, then tangential) as link forces:
+    """The contact components' forces `force` (normal, then tangential where contacts
+    have friction) as link forces:
     `(f_x, f_y, moment, impulses, normal)`, the force on each link and its moment about
     the link's CM `(N, *B)`, the step's impulses per obstacle (for the state's
     quadratures, a list of the x and y parts) and every contact's normal force (the next
     step's warm start)."""
     pairs = contact.normal_x.shape[0]
-    lam, f_tangent = force[:pairs], force[pairs:]
     shape = contact.normal_x.shape
     nx, ny = (
         contact.normal_x.reshape((-1, n) + shape[1:]),
         contact.normal_y.reshape((-1, n) + shape[1:]),
     )
-    lam = lam.reshape(nx.shape)
-    f_tangent = f_tangent.reshape(nx.shape)
-    cf_x, cf_y = lam * nx - f_tangent * ny, lam * ny + f_tangent * nx  # (C, N, *B)
+    lam = force[:pairs].reshape(nx.shape)
+    cf_x, cf_y = lam * nx, lam * ny  # (C, N, *B)
+    if environment.has_contact_friction:
+        f_tangent = force[pairs:].reshape(nx.shape)
+        cf_x, cf_y = cf_x - f_tangent * ny, cf_y + f_tangent * nx
     lever_x = contact.lever_x.reshape(nx.shape)
     lever_y = contact.lever_y.reshape(nx.shape)
     moment = jnp.sum(lever_x * cf_y - lever_y * cf_x, axis=0)
@@ -286,21 +291,24 @@ def contact_terms(
     columns = point_jacobian(lever_x, lever_y, arm_x, arm_y)
     flat = lambda a: a.reshape((-1,) + a.shape[2:])
     normal_jac = tuple(flat(nx * dx + ny * dy) for dx, dy in columns)
-    tangent_jac = tuple(flat(-ny * dx + nx * dy) for dx, dy in columns)
     normal_free = flat(nx * point_vx + ny * point_vy)
+    # Built only for frictional contacts (XLA drops what is unused anyway).
+    tangent_jac = tuple(flat(-ny * dx + nx * dy) for dx, dy in columns)
     tangent_free = flat(-ny * point_vx + nx * point_vy)
     stiffness = environment.contact_stiffness
     damping = 2 * environment.contact_damping_ratio * jnp.sqrt(stiffness * robot.mass)
     # The averaged gap (g_n + g_{n+1}) / 2 = g_mid + (h / 4) (v_{n+1} - v_n).
     gap_average = flat(gap - 0.25 * h * old_normal_velocity)
-    bound = flat(environment.contact_friction * warm_normal)
-    pieces = _concatenate_pieces(
-        _contact_pieces(gap_average, stiffness, damping, h),
-        _coulomb_pieces(bound, bound, stick_velocity),
-    )
+    pieces = _contact_pieces(gap_average, stiffness, damping, h)
+    jac, free = normal_jac, normal_free
+    if environment.has_contact_friction:
+        bound = flat(environment.contact_friction * warm_normal)
+        pieces = _concatenate_pieces(pieces, _coulomb_pieces(bound, bound, stick_velocity))
+        jac = tuple(jnp.concatenate([a, b]) for a, b in zip(jac, tangent_jac, strict=True))
+        free = jnp.concatenate([free, tangent_free])
     return Contacts(
-        jac=tuple(jnp.concatenate([a, b]) for a, b in zip(normal_jac, tangent_jac, strict=True)),
-        free=jnp.concatenate([normal_free, tangent_free]),
+        jac=jac,
+        free=free,
         pieces=pieces,
         normal_x=flat(nx),
         normal_y=flat(ny),

@@ -135,8 +135,12 @@ def _environment_text(environment) -> str:
         text += (
             f"; link half-width {_number(environment.link_half_width)} m, contact stiffness "
             f"{_number(environment.contact_stiffness)} N/m, damping ratio "
-            f"{_number(environment.contact_damping_ratio)}, contact friction "
-            f"{_number(environment.contact_friction)}"
+            f"{_number(environment.contact_damping_ratio)}, "
+            + (
+                f"contact friction {_number(environment.contact_friction)}"
+                if environment.has_contact_friction
+                else "frictionless contacts"
+            )
         )
     return text
 

@@ -36,7 +36,7 @@ walls = [[0.0, -0.5, 1.5707963267948966]]        # rows [x, y, angle of the norm
 link_half_width = 0.03       # m
 contact_stiffness = 100000.0 # N/m
 contact_damping_ratio = 1.0
-contact_friction = 0.0
+# contact_friction = 0.3     # Coulomb coefficient at a contact; frictionless without it
 
 [simulation]
 t1 = 20.0
@@ -55,8 +55,8 @@ chunk_size = 128                                  # rollouts integrated together
 # environment.slope = [0.0, 0.1]  # a parameter by its table (or plainly: slope = [...])
 ```
 
-Obstacles (pegs, walls) are resolved only by `MoreauTimeStepping`, under `linearising_pd`
-with exact Coulomb friction (no `smoothing`) or viscous friction; other combinations are
+Obstacles (pegs, walls) are resolved by `MoreauTimeStepping`, under `linearising_pd` or
+`torque_pd`, on any friction law whose dissipation is convex; other combinations are
 refused at load, naming the key to change.
 
 `load_config` merges a file over `default_config()` (a table whose `model` or `type`
