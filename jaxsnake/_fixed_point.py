@@ -46,12 +46,15 @@ class FixedPointSetup(eqx.Module):
     """What the fixed point's solve holds fixed: the period map's options (with a
     forward-mode adjoint, for the Jacobian), Newton's tolerance and its step budget, and
     the contraction per step below which a batch's chord steps take a fresh Jacobian
-    (`jaxsnake._orbit_batch`; 0, a Jacobian every step)."""
+    (`jaxsnake._orbit_batch`; 0, a Jacobian every step).
+
+    The tolerance and the step budget are array leaves, read only inside the loops' tests,
+    so that a change of either does not compile the program again."""
 
     options: SolveOptions
-    tolerance: float = eqx.field(static=True)
-    max_steps: int = eqx.field(static=True)
-    # An array leaf, so that a change of it does not compile the batch's program again.
+    tolerance: jax.Array = eqx.field(converter=jnp.asarray)
+    max_steps: jax.Array = eqx.field(converter=jnp.asarray)
+    # An array leaf too, for the same reason.
     chord_contraction: float | jax.Array = 0.0
 
 

@@ -118,15 +118,18 @@ def _chord_newton(robot, gaits, controller, starts, setup: FixedPointSetup):
 
 
 @eqx.filter_jit
-def _orbits(robot, gaits, controller, options, setup, settle_periods):
-    def settle(gait):
+def _orbits(robot, gaits, controller, options, setup, settle: bool, settle_periods):
+    """The batch's orbits; `settle` (static) whether to settle from rest first, over
+    `settle_periods` (an array leaf: another count compiles nothing again)."""
+
+    def settle_from_rest(gait):
         reduction = reduction_of(robot, gait)
         x = jnp.zeros(2 * robot.n_links + 4)
-        if settle_periods:
+        if settle:
             x = one_period(robot, gait, controller, x, options, settle_periods).x[-1]
         return reduction.reduce(x)
 
-    starts = eqx.filter_vmap(settle)(gaits)
+    starts = eqx.filter_vmap(settle_from_rest)(gaits)
     fixed_points, steps, jacobians, found = _chord_newton(robot, gaits, controller, starts, setup)
 
     def measure(gait, r, start, found):
@@ -227,5 +230,7 @@ def periodic_orbits(
     map_options = dataclasses.replace(options, adjoint=diffrax.ForwardMode())
     contraction = jnp.asarray(CHORD_CONTRACTION, float)
     setup = FixedPointSetup(map_options, float(tolerance), max_newton_steps, contraction)
-    fields = _orbits(robot, gaits, controller, options, setup, settle_periods)
+    fields = _orbits(
+        robot, gaits, controller, options, setup, settle_periods > 0, jnp.asarray(settle_periods)
+    )
     return PeriodicOrbit(**fields, robot=robot)

@@ -412,10 +412,13 @@ def test_a_steady_grid_sweep_is_the_orbits_of_its_gaits_as_a_dataset(tmp_path):
     import xarray as xr
 
     robot = _robot()
-    # Two gaits, as in the batch tests above, whose compiled program this one shares.
+    # Two gaits, as in the batch tests above, whose compiled program this one shares: the
+    # leaves that the grid does not sweep are NumPy values, typed as the batch tests' are
+    # (a Python number is weakly typed, and a weak leaf compiles a program of its own).
     grid = {"amplitude": [0.3, 0.5], "phase_shift": [0.8]}
     path = tmp_path / "steady.nc"
-    dataset = js.steady_grid_sweep(robot, GAIT, CONTROLLER, grid, out=path)
+    base = js.LateralUndulation(*np.array([0.4, 2.0, 0.6, 0.0]))
+    dataset = js.steady_grid_sweep(robot, base, CONTROLLER, grid, out=path)
     assert dataset["forward_velocity"].dims == ("amplitude", "phase_shift")
     assert dataset["forward_velocity"].shape == (2, 1)
     assert bool(dataset["converged"].all())
