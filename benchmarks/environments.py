@@ -11,8 +11,9 @@ cost.
   (each bisection step one rollout).
 - `obstacles`: CPU time per rollout of `MoreauTimeStepping` on the same robot with
   isotropic viscous friction, on open ground and among two staggered rows of 12 pegs
-  each, with each link's 3 nearest contacts resolved per step (the default, "auto": 60
-  contact components), with 6 (120) and with all 24 (480), B = 32, t1 = 10 s.
+  each, frictionless (the default: a contact's normal component alone), with each link's
+  3 nearest contacts resolved per step (the default, "auto": 30 contact components), with
+  6 (60) and with all 24 (240), B = 32, t1 = 10 s.
 
 Writes `benchmarks/results/environments.{json,md}` atomically (`--quick`:
 `environments-quick.*`); `--part slope` or `--part obstacles` reruns one part and keeps
@@ -197,7 +198,7 @@ def main(argv=None):
         "## What obstacles cost",
         "",
         "MoreauTimeStepping, 1 ms, isotropic ViscousFriction(3, 3), two staggered rows of 12 "
-        "pegs, CPU ms per rollout (best of three):",
+        "frictionless pegs (the default), CPU ms per rollout (best of three):",
         "",
         "| ground | CPU ms per rollout |",
         "| --- | --- |",
