@@ -2,8 +2,8 @@
 
 For every ground (open, a slope, W's field of pegs), friction law (viscous, smoothed
 Coulomb, exact Coulomb, exact directional Coulomb), controller (`LinearisingPD`,
-`TorquePD`, `TorquePD` with `max_torque`) and proportional gain kp in {1, 5, 50, 500},
-every solver that jaxsnake's solver rules allow for the case
+`TorquePD`, `TorquePD` with `max_torque`) and proportional gain kp in {1, 5, 50, 500} (and any other
+gain whose rows `--kp` added), every solver that jaxsnake's solver rules allow for the case
 (`jaxsnake._solver_rules.check_solver`, over `POOL`) is run on the same rollouts of W's
 gaits through `jaxsnake.sweep`, and its CPU time per rollout and its error against a
 tight reference of the same case are recorded. The table says which allowed solver is the
@@ -15,6 +15,7 @@ shows in the next run (or at once, with `--relabel`, in the default column).
 python -m benchmarks.solver_table            # B = 4, t1 = 3 s
 python -m benchmarks.solver_table --quick    # B = 4, t1 = 1 s, kp in {5, 500}
 python -m benchmarks.solver_table --ground pegs   # rerun one ground's rows, keep the rest
+python -m benchmarks.solver_table --friction coulomb_smoothed --kp 20   # add a gain's rows
 ```
 
 The accuracy target is the final CM position within 1e-5 m of the reference for the
@@ -227,6 +228,13 @@ def main():
             "from the existing results",
         )
     parser.add_argument(
+        "--kp",
+        action="append",
+        type=float,
+        help="rerun (or add) only the rows of this gain (repeatable), keeping the others from "
+        "the existing results; a gain outside the table's adds its rows",
+    )
+    parser.add_argument(
         "--resume",
         action="store_true",
         help="keep the rows of the existing results and measure only the missing ones (after a "
@@ -246,9 +254,10 @@ def main():
         f"JAX {info['jax']}, float64"
     )
     log(f"solver table: B = {batch}, t1 = {t1} s; {info['summary']}")
-    selected = lambda ground, friction: (
+    selected = lambda ground, friction, kp: (
         (not args.ground or ground in args.ground)
         and (not args.friction or friction in args.friction)
+        and (not args.kp or kp in args.kp)
     )
     kept = {}
     if args.resume:
@@ -259,20 +268,29 @@ def main():
             f"{previous['machine']['summary']}; resumed part way, on the same machine "
             f"(load {info['load_average']} then)"
         )
-    elif args.ground or args.friction:
+    elif args.ground or args.friction or args.kp:
         with open(os.path.join(RESULTS, f"{table}.json")) as handle:
             previous = json.load(handle)
         kept = {row_key(row): row for row in previous["rows"]}
-        rerun = ", ".join((args.ground or []) + (args.friction or []))
-        info["summary"] += f"; the {rerun} rows rerun then"
+        rerun = ", ".join(
+            (args.ground or []) + (args.friction or []) + [f"kp {kp:g}" for kp in args.kp or []]
+        )
+        # The kept rows' machine first, so that every rerun stays on record.
+        info["summary"] = (
+            f"{previous['machine']['summary']}; the {rerun} rows rerun later (load "
+            f"{info['load_average']} then)"
+        )
         info["previous_summary"] = previous["machine"]["summary"]
+    # The table's gains, those of the kept rows and those asked for, in order; a gain
+    # outside the table's is measured only in the rows asked for.
+    gains = sorted(set(gains) | {key[3] for key in kept} | set(args.kp or []))
     rows = []
     for ground in GROUNDS:
         for friction in FRICTIONS:
             robot = make_robot(ground, friction)
             for kind, kp, controller in controllers(gains):
                 key = (ground, friction, kind, kp)
-                if not selected(ground, friction) or (args.resume and key in kept):
+                if not selected(ground, friction, kp) or (args.resume and key in kept):
                     if key in kept:
                         rows.append(kept[key])
                     continue
