@@ -105,7 +105,9 @@ def check_gait(gait) -> AbstractGait:
 def check_times(t0, t1, ts):
     """Validate the horizon and the save times; returns `(t0, t1, ts)` as arrays.
 
-    `ts` defaults to `(t1,)`.
+    `ts` defaults to `(t1,)`. `t0` and `t1` come back strongly typed, in the save times'
+    dtype: a horizon given as a Python number and one given as an array of that dtype
+    then compile one program, not two.
     """
     t1 = as_float_array("t1", t1)
     t0 = as_float_array("t0", t0)
@@ -115,7 +117,10 @@ def check_times(t0, t1, ts):
     if not isinstance(t1, jax.core.Tracer) and not isinstance(t0, jax.core.Tracer):
         if not np.all(np.asarray(t1) > np.asarray(t0)):
             raise ValueError(f"t1 must be greater than t0 = {float(t0)}, got {float(t1)}")
-    ts = jnp.reshape(t1, (1,)) if ts is None else as_float_array("ts", ts)
+    if ts is None:
+        ts = jnp.reshape(jax.lax.convert_element_type(t1, t1.dtype), (1,))
+    else:
+        ts = as_float_array("ts", ts)
     if ts.ndim != 1 or ts.shape[0] == 0:
         raise ValueError(f"ts must be a non-empty 1-d array of save times, got shape {ts.shape}")
     check_finite("ts", ts)
@@ -125,7 +130,8 @@ def check_times(t0, t1, ts):
             raise ValueError("ts must be non-decreasing")
         if ts_np[0] < float(t0) or ts_np[-1] > float(t1):
             raise ValueError(f"ts must lie in [t0, t1] = [{float(t0)}, {float(t1)}]")
-    return t0, t1, ts
+    strong = lambda t: jax.lax.convert_element_type(t, ts.dtype)  # never weakly typed
+    return strong(t0), strong(t1), ts
 
 
 def as_initial_states(robot: SnakeRobot, x0) -> Array:
