@@ -19,6 +19,9 @@ from jaxsnake import _closed_loop_term as closed_loop_term  # noqa: E402
 N = 4
 HALF_LENGTH, MASS = 0.07, 1.0
 GAIT = dict(amplitude=0.5, angular_frequency=2.0, phase_shift=0.6, offset=0.05)
+# The save grids' length of the linearising rollouts below: the number of save times is
+# part of a compiled program, so that rollouts on grids of one length share it.
+SAVES = 401
 
 
 def robots(ct=1.0, cn=10.0):
@@ -63,7 +66,7 @@ def test_simulate_agrees_with_scipy_on_the_independent_reference():
         return ref.dynamics(reference, x, reference_linearising_torque(reference, x, u_bar))
 
     t1 = 2.0
-    ts = np.linspace(0.0, t1, 9)
+    ts = np.linspace(0.0, t1, SAVES)
     expected = solve_ivp(
         closed_loop,
         (0.0, t1),
@@ -126,7 +129,7 @@ def test_torque_pd_agrees_with_scipy_on_the_independent_reference():
 def long_rollout():
     robot, _ = robots()
     gait = jaxsnake.LateralUndulation(**GAIT)
-    ts = jnp.linspace(0.0, 20.0, 401)
+    ts = jnp.linspace(0.0, 20.0, SAVES)
     trajectory = jaxsnake.simulate(robot, gait, jaxsnake.LinearisingPD(20.0, 5.0), 20.0, ts=ts)
     return robot, gait, trajectory
 
@@ -202,7 +205,7 @@ def test_trajectory_quantities(long_rollout):
     assert abs(float(jnp.mean(v[window])) - average) < 0.1 * average
     # Constraint forces and link positions have the documented shapes.
     h_x, h_y = trajectory.constraint_forces()
-    assert h_x.shape == h_y.shape == (401, N - 1)
+    assert h_x.shape == h_y.shape == (SAVES, N - 1)
     X, Y = trajectory.link_positions()
     assert_close(jnp.mean(X, axis=1), trajectory.position[:, 0], rtol=1e-12)
 
@@ -214,7 +217,7 @@ def test_isotropic_friction_gives_no_net_motion():
         jaxsnake.LateralUndulation(**GAIT),
         jaxsnake.LinearisingPD(20.0, 5.0),
         10.0,
-        ts=jnp.linspace(0.0, 10.0, 11),
+        ts=jnp.linspace(0.0, 10.0, SAVES),
     )
     assert float(jnp.max(jnp.abs(trajectory.position))) < 1e-9
     assert float(jnp.max(jnp.abs(trajectory.theta))) > 0.1  # the body did undulate

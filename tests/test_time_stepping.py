@@ -44,6 +44,9 @@ def sliding_state(n, v_x, v_y):
 
 
 CONTROLLER = jaxsnake.LinearisingPD(20.0, 5.0)
+# The save grids' length of the scheme's rollouts below: the number of save times is part
+# of a compiled program, so that rollouts of one case on grids of one length share it.
+SAVES = 401
 
 
 # ----------------------------------------------------------------------------------------
@@ -123,7 +126,7 @@ def test_a_sliding_straight_robot_stops_at_v0_over_mu_g_and_stays_at_rest(axis):
     mu = mu_t if axis == "along" else mu_n
     robot = robot_with(jaxsnake.CoulombFriction(mu_t, mu_n))
     stop = v0 / (mu * G)
-    ts = jnp.linspace(0.0, 2.5 * stop, 401)
+    ts = jnp.linspace(0.0, 2.5 * stop, SAVES)
     x0 = sliding_state(N, v0, 0.0) if axis == "along" else sliding_state(N, 0.0, v0)
     trajectory = jaxsnake.simulate(robot, still_gait(), CONTROLLER, ts[-1], x0=x0, ts=ts, dt0=h)
     speed = np.asarray(trajectory.x[:, 2 * N + 2 + (0 if axis == "along" else 1)])
@@ -164,7 +167,8 @@ def test_the_smoothed_law_only_decays_towards_rest():
 
 def test_the_robot_at_rest_stays_exactly_at_rest():
     robot = robot_with(jaxsnake.CoulombFriction(0.1, 1.0))
-    trajectory = jaxsnake.simulate(robot, still_gait(), CONTROLLER, 1.0, ts=jnp.linspace(0, 1, 5))
+    ts = jnp.linspace(0.0, 1.0, SAVES)
+    trajectory = jaxsnake.simulate(robot, still_gait(), CONTROLLER, 1.0, ts=ts)
     assert np.max(np.abs(np.asarray(trajectory.x))) == 0.0
 
 
@@ -175,7 +179,7 @@ def test_directional_friction_decelerates_forward_and_backward_at_its_own_mu(dir
     # The head, link N, lies at +x when the robot is straight along the x axis.
     x_links, _ = link_positions(robot, jnp.zeros(2 * N + 4))
     assert float(x_links[-1]) > float(x_links[0])
-    ts = jnp.linspace(0.0, 0.1, 11)
+    ts = jnp.linspace(0.0, 0.1, SAVES)
     trajectory = jaxsnake.simulate(
         robot,
         still_gait(),
@@ -192,7 +196,7 @@ def test_directional_friction_decelerates_forward_and_backward_at_its_own_mu(dir
 
 def test_directional_law_with_equal_coefficients_is_coulomb():
     gait = jaxsnake.LateralUndulation(0.4, 2.0, 0.6)
-    ts = jnp.linspace(0, 0.5, 6)
+    ts = jnp.linspace(0.0, 0.5, SAVES)
     a = jaxsnake.simulate(
         robot_with(jaxsnake.DirectionalCoulombFriction(0.15, 0.15, 0.9)),
         gait,
