@@ -238,6 +238,29 @@ def test_higher_anisotropy_is_faster():
     assert np.all(np.diff(speeds) > 0), speeds
 
 
+def test_a_horizon_given_as_a_number_or_as_an_array_compiles_one_program(caplog):
+    # The horizon is an array leaf of the rollout's program: a Python number (weakly
+    # typed) and an array of the save times' dtype (strongly typed) must not compile it
+    # twice.
+    robot, _ = robots()
+    gait, controller = jaxsnake.LateralUndulation(**GAIT), jaxsnake.LinearisingPD(20.0, 5.0)
+    ts = jnp.asarray([0.25, 0.5])
+    with jax.log_compiles(True), caplog.at_level("WARNING", logger="jax"):
+        as_number = jaxsnake.simulate(robot, gait, controller, 0.5, ts=ts)
+        as_array = jaxsnake.simulate(robot, gait, controller, ts[-1], t0=ts[0] - ts[0], ts=ts)
+        later = jaxsnake.simulate(robot, gait, controller, 0.6, ts=jnp.asarray([0.25, 0.6]))
+    compiled = [
+        r
+        for r in caplog.records
+        if "_simulate_one" in r.getMessage() and "Finished XLA compilation" in r.getMessage()
+    ]
+    assert len(compiled) <= 1
+    np.testing.assert_array_equal(as_number.x, as_array.x)
+    # The same program, run to another horizon: not a result baked into it.
+    np.testing.assert_allclose(later.x[0], as_number.x[0], rtol=1e-6, atol=1e-9)
+    assert np.max(np.abs(np.asarray(later.x[-1] - as_number.x[-1]))) > 1e-3
+
+
 def test_solver_failure_is_reported_not_returned_as_nan():
     robot, _ = robots()
     gait = jaxsnake.LateralUndulation(**GAIT)
