@@ -2,8 +2,8 @@
 
 For every ground (open, a slope, W's field of pegs), friction law (viscous, smoothed
 Coulomb, exact Coulomb, exact directional Coulomb), controller (`LinearisingPD`,
-`TorquePD`, `TorquePD` with `max_torque`) and proportional gain kp in {1, 5, 50, 500} (and any other
-gain whose rows `--kp` added), every solver that jaxsnake's solver rules allow for the case
+`TorquePD`, `TorquePD` with `max_torque`) and proportional gain kp in {1, 5, 20, 50, 500} (and any
+other gain whose rows `--kp` added), every solver that jaxsnake's solver rules allow for the case
 (`jaxsnake._solver_rules.check_solver`, over `POOL`) is run on the same rollouts of W's
 gaits through `jaxsnake.sweep`, and its CPU time per rollout and its error against a
 tight reference of the same case are recorded. The table says which allowed solver is the
@@ -245,7 +245,7 @@ def main():
     if args.relabel:
         return relabel(table)
     batch, t1 = (4, 1.0) if args.quick else (4, 3.0)
-    gains = (5.0, 500.0) if args.quick else (1.0, 5.0, 50.0, 500.0)
+    gains = (5.0, 500.0) if args.quick else (1.0, 5.0, 20.0, 50.0, 500.0)
     ts = jnp.linspace(t1 / 2, t1, 51)
     params = draw_parameters(batch)
     info = machine_info()
