@@ -292,16 +292,15 @@ def contact_terms(
     flat = lambda a: a.reshape((-1,) + a.shape[2:])
     normal_jac = tuple(flat(nx * dx + ny * dy) for dx, dy in columns)
     normal_free = flat(nx * point_vx + ny * point_vy)
-    # Built only for frictional contacts (XLA drops what is unused anyway).
-    tangent_jac = tuple(flat(-ny * dx + nx * dy) for dx, dy in columns)
-    tangent_free = flat(-ny * point_vx + nx * point_vy)
     stiffness = environment.contact_stiffness
     damping = 2 * environment.contact_damping_ratio * jnp.sqrt(stiffness * robot.mass)
     # The averaged gap (g_n + g_{n+1}) / 2 = g_mid + (h / 4) (v_{n+1} - v_n).
     gap_average = flat(gap - 0.25 * h * old_normal_velocity)
     pieces = _contact_pieces(gap_average, stiffness, damping, h)
     jac, free = normal_jac, normal_free
-    if environment.has_contact_friction:
+    if environment.has_contact_friction:  # the tangential components, after the normal ones
+        tangent_jac = tuple(flat(-ny * dx + nx * dy) for dx, dy in columns)
+        tangent_free = flat(-ny * point_vx + nx * point_vy)
         bound = flat(environment.contact_friction * warm_normal)
         pieces = _concatenate_pieces(pieces, _coulomb_pieces(bound, bound, stick_velocity))
         jac = tuple(jnp.concatenate([a, b]) for a, b in zip(jac, tangent_jac, strict=True))
