@@ -5,8 +5,10 @@ On W's drawn gaits (B rollouts, t1 s, the average forward velocity over [t1/2, t
 
 - **W** (viscous, `LinearisingPD(20, 5)`, its default solver), for scale;
 - **WS**: W's robot on `CoulombFriction(0.1, 1.0, smoothing=1e-3)` under W's controller,
-  by its default solver and by the scheme at several constant steps, whose step takes the
-  log-cosh dissipation by an outer Newton loop (`jaxsnake._solvers.smooth_impulse`);
+  by its default solver, by `ClosedLoopRosenbrock` (the other adaptive solver the solver
+  table allows, measured there at B = 4 only) and by the scheme at several constant steps,
+  whose step takes the log-cosh dissipation by an outer Newton loop
+  (`jaxsnake._solvers.smooth_impulse`);
 - **WRS**: the same smoothed law under `TorquePD(50, 5, max_torque=3)` (WR's
   controller), by its default solver and by the scheme.
 
@@ -101,18 +103,26 @@ def run(cfg):
             rtol=1e-10, atol=1e-12, max_steps=2**22,
         )  # fmt: skip
         limit = speed(reference, t1 / 2)
-        rows = [("default", {})] + [
-            (f"{h} ms", dict(solver=jaxsnake.MoreauTimeStepping(), dt0=jnp.asarray(h * 1e-3)))
+        default = jaxsnake.default_solver(robot, ctrl)
+        # The other adaptive solver beside the default, at the default tolerances: the
+        # solver table measures both at B = 4; here they meet at the batch of a sweep.
+        other = jaxsnake.ClosedLoopRosenbrock() if name == "WS" else None
+        rows = [("default", {}, None)]
+        if other is not None and type(other) is not type(default):
+            rows.append((type(other).__name__, dict(solver=other), None))
+        rows += [
+            (f"{h} ms", dict(solver=jaxsnake.MoreauTimeStepping(), dt0=jnp.asarray(h * 1e-3)), h)
             for h in cfg["steps_ms"]
         ]
         out[name] = {"reference_speeds": limit.tolist(), "rows": []}
-        for label, kwargs in rows:
+        for label, kwargs, step_ms in rows:
             entry, trajectory = timed(f"{name}, {label}", robot, ctrl, size, **kwargs)
             velocity = speed(trajectory, t1 / 2)[:refs]
-            solver = kwargs.get("solver") or jaxsnake.default_solver(robot, ctrl)
+            solver = kwargs.get("solver") or default
             entry.update(
                 solver=type(solver).__name__,
-                step_ms=None if label == "default" else float(label.split()[0]),
+                default=label == "default",
+                step_ms=step_ms,
                 max_relative_error=float(np.max(np.abs(velocity - limit) / np.abs(limit))),
                 cost_ratio_to_W_cpu=entry["cpu_ms"] / out["W"]["cpu_ms"],
             )
@@ -173,6 +183,30 @@ def _error_cell(entry) -> str:
     return f"{100 * entry['max_relative_error']:.3f} %"
 
 
+def _step_label(entry) -> str:
+    """The row's step: "default", "adaptive" (another solver at the default tolerances) or h."""
+    if entry["step_ms"] is not None:
+        return f"{entry['step_ms']:g} ms"
+    return "default" if entry.get("default", True) else "adaptive"
+
+
+def adaptive_verdict(rows) -> str | None:
+    """Which adaptive solver is the cheaper within the accuracy target, when two ran."""
+    adaptive = [e for e in rows if e["step_ms"] is None]
+    if len(adaptive) < 2:
+        return None
+    accurate = [e for e in adaptive if e["max_relative_error"] <= ACCURACY and e["all_succeeded"]]
+    if not accurate:
+        return "neither adaptive solver is within the accuracy target"
+    best = min(accurate, key=lambda e: e["cpu_ms"])
+    others = ", ".join(f"{e['solver']} {e['cpu_ms']:.3g} ms" for e in adaptive if e is not best)
+    which = "the default" if best.get("default", True) else "not the default"
+    return (
+        f"the cheaper adaptive solver within {100 * ACCURACY:g} % is {best['solver']} "
+        f"({best['cpu_ms']:.3g} ms CPU per rollout, against {others}): {which}"
+    )
+
+
 def report(results) -> str:
     out = results["smoothed"]
     lines = [
@@ -195,7 +229,7 @@ def report(results) -> str:
     rows = []
     for name, label in (("WS", "WS, LinearisingPD(20, 5)"), ("WRS", "WRS, TorquePD(50, 5, 3)")):
         for entry in out[name]["rows"]:
-            step = "default" if entry["step_ms"] is None else f"{entry['step_ms']:g} ms"
+            step = _step_label(entry)
             rows.append(
                 [
                     label,
@@ -221,6 +255,9 @@ def report(results) -> str:
             rows,
         )  # fmt: skip
     )
+    verdict_ws = adaptive_verdict(out["WS"]["rows"])
+    if verdict_ws:
+        lines += ["", f"WS at B = {out['batch']}: {verdict_ws}."]
     scheme = [e for e in out["WS"]["rows"] if e["step_ms"] is not None]
     accurate = [e for e in scheme if e["max_relative_error"] <= ACCURACY]
     if accurate:
