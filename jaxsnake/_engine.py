@@ -228,7 +228,7 @@ def integrate(
     dt0, max_steps = options.dt0, options.max_steps
     if layout.constant_step is not None:
         step_control = diffrax.ConstantStepSize()
-        dt0 = layout.constant_step if dt0 is None else dt0
+        dt0 = jnp.asarray(layout.constant_step) if dt0 is None else dt0
         max_steps = max(max_steps, _constant_steps((t0, t1), dt0, layout.constant_step))
     else:
         step_control = diffrax.PIDController(

@@ -74,9 +74,10 @@ class SolveOptions(eqx.Module):
       automatically, 1 ms for `MoreauTimeStepping`).
 
     The functions also take each field as a keyword of their own (`rtol=1e-9`), a
-    shortcut for this object; giving both is refused. Resolved, the tolerances are array
-    leaves, so that rollouts that differ only in them (a convergence study) share one
-    compilation; the step budget is static, as it sizes the solver's loop.
+    shortcut for this object; giving both is refused. Resolved, the tolerances and the
+    step are array leaves, so that rollouts that differ only in them (a convergence study
+    in the tolerances or in h) share one compilation; the step budget is static, as it
+    sizes the solver's loop.
     """
 
     solver: diffrax.AbstractSolver | None = None
@@ -188,10 +189,13 @@ def resolve_options(
             max_steps, _constant_steps(horizon, dt0, engine_layout(solver).constant_step)
         )
     if dt0 is not None:
-        # Checked, not converted: a number given stays a number (static under `jit`).
         checked = as_float_array("dt0", dt0)
         check_scalar("dt0", checked)
         check_positive("dt0", checked)
+        if isinstance(dt0, (int, float)):
+            # An array leaf, weakly typed like the tolerances: rollouts that differ only
+            # in their step (a convergence study in h) share one compilation.
+            dt0 = jnp.asarray(float(dt0))
     return SolveOptions(
         solver=solver,
         adjoint=adjoint,

@@ -419,7 +419,7 @@ def sweep(
                 solver=options.solver,
                 max_steps=options.max_steps,
                 adjoint=options.adjoint,
-                dt0=options.dt0,
+                dt0=None if options.dt0 is None else float(options.dt0),
                 chunk=chunk,
                 batch=batch,
                 separate=separate,

@@ -90,3 +90,27 @@ def test_periodic_orbit_takes_the_options_too():
     # The options reach the period's rollouts: a budget of two steps cannot settle.
     with pytest.raises(eqx.EquinoxRuntimeError, match="maximum number of solver steps"):
         js.periodic_orbit(ROBOT, GAIT, CONTROLLER, options=js.SolveOptions(max_steps=2))
+
+
+def test_rollouts_that_differ_only_in_tolerances_or_step_share_one_compilation():
+    # A convergence study in the tolerances or in h compiles once: both are array leaves
+    # once resolved, the step given as a plain number too. (`_cached` is equinox's jitted
+    # function behind `filter_jit`; its cache holds one entry per compilation.)
+    from jaxsnake._simulate import _simulate_one
+
+    def compilations():
+        return _simulate_one._cached._cache_size()
+
+    ts = jnp.linspace(0.0, 0.2, 3)
+    js.simulate(ROBOT, GAIT, CONTROLLER, 0.2, ts=ts, rtol=1e-6, atol=1e-8)
+    before = compilations()
+    for rtol, atol in ((1e-8, 1e-10), (1e-4, 1e-6)):
+        js.simulate(ROBOT, GAIT, CONTROLLER, 0.2, ts=ts, rtol=rtol, atol=atol)
+    assert compilations() == before
+    coulomb = js.SnakeRobot(3, 0.07, 1.0, js.CoulombFriction(0.1, 1.0))
+    runs = {h: js.simulate(coulomb, GAIT, CONTROLLER, 0.2, ts=ts, dt0=h) for h in (1e-3, 2e-3)}
+    default = js.simulate(coulomb, GAIT, CONTROLLER, 0.2, ts=ts)  # MoreauTimeStepping's step
+    assert compilations() == before + 1
+    # The step is not ignored: 2 ms is another rollout; the default is 1 ms's.
+    assert float(jnp.max(jnp.abs(runs[2e-3].x - runs[1e-3].x))) > 1e-9
+    np.testing.assert_array_equal(default.x, runs[1e-3].x)
