@@ -3,8 +3,9 @@ ones match their sources and carry their outputs.
 
 Each notebook is built from its percent-format source `notebooks/NN_name.py` by
 `notebooks/build.py` and executed by `nbclient` in quick mode (`JAXSNAKE_NOTEBOOK_QUICK=1`:
-short horizons, coarse grids, few optimisation steps), each in its own kernel process, two
-at a time: most of their time is spent compiling, which runs on one core. A cell that
+short horizons, coarse grids, few optimisation steps), in two kernels, each running its
+share one after another from a cleared namespace: most of their time is spent compiling,
+which runs on one core, and a kernel of their own would import JAX again for each. A cell that
 raises fails the notebook's test, with the cell's traceback in the message.
 """
 
@@ -12,6 +13,7 @@ from __future__ import annotations
 
 import concurrent.futures
 import importlib.util
+import json
 import os
 import pathlib
 import subprocess
@@ -38,11 +40,17 @@ build = _load_build()
 SOURCES = build.source_paths()
 NAMES = list(SOURCES)
 
-# Runs in a fresh interpreter: execute one notebook, report the failing cell, if any.
+# Runs in a fresh interpreter: execute notebooks one after another in one kernel, and print
+# a JSON object of each notebook's failure (the failing cell and its traceback) or None.
+# Before each notebook a cell clears the namespace, closes the figures and returns to the
+# notebooks' folder, so that a notebook runs as in a fresh kernel but for the modules
+# already imported and the programs already compiled: a name it uses but never defines, an
+# import it leaves out, still fails it. A kernel that dies is replaced for the next one.
 # The kernel talks over IPC sockets in a folder of its own, not TCP: two kernels that
 # start at once cannot pick the same port (a TCP kernel can lose that race and never
 # answer, "Address already in use").
 RUNNER = """
+import json
 import os
 import sys
 import tempfile
@@ -50,47 +58,75 @@ import nbformat
 from nbclient import NotebookClient
 from nbclient.exceptions import CellExecutionError
 
-path, timeout, cwd = sys.argv[1], int(sys.argv[2]), sys.argv[3]
-notebook = nbformat.read(path, as_version=4)
-client = NotebookClient(
-    notebook, timeout=timeout, kernel_name="python3", resources={"metadata": {"path": cwd}}
+timeout, cwd, paths = int(sys.argv[1]), sys.argv[2], sys.argv[3:]
+RESET = (
+    "%reset -f\\nimport os as _os, matplotlib.pyplot as _plt\\n"
+    f"_os.chdir({cwd!r})\\n_plt.close('all')\\n%reset -f"
 )
-client.km = client.create_kernel_manager()
-client.km.transport = "ipc"
-client.km.ip = os.path.join(tempfile.mkdtemp(prefix="nb-kernel-"), "kernel")
-try:
-    client.execute()
-except CellExecutionError as error:
-    print(error, file=sys.stderr)
-    sys.exit(1)
+client, failures = None, {}
+for path in paths:
+    notebook = nbformat.read(path, as_version=4)
+    notebook.cells.insert(0, nbformat.v4.new_code_cell(RESET))
+    if client is None:
+        client = NotebookClient(
+            notebook, timeout=timeout, kernel_name="python3", resources={"metadata": {"path": cwd}}
+        )
+        client.km = client.create_kernel_manager()
+        client.km.transport = "ipc"
+        client.km.ip = os.path.join(tempfile.mkdtemp(prefix="nb-kernel-"), "kernel")
+    else:
+        client.nb = notebook
+    try:
+        client.execute(cleanup_kc=False)  # the kernel stays up for the next notebook
+        failures[path] = None
+    except CellExecutionError as error:
+        failures[path] = str(error)
+    except Exception as error:  # the kernel died or stopped answering: a fresh one
+        failures[path] = f"{type(error).__name__}: {error}"
+        client._cleanup_kernel()
+        client = None
+if client is not None:
+    client._cleanup_kernel()
+print(json.dumps(failures))
 """
 
 
-def _execute(path: pathlib.Path) -> subprocess.CompletedProcess:
+def _execute(paths: list[pathlib.Path]) -> dict[str, str | None]:
+    """Each notebook's failure (None if it ran), the notebooks run in one kernel."""
     env = dict(os.environ, **{build.QUICK_VARIABLE: "1"})
-    return subprocess.run(
-        [sys.executable, "-c", RUNNER, str(path), str(CELL_TIMEOUT), str(NOTEBOOK_DIR)],
+    command = [sys.executable, "-c", RUNNER, str(CELL_TIMEOUT), str(NOTEBOOK_DIR)]
+    run = subprocess.run(
+        command + [str(p) for p in paths],
         env=env,
         capture_output=True,
         text=True,
-        timeout=CELL_TIMEOUT * 4,
+        timeout=CELL_TIMEOUT * 4 * len(paths),
     )
+    try:
+        return json.loads(run.stdout.strip().splitlines()[-1])
+    except (IndexError, json.JSONDecodeError):
+        reason = f"the runner exited with {run.returncode}:\n{run.stderr[-6000:]}"
+        return {str(p): reason for p in paths}
 
 
 @pytest.fixture(scope="module")
-def quick_runs(tmp_path_factory) -> dict[str, subprocess.CompletedProcess]:
+def quick_runs(tmp_path_factory) -> dict[str, str | None]:
     folder = tmp_path_factory.mktemp("notebooks")
     paths = {}
     for name, source in SOURCES.items():
         paths[name] = folder / f"{name}.ipynb"
         nbformat.write(build.notebook_from_source(source), paths[name])
-    workers = max(1, min(2, os.cpu_count() or 1))
-    # The longest first (their sources' length a proxy for it), so that the two workers
-    # finish together rather than one starting the longest notebook last.
-    order = sorted(paths, key=lambda name: SOURCES[name].stat().st_size, reverse=True)
-    with concurrent.futures.ThreadPoolExecutor(max_workers=workers) as pool:
-        futures = {name: pool.submit(_execute, paths[name]) for name in order}
-        return {name: futures[name].result() for name in paths}
+    # Two kernels, each running its share one after another: the longest first (their
+    # sources' length a proxy for it), each to the kernel with the least so far, so that
+    # the two finish together.
+    lanes = [[] for _ in range(max(1, min(2, os.cpu_count() or 1)))]
+    for name in sorted(paths, key=lambda name: SOURCES[name].stat().st_size, reverse=True):
+        lane = min(lanes, key=lambda lane: sum(SOURCES[n].stat().st_size for n in lane))
+        lane.append(name)
+    with concurrent.futures.ThreadPoolExecutor(max_workers=len(lanes)) as pool:
+        futures = [pool.submit(_execute, [paths[n] for n in lane]) for lane in lanes if lane]
+        failures = {k: v for future in futures for k, v in future.result().items()}
+    return {name: failures[str(paths[name])] for name in paths}
 
 
 def test_the_seven_notebooks_have_sources_and_saved_notebooks():
@@ -118,8 +154,8 @@ def test_saved_notebook_matches_its_source(name):
 
 @pytest.mark.parametrize("name", NAMES)
 def test_notebook_runs_in_quick_mode(quick_runs, name):
-    run = quick_runs[name]
-    assert run.returncode == 0, f"{name} failed in quick mode:\n{run.stderr[-6000:]}"
+    failure = quick_runs[name]
+    assert failure is None, f"{name} failed in quick mode:\n{failure[-6000:]}"
 
 
 def _code_cells(notebook):
