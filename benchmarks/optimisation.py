@@ -67,7 +67,7 @@ The grid reference of G3C is `benchmarks/coulomb_tuning.py`.
 
 **Servos (``--problems servo``).** G3R is G3C with the linearising controller replaced by
 `TorquePD(50, 5, max_torque=3)`: the step over all N + 2 velocities at 0.5 ms. Its
-gradient methods take forward-mode Jacobians (three tangents); from its 4 random starts
+gradient methods take forward-mode Jacobians (three tangents); from its 8 random starts
 the homotopy alone runs beside CMA-ES (plain SLSQP stops at a kink of the exact ground
 from the initial gait).
 
@@ -138,7 +138,7 @@ FULL = {
         random_starts=8,
     ),
     # G3R's rollouts are ~25x G3C's (0.5 ms steps over N + 2 unknowns): forward-mode
-    # Jacobians (3 tangents); from 4 random starts the homotopy alone (plain SLSQP stops at
+    # Jacobians (3 tangents); from 8 random starts the homotopy alone (plain SLSQP stops at
     # the exact ground's kinks, measured from the initial gait) against CMA-ES.
     "G3R": dict(
         adam_steps=None,
@@ -148,7 +148,7 @@ FULL = {
         forward=True,
         cma_generations=100,
         cma_seeds=(1,),
-        random_starts=4,
+        random_starts=8,
         random_slsqp=False,
     ),
 }
