@@ -5,8 +5,8 @@ Each notebook is built from its percent-format source `notebooks/NN_name.py` by
 `notebooks/build.py` and executed by `nbclient` in quick mode (`JAXSNAKE_NOTEBOOK_QUICK=1`:
 short horizons, coarse grids, few optimisation steps), in two kernels, each running its
 share one after another from a cleared namespace: most of their time is spent compiling,
-which runs on one core, and a kernel of their own would import JAX again for each. A cell that
-raises fails the notebook's test, with the cell's traceback in the message.
+which runs on one core, and a kernel of their own would import JAX again for each. A cell
+that raises fails the notebook's test, with the cell's traceback in the message.
 """
 
 from __future__ import annotations
