@@ -26,7 +26,10 @@ one system; Tsit5, rtol 1e-6, atol 1e-8, float64):
   A generation in which a rollout fails (the batched `simulate` raises) is evaluated again
   by `jaxsnake.sweep`, which flags the failed rollouts; they count as infeasible.
 
-For each problem the best known value is the best feasible speed of all runs; each run
+For each problem the best known value is the best feasible speed of all runs, and for G19
+and G19C also that of the best gait of G3 or G3C (run first) as their `JointGait`
+(`JointGait.from_lateral_undulation`: the same motion), re-simulated there: a lateral
+undulation is a joint gait, so the larger family holds the smaller one's optimum. Each run
 reports its best feasible speed, and the rollouts and wall time it needed to come within
 1 % of the best known value. Compilation is done before the timed runs (and reported
 apart); the best gait of each run is re-simulated with `jaxsnake.simulate` to confirm its
@@ -61,7 +64,13 @@ free variables, reverse mode for G19C's nineteen) are
   its optimum is feasible on the exact ground as well. Only the exact ground's evaluations
   count as found; the banded stage's time counts in full.
 
-Both run from the random starts too.
+Both run from the random starts too, and on G19C a third:
+
+- ``slsqp-lifted``, coarse to fine: the homotopy on G3C's lateral family from the lateral
+  undulation nearest the start (its mean amplitude, the least-squares step of its phases,
+  its frequency), then SLSQP on all nineteen parameters from the lifted best gait. The
+  first stage's evaluations are G19C's too (a lateral undulation and its joint gait are
+  one rollout), so they count as found.
 
 The grid reference of G3C is `benchmarks/coulomb_tuning.py`.
 
@@ -133,6 +142,7 @@ FULL = {
         starts=None,
         slsqp_steps=80,
         banded_steps=(50, 30),
+        lifted_steps=(25, 15, 20),
         cma_generations=220,
         cma_seeds=(1,),
         random_starts=8,
@@ -169,6 +179,7 @@ QUICK = {
         starts=None,
         slsqp_steps=3,
         banded_steps=(3, 2),
+        lifted_steps=(3, 2, 2),
         cma_generations=2,
         cma_seeds=(1,),
         random_starts=2,
@@ -199,6 +210,12 @@ BAND = 1e-3  # m/s
 # feasible on the exact ground too: the band changes the net power at a given gait by
 # about 0.1 % (measured at G19C's banded optimum: 4.9985 W banded, 5.0037 W exact).
 BAND_INSIDE = 0.005
+# Problems whose gait family holds another's: the `JointGait` of
+# `JointGait.from_lateral_undulation` is the lateral undulation itself, on the same robot,
+# controller, objective and limit. The larger problem's best known value counts the
+# smaller one's best gait, lifted and re-simulated there; its coarse-to-fine method
+# ("slsqp-lifted") starts on the smaller family.
+LATERAL_FAMILY = {"G19": "G3", "G19C": "G3C"}
 
 
 def solver_for(name):
@@ -409,6 +426,84 @@ def run_banded(name, steps, gait=None):
     }
 
 
+def lateral_projection(family, gait):
+    """The lateral undulation of problem `family` nearest a `JointGait`: the mean amplitude,
+    the least-squares phase step of its unwrapped phases (through the first joint's), its
+    angular frequency and mean offset, each clipped to `family`'s bounds."""
+    _, lateral0, _, _, _, bounds = benchmark_problem(family)
+    phases = np.unwrap(np.asarray(gait.phases, float))
+    i = np.arange(phases.size)
+    step = float(i @ (phases - phases[0]) / (i @ i))
+
+    def clip(key, value):
+        bound = bounds.get(key)
+        return float(np.clip(value, *bound)) if isinstance(bound, tuple) else float(value)
+
+    return jaxsnake.LateralUndulation(
+        jnp.asarray(clip("amplitude", np.mean(gait.amplitudes))),
+        jnp.asarray(clip("angular_frequency", gait.angular_frequency)),
+        jnp.asarray(clip("phase_shift", step)),
+        jnp.asarray(float(lateral0.offset)),
+    )
+
+
+def lift(name, lateral):
+    """A lateral undulation as the `JointGait` of problem `name` (the same motion)."""
+    robot = benchmark_problem(name)[0]
+    return jaxsnake.JointGait.from_lateral_undulation(lateral, robot.n_links - 1)
+
+
+def run_lifted(name, steps, gait=None):
+    """Coarse to fine: the homotopy of `run_banded` (`steps[0]` banded, `steps[1]` exact
+    evaluations) on the lateral family `LATERAL_FAMILY[name]`, from the lateral undulation
+    nearest the start (`lateral_projection`), then SLSQP on all of problem `name`'s
+    parameters for `steps[2]` evaluations from the lifted best gait. A lateral undulation's
+    speed and power are those of its lifted `JointGait` (the same rollout), so the first
+    stage's exact-ground evaluations count as found, as the homotopy's do."""
+    family = LATERAL_FAMILY[name]
+    gait = benchmark_problem(name)[1] if gait is None else gait
+    t0 = time.perf_counter()
+    run_gradient(name, 1, 2, gait=gait, method="slsqp")  # compiled before the clock starts
+    warmup = time.perf_counter() - t0
+    coarse = run_banded(family, steps[:2], gait=lateral_projection(family, gait))
+    # With no feasible lateral gait, the refinement starts from the start itself.
+    refine_from = gait if coarse["best_gait"] is None else lift(name, coarse["best_gait"])
+    fine = run_gradient(name, 1, steps[2], gait=refine_from, method="slsqp")
+    wall = np.concatenate([coarse["wall_s"], coarse["total_wall_s"] + np.asarray(fine["wall_s"])])
+    best_so_far = np.maximum.accumulate(
+        np.concatenate([coarse["best_so_far"], np.asarray(fine["best_so_far"], float)])
+    )
+    n = coarse["steps"] + fine["steps"]
+    coarse_best = -np.inf if coarse["best"] is None else coarse["best"]
+    fine_best = -np.inf if fine["best"] is None else fine["best"]
+    if fine_best >= coarse_best and fine["best_gait"] is not None:
+        best, best_gait = fine["best"], fine["best_gait"]
+    elif coarse["best_gait"] is not None:
+        best, best_gait = coarse["best"], lift(name, coarse["best_gait"])
+    else:
+        best, best_gait = None, None
+    return {
+        "method": "slsqp-lifted",
+        "kind": "gradient-lifted",
+        "starts": 1,
+        "steps": n,
+        "banded_steps": coarse["banded_steps"],
+        "coarse_steps": coarse["steps"],
+        "rollouts": np.arange(1, n + 1).tolist(),
+        "best_so_far": best_so_far.tolist(),
+        "wall_s": wall.tolist(),
+        "total_wall_s": float(wall[-1]),
+        "warmup_s": warmup + coarse["warmup_s"] + fine["warmup_s"],
+        "gradient_evaluations": n,
+        "best_gait": best_gait,
+        "best": best,
+        "coarse_best": coarse["best"],
+        # All of the problem's parameters: the refinement's iterates, for the settling test.
+        "iterate_objective": fine["iterate_objective"],
+        "iterate_feasible": fine["iterate_feasible"],
+    }
+
+
 def run_cma(name, generations, seed, start=None):
     """CMA-ES from the problem's initial gait, or with its mean at the gait `start`."""
     import cma
@@ -544,6 +639,8 @@ def run_random_starts(name, settings):
             gradient.append(run_gradient(name, 1, settings["adam_steps"], gait=start))
         if "banded_steps" in settings:
             gradient.append(run_banded(name, settings["banded_steps"], gait=start))
+        if "lifted_steps" in settings:
+            gradient.append(run_lifted(name, settings["lifted_steps"], gait=start))
         cma_run = run_cma(name, settings["cma_generations"], k + 1, start=start)
         for run in (*gradient, cma_run):
             run["start"] = k
@@ -612,10 +709,32 @@ def summarise_random_starts(runs) -> dict:
     return out
 
 
+def best_known_source(data) -> str:
+    """Where a problem's best known value comes from, in words."""
+    lifted = data.get("lifted_family_best")
+    if lifted is None:
+        return "the best feasible speed of all runs"
+    text = (
+        f"the best feasible speed of all runs and of {lifted['from']}'s best gait as this "
+        f"problem's `JointGait`, which re-simulates at v = {lifted['speed']:.5f} m/s, "
+        f"P = {lifted['power']:.4f} W"
+    )
+    if not lifted["feasible"]:
+        return text + ", over the limit"
+    if lifted["speed"] >= data["best_known"]:
+        return text + ": the best known is that lifted gait"
+    return text
+
+
 def method_label(run) -> str:
     if run["kind"] == "cma-es":
         return "CMA-ES"
-    labels = {"adam": "Adam", "slsqp": "SLSQP", "slsqp-banded": "SLSQP banded, then exact"}
+    labels = {
+        "adam": "Adam",
+        "slsqp": "SLSQP",
+        "slsqp-banded": "SLSQP banded, then exact",
+        "slsqp-lifted": "coarse to fine: lateral family, then all",
+    }
     return labels.get(run["method"], run["method"])
 
 
@@ -696,6 +815,15 @@ def random_starts_section(name, data, budgets="the budgets per run of the table 
             if "gradient-banded" in labels
             else ""
         )
+        + (
+            f"the coarse-to-fine method ({labels['gradient-lifted']}) runs that homotopy for "
+            f"{info['lifted_steps'][0]} + {info['lifted_steps'][1]} evaluations on the "
+            "lateral undulation nearest the start (its mean amplitude, its phase step, its "
+            f"frequency), then SLSQP for {info['lifted_steps'][2]} on all the parameters "
+            "from the lifted best gait, "
+            if "gradient-lifted" in labels
+            else ""
+        )
         + f"and CMA-ES {info['cma_generations']} "
         f"generations of {popsize} ({info['cma_generations'] * popsize} rollouts; "
         f"{info['count'] * info['cma_generations'] * popsize} over all starts), its mean at "
@@ -760,6 +888,7 @@ def main(argv=None) -> int:
         f"{info['load_average']}); JAX {info['jax']} on {info['jax_backend']}"
     )
     results = {}
+    best_gaits = {}  # each problem's best feasible gait, for the problems that hold its family
     started = time.perf_counter()
     for name in problems:
         s = settings[name]
@@ -778,14 +907,37 @@ def main(argv=None) -> int:
             run = run_banded(name, s["banded_steps"])
             runs.append(run)
             print(f"  {run['method']:8s} best {run['best']}  ({run['total_wall_s']:.1f} s)")
+        if "lifted_steps" in s:
+            run = run_lifted(name, s["lifted_steps"])
+            runs.append(run)
+            print(f"  {run['method']:8s} best {run['best']}  ({run['total_wall_s']:.1f} s)")
         for seed in s["cma_seeds"]:
             run = run_cma(name, s["cma_generations"], seed)
             runs.append(run)
             print(f"  {run['method']:8s} best {run['best']}  ({run['total_wall_s']:.1f} s)")
         random_runs = run_random_starts(name, s) if s["random_starts"] else []
-        # One best known value per problem, over the random starts' runs too.
+        # One best known value per problem, over the random starts' runs too, and over the
+        # best gait of the lateral family it holds (run before it), lifted and re-simulated.
         values = [r["best"] for r in runs + random_runs if r["best"] is not None]
+        lifted = None
+        family = LATERAL_FAMILY.get(name)
+        if family in best_gaits:
+            gait = lift(name, best_gaits[family])
+            speed, power = verify(name, gait)
+            limit = float(benchmark_problem(name)[4][0].max_power)
+            lifted = {
+                "from": family,
+                "speed": speed,
+                "power": power,
+                "feasible": power <= limit,
+                "gait": gait_summary(gait),
+            }
+            if lifted["feasible"]:
+                values.append(speed)
         best_known = max(values) if values else None
+        found = [r for r in runs + random_runs if r["best"] is not None]
+        if found:
+            best_gaits[name] = max(found, key=lambda r: r["best"])["best_gait"]
         for run in runs + random_runs:
             run["rollouts_to_1pct"], run["wall_s_to_1pct"] = (
                 within(run, 0.99 * best_known) if best_known is not None else (None, None)
@@ -801,6 +953,7 @@ def main(argv=None) -> int:
         v0, p0 = verify(name, initial)
         results[name] = {
             "best_known": best_known,
+            "lifted_family_best": lifted,
             "initial_speed": v0,
             "initial_power": p0,
             "runs": runs,
@@ -814,6 +967,7 @@ def main(argv=None) -> int:
                 "adam_steps": s["adam_steps"],
                 "gradient_steps": s.get("slsqp_steps", s["adam_steps"]),
                 "banded_steps": s.get("banded_steps"),
+                "lifted_steps": s.get("lifted_steps"),
                 "cma_generations": s["cma_generations"],
                 "cma_sigma": CMA_SIGMA,
                 "settle_fraction": SETTLE_FRACTION,
@@ -861,7 +1015,7 @@ def main(argv=None) -> int:
             )
     table = markdown_table(headers, rows)
     notes = "\n".join(
-        f"- {name}: best known {data['best_known']} m/s (the best feasible speed of all runs); "
+        f"- {name}: best known {data['best_known']} m/s ({best_known_source(data)}); "
         f"the initial gait (the Adam and CMA-ES runs' start) has v = {data['initial_speed']:.5f} "
         f"m/s at P = {data['initial_power']:.4f} W."
         for name, data in results.items()

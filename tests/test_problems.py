@@ -220,3 +220,39 @@ def test_cli_optimises_on_coulomb_ground_by_slsqp(tmp_path, capsys):
     )
     assert value == pytest.approx(data["best"]["objective"], rel=1e-9)
     assert g[0] <= 0
+
+
+def test_g19s_families_hold_g3s_and_the_nearest_lateral_undulation_is_found():
+    """The coarse-to-fine run of `benchmarks/optimisation.py` and its best known values rest
+    on a lateral undulation lifted to G19's `JointGait` being the same gait, and on the
+    projection back onto the lateral family: a lifted gait projects back onto itself, and
+    a joint gait off the family onto its mean amplitude and phase step, within the bounds."""
+    import os
+    import sys
+
+    sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    from benchmarks.optimisation import LATERAL_FAMILY, lateral_projection, lift
+
+    for large, small in LATERAL_FAMILY.items():
+        robot, _, controller, objective, constraints, bounds = benchmark_problem(large)
+        robot3, _, controller3, objective3, constraints3, _ = benchmark_problem(small)
+        assert robot3 == robot and controller3 == controller
+        assert (objective3, constraints3) == (objective, constraints)
+        lateral = js.LateralUndulation(0.3, 2.5, 0.45, 0.0)
+        joint = lift(large, lateral)
+        assert type(joint) is js.JointGait and joint.amplitudes.shape == (robot.n_links - 1,)
+        for t in (0.0, 0.7, 3.1):
+            for a, b in zip(joint(t, robot.n_links - 1), lateral(t, robot.n_links - 1)):
+                np.testing.assert_allclose(a, b, rtol=1e-14, atol=1e-15)
+        back = leaves(lateral_projection(small, joint))
+        for name, value in leaves(lateral).items():
+            np.testing.assert_allclose(back[name], value, rtol=1e-14)
+    amplitudes = np.linspace(0.2, 0.6, 9)
+    off = js.JointGait(amplitudes, 0.5 + 0.8 * np.arange(9), 3.0, np.zeros(9))
+    projected = lateral_projection("G3C", off)
+    np.testing.assert_allclose(float(projected.amplitude), 0.4, rtol=1e-14)
+    np.testing.assert_allclose(float(projected.phase_shift), 0.8, rtol=1e-13)
+    assert float(projected.angular_frequency) == 3.0 and float(projected.offset) == 0.0
+    # beyond the lateral family's bounds: clipped to them
+    wild = js.JointGait(np.full(9, 1.19), 1.6 * np.arange(9), 4.0, np.zeros(9))
+    assert float(lateral_projection("G3C", wild).phase_shift) == 1.5
