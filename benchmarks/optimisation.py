@@ -70,7 +70,9 @@ Both run from the random starts too, and on G19C a third:
   undulation nearest the start (its mean amplitude, the least-squares step of its phases,
   its frequency), then SLSQP on all nineteen parameters from the lifted best gait. The
   first stage's evaluations are G19C's too (a lateral undulation and its joint gait are
-  one rollout), so they count as found.
+  one rollout), so they count as found. Beside it, as its gradient-free counterpart,
+  ``cma-lifted``: CMA-ES on the lateral family from the same lateral undulation, with
+  G3C's budget.
 
 The grid reference of G3C is `benchmarks/coulomb_tuning.py`.
 
@@ -143,6 +145,7 @@ FULL = {
         slsqp_steps=80,
         banded_steps=(50, 30),
         lifted_steps=(25, 15, 20),
+        lifted_cma_generations=100,
         cma_generations=220,
         cma_seeds=(1,),
         random_starts=8,
@@ -180,6 +183,7 @@ QUICK = {
         slsqp_steps=3,
         banded_steps=(3, 2),
         lifted_steps=(3, 2, 2),
+        lifted_cma_generations=2,
         cma_generations=2,
         cma_seeds=(1,),
         random_starts=2,
@@ -569,6 +573,19 @@ def run_cma(name, generations, seed, start=None):
     }
 
 
+def run_cma_lifted(name, generations, seed, start=None):
+    """The coarse stage's counterpart for CMA-ES: CMA-ES on the lateral family
+    `LATERAL_FAMILY[name]` (its mean at the lateral undulation nearest the start, its step
+    `CMA_SIGMA`), for `generations` generations. Its rollouts are problem `name`'s too (a
+    lateral undulation and its joint gait are one rollout), its best gait lifted."""
+    family = LATERAL_FAMILY[name]
+    gait = benchmark_problem(name)[1] if start is None else start
+    run = run_cma(family, generations, seed, start=lateral_projection(family, gait))
+    if run["best_gait"] is not None:
+        run["best_gait"] = lift(name, run["best_gait"])
+    return dict(run, method=f"cma-lifted-{seed}", kind="cma-lifted")
+
+
 def settle_window(iterations: int) -> int:
     """The last iterations over which settling is judged: `SETTLE_FRACTION` of them, >= 2."""
     return min(iterations, max(2, int(np.ceil(SETTLE_FRACTION * iterations))))
@@ -641,8 +658,11 @@ def run_random_starts(name, settings):
             gradient.append(run_banded(name, settings["banded_steps"], gait=start))
         if "lifted_steps" in settings:
             gradient.append(run_lifted(name, settings["lifted_steps"], gait=start))
-        cma_run = run_cma(name, settings["cma_generations"], k + 1, start=start)
-        for run in (*gradient, cma_run):
+        cma_runs = [run_cma(name, settings["cma_generations"], k + 1, start=start)]
+        if "lifted_steps" in settings:
+            generations = settings["lifted_cma_generations"]
+            cma_runs.append(run_cma_lifted(name, generations, k + 1, start=start))
+        for run in (*gradient, *cma_runs):
             run["start"] = k
             run["start_parameters"] = gait_summary(start)
             runs.append(run)
@@ -729,11 +749,13 @@ def best_known_source(data) -> str:
 def method_label(run) -> str:
     if run["kind"] == "cma-es":
         return "CMA-ES"
+    if run["kind"] == "cma-lifted":
+        return "CMA-ES on the lateral family"
     labels = {
         "adam": "Adam",
         "slsqp": "SLSQP",
         "slsqp-banded": "SLSQP banded, then exact",
-        "slsqp-lifted": "coarse to fine: lateral family, then all",
+        "slsqp-lifted": "SLSQP, lateral family then all",
     }
     return labels.get(run["method"], run["method"])
 
@@ -824,10 +846,18 @@ def random_starts_section(name, data, budgets="the budgets per run of the table 
             if "gradient-lifted" in labels
             else ""
         )
-        + f"and CMA-ES {info['cma_generations']} "
+        + ("" if "cma-lifted" in labels else "and ")
+        + f"CMA-ES {info['cma_generations']} "
         f"generations of {popsize} ({info['cma_generations'] * popsize} rollouts; "
         f"{info['count'] * info['cma_generations'] * popsize} over all starts), its mean at "
-        f"the start and its step {info['cma_sigma']}: {budgets}. "
+        f"the start and its step {info['cma_sigma']}"
+        + (
+            f", and CMA-ES on the lateral family {info['lifted_cma_generations']} generations "
+            "from the same lateral undulation as the coarse-to-fine method"
+            if "cma-lifted" in labels
+            else ""
+        )
+        + f": {budgets}. "
         "'to 1%' is measured against the same best known value. The final objective is the "
         "speed of the last iterate (the gradient method's parameters at its last evaluation, "
         "CMA-ES's distribution mean after its last generation). The iterates settle when, "
@@ -908,9 +938,12 @@ def main(argv=None) -> int:
             runs.append(run)
             print(f"  {run['method']:8s} best {run['best']}  ({run['total_wall_s']:.1f} s)")
         if "lifted_steps" in s:
-            run = run_lifted(name, s["lifted_steps"])
-            runs.append(run)
-            print(f"  {run['method']:8s} best {run['best']}  ({run['total_wall_s']:.1f} s)")
+            for run in (
+                run_lifted(name, s["lifted_steps"]),
+                run_cma_lifted(name, s["lifted_cma_generations"], 1),
+            ):
+                runs.append(run)
+                print(f"  {run['method']:8s} best {run['best']}  ({run['total_wall_s']:.1f} s)")
         for seed in s["cma_seeds"]:
             run = run_cma(name, s["cma_generations"], seed)
             runs.append(run)
@@ -968,6 +1001,7 @@ def main(argv=None) -> int:
                 "gradient_steps": s.get("slsqp_steps", s["adam_steps"]),
                 "banded_steps": s.get("banded_steps"),
                 "lifted_steps": s.get("lifted_steps"),
+                "lifted_cma_generations": s.get("lifted_cma_generations"),
                 "cma_generations": s["cma_generations"],
                 "cma_sigma": CMA_SIGMA,
                 "settle_fraction": SETTLE_FRACTION,
