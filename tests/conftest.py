@@ -94,7 +94,7 @@ def pytest_terminal_summary(terminalreporter, config):
 # The modules in the order the workers take them: the longest first, so that no worker is
 # left with a long one at the end (longest-processing-time first; pyproject.toml's
 # `--no-loadscope-reorder` keeps this order, which xdist would otherwise replace with one by
-# the number of tests). The notebooks run in kernels of their own, two at a time. The order
+# the number of tests). The notebooks run one after another in a kernel of their own. The order
 # is that of the modules' measured times on two cores; the shorter rest follow.
 LONGEST_FIRST = (
     "test_notebooks.py",

@@ -3,15 +3,15 @@ ones match their sources and carry their outputs.
 
 Each notebook is built from its percent-format source `notebooks/NN_name.py` by
 `notebooks/build.py` and executed by `nbclient` in quick mode (`JAXSNAKE_NOTEBOOK_QUICK=1`:
-short horizons, coarse grids, few optimisation steps), in two kernels, each running its
-share one after another from a cleared namespace: most of their time is spent compiling,
-which runs on one core, and a kernel of their own would import JAX again for each. A cell
-that raises fails the notebook's test, with the cell's traceback in the message.
+short horizons, coarse grids, few optimisation steps), all in one kernel, one after another,
+each from a cleared namespace: a kernel of their own would import JAX again for each, and
+compile again the programs they share (the pytest worker beside it keeps the other core
+busy). A cell that raises fails the notebook's test, with the cell's traceback in the
+message.
 """
 
 from __future__ import annotations
 
-import concurrent.futures
 import importlib.util
 import json
 import os
@@ -116,16 +116,9 @@ def quick_runs(tmp_path_factory) -> dict[str, str | None]:
     for name, source in SOURCES.items():
         paths[name] = folder / f"{name}.ipynb"
         nbformat.write(build.notebook_from_source(source), paths[name])
-    # Two kernels, each running its share one after another: the longest first (their
-    # sources' length a proxy for it), each to the kernel with the least so far, so that
-    # the two finish together.
-    lanes = [[] for _ in range(max(1, min(2, os.cpu_count() or 1)))]
-    for name in sorted(paths, key=lambda name: SOURCES[name].stat().st_size, reverse=True):
-        lane = min(lanes, key=lambda lane: sum(SOURCES[n].stat().st_size for n in lane))
-        lane.append(name)
-    with concurrent.futures.ThreadPoolExecutor(max_workers=len(lanes)) as pool:
-        futures = [pool.submit(_execute, [paths[n] for n in lane]) for lane in lanes if lane]
-        failures = {k: v for future in futures for k, v in future.result().items()}
+    # One kernel for all: measured on two cores, the seven in one kernel took 123 s of
+    # CPU, in two kernels side by side 143 s.
+    failures = _execute(list(paths.values()))
     return {name: failures[str(paths[name])] for name in paths}
 
 
