@@ -52,14 +52,14 @@ def test_linear_products_equal_dense_products(n, layout):
     """K v, K^T v (2.34d) and V v = K (K^T v) (2.34c) from cumulative sums equal the dense
     products with the book's matrices."""
     K, V = np.asarray(kin.K_matrix(n)), np.asarray(kin.V_matrix(n))
+    # Compiled, as the engine calls them: one program per shape, not one per operation.
+    k_columns, k_transpose_columns = jax.jit(kin._k_columns), jax.jit(kin._k_transpose_columns)
     for k, v in enumerate(_vectors(10 + n, n, layout)):
         scale = np.abs(v).max()
         tol = dict(rtol=1e-12, atol=1e-13 * scale)
-        assert_close(kin._k_columns(v), _dense(K, v), **tol, err_msg=f"K v, vector {k}")
-        assert_close(kin._k_transpose_columns(v), _dense(K.T, v), **tol, err_msg="K^T v")
-        assert_close(
-            kin._k_columns(kin._k_transpose_columns(v)), _dense(V, v), **tol, err_msg="V v"
-        )
+        assert_close(k_columns(v), _dense(K, v), **tol, err_msg=f"K v, vector {k}")
+        assert_close(k_transpose_columns(v), _dense(K.T, v), **tol, err_msg="K^T v")
+        assert_close(k_columns(k_transpose_columns(v)), _dense(V, v), **tol, err_msg="V v")
 
 
 @pytest.mark.parametrize("layout", ((), (2, 3)), ids=str)
@@ -69,7 +69,7 @@ def test_product_helpers_agree_in_both_forms(n, layout, monkeypatch):
     same numbers dense (small N, the default) and in O(N) form, in any batch layout."""
     vectors = _vectors(20 + n, n, layout)
 
-    def everything():
+    def everything(vectors):
         return (
             kin.k_products(*vectors),
             kin.k_transpose_products(*vectors),
@@ -78,10 +78,12 @@ def test_product_helpers_agree_in_both_forms(n, layout, monkeypatch):
             kin.cumulative_sum(vectors[0], reverse=True),
         )
 
+    # Each form traced afresh (a new function to jit: the form is chosen at trace time) and
+    # compiled as one program.
     monkeypatch.setattr(kin, "DENSE_PRODUCT_MAX_LINKS", 10**9)
-    dense = everything()
+    dense = jax.jit(lambda vectors: everything(vectors))(vectors)
     monkeypatch.setattr(kin, "DENSE_PRODUCT_MAX_LINKS", 1)
-    linear = everything()
+    linear = jax.jit(lambda vectors: everything(vectors))(vectors)
     for got, want in zip(
         jax.tree_util.tree_leaves(linear), jax.tree_util.tree_leaves(dense), strict=True
     ):
