@@ -13,12 +13,14 @@ known speed and no run's iterates settled. Here, from the same 8 starts (the sam
   the shorter run), its mean at the start, step 0.25, the penalty and the batched
   evaluations of `optimisation.run_cma`.
 
-The best known value is the best feasible speed of all these runs and of the shorter
-benchmark's; each run's wall time and rollouts to within 1 % of it are reported (only
-exact-ground evaluations count), with their median and worst over the starts. Compilation
+The best known value is the best feasible speed of all these runs and the shorter
+benchmark's best known (which counts G3C's best gait as G19C's); each run's wall time and
+rollouts to within 1 % of it are reported (only exact-ground evaluations count), with
+their median and worst over the starts. Compilation
 is done before the timed runs. Writes `benchmarks/results/coulomb-budget.{json,md}`
 (``--quick``: two starts, tiny budgets, ``coulomb-budget-quick.*``; ``--report``: the
-Markdown again from the JSON), atomically.
+times to 1 % again from the JSON's histories, against the shorter benchmark's present best
+known, and the Markdown), atomically.
 """
 
 from __future__ import annotations
@@ -93,14 +95,25 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="a smoke-size run")
     parser.add_argument(
-        "--report", action="store_true", help="rewrite the Markdown from the JSON of the last run"
+        "--report",
+        action="store_true",
+        help="the times to 1 %% and the Markdown again from the JSON of the last run",
     )
     args = parser.parse_args(argv)
     stem = "coulomb-budget" + ("-quick" if args.quick else "")
     if args.report:
         with open(os.path.join(RESULTS, f"{stem}.json")) as file:
             data = json.load(file)
+        # The best known value again, against the shorter run's present one (which counts
+        # G3C's best gait as G19C's), and each run's time to 1 % of it from its history.
+        previous = shorter_run_best()
+        values = [r["best"] for r in data["runs"] if r["best"] is not None]
+        data["best_known"] = max(values + ([previous] if previous is not None else []))
+        data["shorter_run_best_known"] = previous
         for run in data["runs"]:
+            run["rollouts_to_1pct"], run["wall_s_to_1pct"] = optimisation.within(
+                run, (1 - WITHIN) * data["best_known"]
+            )
             run.update(optimisation.settling(run))
         data["summary"] = optimisation.summarise_random_starts(data["runs"])
         atomic_write_json(os.path.join(RESULTS, f"{stem}.json"), data)
