@@ -16,6 +16,11 @@ def test_linearised_dynamics_against_reference(n, friction_name):
     robot, reference = make_pair(n, friction_name)
     rng = np.random.default_rng(n)
     step = jax.jit(jaxsnake.linearised_dynamics)
+    torque_of_2_44 = jax.jit(
+        lambda robot, x, u_bar: jaxsnake.linearising_torque(
+            robot, jaxsnake.to_joint_coordinates(robot, x), u_bar
+        )
+    )
     for x in random_states(n, n, count=3):
         u_bar = rng.normal(size=n - 1)
         x_dot, u = step(robot, jnp.asarray(x), jnp.asarray(u_bar))
@@ -25,8 +30,7 @@ def test_linearised_dynamics_against_reference(n, friction_name):
         theta_ddot = np.asarray(x_dot)[n + 2 : 2 * n + 2]
         assert_close(theta_ddot[:-1] - theta_ddot[1:], u_bar, rtol=1e-9)
         # And they are the torques of (2.44).
-        z = jaxsnake.to_joint_coordinates(robot, jnp.asarray(x))
-        assert_close(u, jaxsnake.linearising_torque(robot, z, jnp.asarray(u_bar)), rtol=1e-9)
+        assert_close(u, torque_of_2_44(robot, jnp.asarray(x), jnp.asarray(u_bar)), rtol=1e-9)
 
 
 def test_controllers_close_the_loop_as_documented():
