@@ -883,7 +883,7 @@ def plot(results, path):
             for run in results[name]["runs"]:
                 y = np.asarray(run["best_so_far"], float)
                 y = np.where(np.isfinite(y), y, np.nan)
-                style = "--" if run["kind"] == "cma-es" else "-"
+                style = "--" if run["kind"].startswith("cma") else "-"
                 ax.step(run[key], y, where="post", ls=style, label=run["method"])
             if best_known is not None:
                 ax.axhline(0.99 * best_known, color="k", lw=0.8, ls=":", label="99% of best known")
