@@ -242,7 +242,8 @@ def test_g19s_families_hold_g3s_and_the_nearest_lateral_undulation_is_found():
         joint = lift(large, lateral)
         assert type(joint) is js.JointGait and joint.amplitudes.shape == (robot.n_links - 1,)
         for t in (0.0, 0.7, 3.1):
-            for a, b in zip(joint(t, robot.n_links - 1), lateral(t, robot.n_links - 1)):
+            pair = zip(joint(t, robot.n_links - 1), lateral(t, robot.n_links - 1), strict=True)
+            for a, b in pair:
                 np.testing.assert_allclose(a, b, rtol=1e-14, atol=1e-15)
         back = leaves(lateral_projection(small, joint))
         for name, value in leaves(lateral).items():
