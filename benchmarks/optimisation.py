@@ -432,8 +432,9 @@ def run_banded(name, steps, gait=None):
 
 def lateral_projection(family, gait):
     """The lateral undulation of problem `family` nearest a `JointGait`: the mean amplitude,
-    the least-squares phase step of its unwrapped phases (through the first joint's), its
-    angular frequency and mean offset, each clipped to `family`'s bounds."""
+    the least-squares phase step of its unwrapped phases (through the first joint's) and
+    its angular frequency, each clipped to `family`'s bounds, with `family`'s own offset
+    (fixed in G3 and G3C)."""
     _, lateral0, _, _, _, bounds = benchmark_problem(family)
     phases = np.unwrap(np.asarray(gait.phases, float))
     i = np.arange(phases.size)
