@@ -116,8 +116,9 @@ def quick_runs(tmp_path_factory) -> dict[str, str | None]:
     for name, source in SOURCES.items():
         paths[name] = folder / f"{name}.ipynb"
         nbformat.write(build.notebook_from_source(source), paths[name])
-    # One kernel for all: measured on two cores, the seven in one kernel took 123 s of
-    # CPU, in two kernels side by side 143 s.
+    # One kernel for all: a second one beside it would import JAX again and compile again
+    # the programs the notebooks share, while the other pytest worker keeps the second
+    # core busy anyway.
     failures = _execute(list(paths.values()))
     return {name: failures[str(paths[name])] for name in paths}
 
