@@ -54,6 +54,21 @@ def shorter_run_best() -> float | None:
         return json.load(f)["results"][PROBLEM]["best_known"]
 
 
+def score(runs) -> tuple[float, float | None]:
+    """The best known value, over `runs` and the shorter run's best known, and each run's
+    rollouts and wall time to within `WITHIN` of it (from its history) and settling test,
+    set in place. **Returns:** `(best_known, the shorter run's best known or None)`."""
+    values = [r["best"] for r in runs if r["best"] is not None]
+    previous = shorter_run_best()
+    best_known = max(values + ([previous] if previous is not None else []))
+    for run in runs:
+        run["rollouts_to_1pct"], run["wall_s_to_1pct"] = optimisation.within(
+            run, (1 - WITHIN) * best_known
+        )
+        run.update(optimisation.settling(run))
+    return best_known, previous
+
+
 def report(data: dict, quick: bool) -> str:
     """The Markdown of a run (`data` as written to the JSON): the random-start section of
     `optimisation.py`, with its summary and settling test, over these runs."""
@@ -104,17 +119,8 @@ def main(argv=None) -> int:
     if args.report:
         with open(os.path.join(RESULTS, f"{stem}.json")) as file:
             data = json.load(file)
-        # The best known value again, against the shorter run's present one (which counts
-        # G3C's best gait as G19C's), and each run's time to 1 % of it from its history.
-        previous = shorter_run_best()
-        values = [r["best"] for r in data["runs"] if r["best"] is not None]
-        data["best_known"] = max(values + ([previous] if previous is not None else []))
-        data["shorter_run_best_known"] = previous
-        for run in data["runs"]:
-            run["rollouts_to_1pct"], run["wall_s_to_1pct"] = optimisation.within(
-                run, (1 - WITHIN) * data["best_known"]
-            )
-            run.update(optimisation.settling(run))
+        # Against the shorter run's present best known (which counts G3C's best gait).
+        data["best_known"], data["shorter_run_best_known"] = score(data["runs"])
         data["summary"] = optimisation.summarise_random_starts(data["runs"])
         atomic_write_json(os.path.join(RESULTS, f"{stem}.json"), data)
         atomic_write_text(os.path.join(RESULTS, f"{stem}.md"), report(data, args.quick))
@@ -135,14 +141,7 @@ def main(argv=None) -> int:
             run.pop("best_gait")
             runs.append(run)
             log(f"  start {k} {run['kind']:16s} best {run['best']} ({run['total_wall_s']:.1f} s)")
-    values = [r["best"] for r in runs if r["best"] is not None]
-    previous = shorter_run_best()
-    best_known = max(values + ([previous] if previous is not None else []))
-    for run in runs:
-        run["rollouts_to_1pct"], run["wall_s_to_1pct"] = optimisation.within(
-            run, (1 - WITHIN) * best_known
-        )
-        run.update(optimisation.settling(run))
+    best_known, previous = score(runs)
     data = {
         "machine": info,
         "settings": settings,
