@@ -467,9 +467,7 @@ def run_lifted(name, steps, gait=None):
     stage's exact-ground evaluations count as found, as the homotopy's do."""
     family = LATERAL_FAMILY[name]
     gait = benchmark_problem(name)[1] if gait is None else gait
-    t0 = time.perf_counter()
-    run_gradient(name, 1, 2, gait=gait, method="slsqp")  # compiled before the clock starts
-    warmup = time.perf_counter() - t0
+    # Each stage compiles before its own clock starts (`run_banded`, `run_gradient`).
     coarse = run_banded(family, steps[:2], gait=lateral_projection(family, gait))
     # With no feasible lateral gait, the refinement starts from the start itself.
     refine_from = gait if coarse["best_gait"] is None else lift(name, coarse["best_gait"])
@@ -498,7 +496,7 @@ def run_lifted(name, steps, gait=None):
         "best_so_far": best_so_far.tolist(),
         "wall_s": wall.tolist(),
         "total_wall_s": float(wall[-1]),
-        "warmup_s": warmup + coarse["warmup_s"] + fine["warmup_s"],
+        "warmup_s": coarse["warmup_s"] + fine["warmup_s"],
         "gradient_evaluations": n,
         "best_gait": best_gait,
         "best": best,
