@@ -244,6 +244,29 @@ def check_grad_wrt_arrays(fn, args, argnums, h=1e-6, rtol=1e-6, seed=0):
         )
 
 
+def gradient_and_central_differences(measure, point, step, *, mode="reverse"):
+    """The gradient of the scalar `measure` at the vector `point`, by automatic
+    differentiation (`mode` "reverse": `jax.value_and_grad`; "forward": `jax.jacfwd`) and
+    by central differences of step `step`, from one compiled program: the differences take
+    the value that the program computes beside the gradient, so that a rollout is compiled
+    once, not once for its value and again for its derivative. Returns both as arrays."""
+    if mode == "reverse":
+        program = jax.jit(jax.value_and_grad(measure))
+    elif mode == "forward":
+
+        def value_and_jacobian(p):
+            jacobian, value = jax.jacfwd(lambda q: (lambda v: (v, v))(measure(q)), has_aux=True)(p)
+            return value, jacobian
+
+        program = jax.jit(value_and_jacobian)
+    else:
+        raise ValueError(f"mode must be 'reverse' or 'forward', got {mode!r}")
+    point = np.asarray(point, dtype=np.float64)
+    _, gradient = program(point)
+    central = central_difference_grad(lambda p: program(p)[0], point, h=step)
+    return np.asarray(gradient), central
+
+
 def central_difference_grad(f, v, h=1e-6):
     """Central finite-difference gradient of scalar f at the vector v."""
     v = _as_np(v)

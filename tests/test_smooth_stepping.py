@@ -11,11 +11,11 @@ scheme, and the exact law among pegs as the smoothing goes to zero.
 from __future__ import annotations
 
 import diffrax
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 import scipy.optimize
+from helpers import gradient_and_central_differences
 
 import jaxsnake as js
 from jaxsnake._solvers.piecewise import _concatenate_pieces, _contact_pieces, _coulomb_pieces
@@ -198,13 +198,8 @@ def test_gradient_through_the_smoothed_step_matches_finite_differences(controlle
         trajectory = _time_stepping(smoothed, gait, controller, 0.5, 1e-3, adjoint=adjoint)
         return trajectory.position[-1, 0] + 0.1 * trajectory.work[-1]
 
-    point = jnp.asarray([0.4, 0.1])
-    gradient = (jax.jacfwd if mode == "forward" else jax.grad)(measure)(point)
-    step = 1e-5
-    for i in range(2):
-        e = jnp.zeros(2).at[i].set(step)
-        central = (measure(point + e) - measure(point - e)) / (2 * step)
-        np.testing.assert_allclose(float(gradient[i]), float(central), rtol=1e-5, atol=1e-9)
+    gradient, central = gradient_and_central_differences(measure, [0.4, 0.1], 1e-5, mode=mode)
+    np.testing.assert_allclose(gradient, central, rtol=1e-5, atol=1e-9)
 
 
 # ----------------------------------------------------------------------------------------

@@ -14,6 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import gradient_and_central_differences
 
 import jaxsnake as js
 from jaxsnake import _engine
@@ -181,7 +182,8 @@ def test_reverse_mode_gradient_matches_central_differences():
     where it linearises the closed loop."""
     robot = _robot(3)
 
-    def objective(amplitude, kp):
+    def objective(parameters):
+        amplitude, kp = parameters
         gait = js.LateralUndulation(amplitude, 2.0, 0.6)
         trajectory = js.simulate(
             robot, gait, js.TorquePD(kp, 0.1 * kp), 0.4, solver=ClosedLoopRosenbrock(),
@@ -189,16 +191,9 @@ def test_reverse_mode_gradient_matches_central_differences():
         )  # fmt: skip
         return trajectory.x[-1, 3] + 0.5 * trajectory.x[-1, 4] + trajectory.work[-1]
 
-    point = (0.4, 5.0)
-    gradient = jax.grad(objective, argnums=(0, 1))(*point)
-    step = 1e-5
-    for k, g in enumerate(gradient):
-        up, down = list(point), list(point)
-        up[k] += step
-        down[k] -= step
-        central = (objective(*up) - objective(*down)) / (2 * step)
-        assert abs(float(g)) > 1e-6  # a gradient that is there
-        np.testing.assert_allclose(g, central, rtol=1e-3)
+    gradient, central = gradient_and_central_differences(objective, [0.4, 5.0], 1e-5)
+    assert np.all(np.abs(gradient) > 1e-6)  # a gradient that is there
+    np.testing.assert_allclose(gradient, central, rtol=1e-3)
 
 
 def test_bad_options_are_refused_by_name():
