@@ -11,6 +11,7 @@ differences of the period map.
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -396,10 +397,11 @@ def test_where_newton_does_not_converge_anderson_finds_the_orbit_and_its_jacobia
         horizon=(0.0, PERIOD),
     )  # fmt: skip
     rest = jnp.zeros(2 * N + 1)
+    # As inside the steady terms' program, under jit: one compiled program serves both step
+    # budgets (an array leaf of the setup), where eager loops would compile each anew.
+    fixed_point = jax.jit(lambda setup: newton_fixed_point(GAIT, rest, robot, CONTROLLER, setup))
     for max_steps, rescued in ((1, True), (20, False)):
-        r, jacobian, steps = newton_fixed_point(
-            GAIT, rest, robot, CONTROLLER, FixedPointSetup(options, 1e-10, max_steps)
-        )
+        r, jacobian, steps = fixed_point(FixedPointSetup(options, 1e-10, max_steps))
         assert int(steps) == max_steps if rescued else int(steps) < max_steps
         np.testing.assert_allclose(r, orbit.reduced, atol=1e-8)
         np.testing.assert_allclose(jacobian, orbit.jacobian, atol=1e-6)

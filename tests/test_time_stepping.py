@@ -263,12 +263,17 @@ def minimise_independently(jac, free, upper, lower, metric, h):
     return result.x[:3]
 
 
+# The step as the scheme runs it, inside a compiled program: one for every problem of this
+# size, where an eager call would compile its walk's loop anew each time.
+friction_impulse = jax.jit(_piecewise.friction_impulse, static_argnums=(7, 8))
+
+
 @pytest.mark.parametrize("seed", range(6))
 @pytest.mark.parametrize("stick", [False, True])
 def test_friction_step_solves_its_convex_problem(seed, stick):
     jac, free, upper, lower, metric, h = *random_step_problem(seed, stick=stick), 0.05
     warm = (jnp.zeros(3), jnp.zeros(free.size, bool))
-    impulse, force, stuck, converged = _piecewise.friction_impulse(
+    impulse, force, stuck, converged = friction_impulse(
         tuple(map(jnp.asarray, jac)),
         jnp.asarray(free),
         jnp.asarray(upper),
