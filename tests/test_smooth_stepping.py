@@ -11,6 +11,7 @@ scheme, and the exact law among pegs as the smoothing goes to zero.
 from __future__ import annotations
 
 import diffrax
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -69,7 +70,9 @@ def test_the_step_minimises_its_convex_function_with_log_cosh_terms():
     def tanh_force(v):
         return -weight * jnp.tanh(v / eps), -weight / eps / jnp.cosh(v / eps) ** 2
 
-    impulse, force, _, converged = smooth_impulse(
+    # Compiled as the scheme runs it: eagerly, each of its operations would compile alone.
+    solve = jax.jit(smooth_impulse, static_argnums=(2, 3, 8, 9))
+    impulse, force, _, converged = solve(
         tuple(jnp.asarray(jac)),
         jnp.asarray(free),
         tanh_force,
