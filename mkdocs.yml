@@ -123,6 +123,7 @@ nav:
       - Solver table: benchmarks/solver-table.md
       - Torque-controlled joints: benchmarks/torque-scheme.md
       - Torque control in the implicit step: benchmarks/torque-stepping.md
+      - Convergence among pegs: benchmarks/peg-convergence.md
       - Smoothed friction in the implicit step: benchmarks/smoothed-stepping.md
       - Large robots: benchmarks/large-robots.md
       - Slopes and obstacles: benchmarks/environments.md
