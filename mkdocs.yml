@@ -124,6 +124,7 @@ nav:
       - Torque-controlled joints: benchmarks/torque-scheme.md
       - Torque control in the implicit step: benchmarks/torque-stepping.md
       - Convergence among pegs: benchmarks/peg-convergence.md
+      - Where a step spends its time: benchmarks/step-anatomy.md
       - Smoothed friction in the implicit step: benchmarks/smoothed-stepping.md
       - Large robots: benchmarks/large-robots.md
       - Slopes and obstacles: benchmarks/environments.md
