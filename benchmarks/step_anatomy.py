@@ -36,7 +36,6 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
-import equinox as eqx  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
@@ -51,7 +50,8 @@ from benchmarks._util import (  # noqa: E402
     markdown_table,
 )
 from benchmarks.workload import draw_parameters, make_gait, make_robot  # noqa: E402
-from jaxsnake._engine import broadcast_batch_axis  # noqa: E402
+from jaxsnake._parameters import batched_parameters  # noqa: E402
+from jaxsnake._simulate import _broadcast_unbatched  # noqa: E402
 from jaxsnake._solvers.moreau_time_stepping import _one_step  # noqa: E402
 
 RESULTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
@@ -68,16 +68,15 @@ CASES = {
 
 
 def batched_term(case, batch):
+    """The closed loop of `batch` rollouts, every array leaf leading with the batch, as
+    `jaxsnake.simulate` broadcasts them."""
     robot, controller = CASES[case]()
-    gait = make_gait(draw_parameters(batch))
-    is_scalar = lambda a: eqx.is_array(a) and jnp.ndim(a) == 0
-    gait = jax.tree_util.tree_map(
-        lambda a: jnp.broadcast_to(a, (batch,)) if is_scalar(a) else a, gait
-    )
+    trees = (robot, make_gait(draw_parameters(batch)), controller)
+    state = jax.ShapeDtypeStruct((robot.state_size,), jnp.float64)
+    _, batched = batched_parameters(trees, state, robot.state_size)
     return jaxsnake.ClosedLoopTerm(
-        broadcast_batch_axis(robot, batch), gait, broadcast_batch_axis(controller, batch),
-        carries_torques=True,
-    )  # fmt: skip
+        *_broadcast_unbatched(trees, batched, batch), carries_torques=True
+    )
 
 
 def step_time(case, batch) -> float:
@@ -115,7 +114,7 @@ def without_walk(
 ):
     """The walk's result replaced by its warm start: what the step costs around it."""
     x, modes = warm_start
-    velocity = free + sum(jac[a] * x[a] for a in range(len(jac)))
+    velocity = piecewise.StepProblem(jac, free, pieces, metric, momentum, h).velocity(x)
     modes = jnp.where(modes == 2, 0, modes)
     converged = jnp.ones(free.shape[1:], bool)
     return x, piecewise.piece_force(pieces, velocity, modes), modes, converged
