@@ -13,6 +13,8 @@ walk (see `jaxsnake._solvers.moreau_time_stepping` for the scheme).
 
 from __future__ import annotations
 
+import math
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -53,11 +55,25 @@ def _coulomb_pieces(upper, lower, delta):
 
 
 def _viscous_pieces(coefficient, like):
-    """A linear force -c v: one piece over the whole line."""
+    """A linear force -c v: one piece over the whole line (its edges numbers, as
+    `one_piece` reads them)."""
     c = coefficient * jnp.ones_like(like)
-    inf = jnp.full_like(c, jnp.inf)
     zero = jnp.zeros_like(c)
-    return Pieces(lo=-inf, hi=inf, offset=zero, slope=-c, outer_mean=zero, outer_half=zero)
+    return Pieces(
+        lo=-math.inf, hi=math.inf, offset=zero, slope=-c, outer_mean=zero, outer_half=zero
+    )
+
+
+def one_piece(pieces: Pieces) -> bool:
+    """Whether every component has one piece over the whole line, known when the program is
+    traced (its edges the numbers -inf and inf): the step's problem is then one quadratic,
+    whose minimiser the walk's first Newton step reaches."""
+    return (
+        isinstance(pieces.lo, float)
+        and isinstance(pieces.hi, float)
+        and pieces.lo == -math.inf
+        and pieces.hi == math.inf
+    )
 
 
 def _contact_pieces(gap_average, stiffness, damping, h):
@@ -90,6 +106,8 @@ def piece_of(pieces: Pieces, v):
 
 def _concatenate_pieces(*parts: Pieces) -> Pieces:
     def concatenate(*fields):
+        if all(isinstance(f, float) for f in fields) and len(set(fields)) == 1:
+            return fields[0]  # the same number edge for every part stays a number
         shapes = [jnp.shape(part.offset) for part in parts]
         return jnp.concatenate(
             [jnp.broadcast_to(f, shape) for f, shape in zip(fields, shapes, strict=True)]
@@ -264,17 +282,124 @@ def without_gradients(tree):
     )
 
 
+# A batch's walk is one loop over all its rollouts, which runs until the slowest one's walk
+# ends: a batch of rollouts that each need one or two iterations pays, per step, for the
+# most any of them needs (`benchmarks/results/step-anatomy.json` counts them). From this
+# many rollouts on, the walk takes its first iteration over the whole batch (most walks end
+# there), then goes on over groups of a COMPACTED_GROUP_FRACTION-th of the batch (at least
+# two rollouts), gathered from those still walking, so that an iteration costs only those.
+COMPACTING_MIN_BATCH = 16
+COMPACTED_GROUP_FRACTION = 32
+
+
 def active_set_walk(problem: StepProblem, warm_start, stick_velocity, iterations):
     """The minimiser of a `StepProblem` (without gradients) and its pieces, by the active-set
     walk, from `warm_start` (see `piecewise_impulse`): `(x (n, *B), modes (K, *B),
-    converged (*B))`."""
+    converged (*B))`.
+
+    Each rollout of the batch `*B` walks as it would alone, for at most `iterations`
+    iterations; a batch of at least `COMPACTING_MIN_BATCH` rollouts walks them in compacted
+    groups after the first iteration (same minimisers, to rounding), unless the problem is
+    one quadratic (`one_piece`), where every walk ends in that iteration."""
+    batch_shape = problem.free.shape[1:]
+    size = math.prod(batch_shape)
+    if size < COMPACTING_MIN_BATCH or iterations < 2 or one_piece(problem.pieces):
+        walked = _walk(problem, _walk_start(problem, *warm_start), stick_velocity, iterations)
+        return walked.x, walked.mode, walked.ended
+    flat = _flat_batch(problem)
+    x0, modes0 = warm_start
+    x0 = jnp.broadcast_to(x0, (problem.n_unknowns, *batch_shape)).reshape(-1, size)
+    modes0 = jnp.broadcast_to(modes0, problem.free.shape).reshape(-1, size)
+    walked = _walk(flat, _walk_start(flat, x0, modes0), stick_velocity, 1)
+    group = max(2, size // COMPACTED_GROUP_FRACTION)
+
+    def take(tree, index):
+        return jax.tree_util.tree_map(
+            lambda a: a[..., index] if isinstance(a, jax.Array) and a.ndim else a, tree
+        )
+
+    def walk_a_group(carry):
+        walk, done = carry
+        waiting = ~walk.ended & ~done
+        # A group short of rollouts still walking is filled with the first of them again.
+        (index,) = jnp.nonzero(waiting, size=group, fill_value=jnp.argmax(waiting))
+        walked = _walk(take(flat, index), take(walk, index), stick_velocity, iterations - 1)
+        walk = jax.tree_util.tree_map(lambda a, b: a.at[..., index].set(b), walk, walked)
+        return walk, done.at[index].set(True)
+
+    def waiting(carry):
+        walk, done = carry
+        return jnp.any(~walk.ended & ~done)
+
+    # Each rollout still walking after the first iteration goes on, in one group, for the
+    # rest of its iterations, from where it was: it ends then, or runs out of iterations
+    # (not converged).
+    carry = (walked, jnp.zeros_like(walked.ended))
+    walked, _ = jax.lax.while_loop(waiting, walk_a_group, carry)
+    return (
+        walked.x.reshape(-1, *batch_shape),
+        walked.mode.reshape(problem.free.shape),
+        walked.ended.reshape(batch_shape),
+    )
+
+
+def _flat_batch(problem: StepProblem) -> StepProblem:
+    """`problem` with every array at its full shape and the batch `*B` as one last axis;
+    numbers (a sliding law's band edges, a step) stay numbers."""
+    components, *batch_shape = problem.free.shape
+    n = problem.n_unknowns
+
+    def flat(a, leading):
+        if isinstance(a, (int, float)):
+            return a
+        return jnp.broadcast_to(a, (*leading, *batch_shape)).reshape(*leading, -1)
+
+    metric = (
+        tuple(flat(m, ()) for m in problem.metric)
+        if isinstance(problem.metric, tuple)
+        else flat(problem.metric, (n, n))
+    )
+    return StepProblem(
+        jac=tuple(flat(j, (components,)) for j in problem.jac),
+        free=flat(problem.free, (components,)),
+        pieces=jax.tree_util.tree_map(lambda a: flat(a, (components,)), problem.pieces),
+        metric=metric,
+        momentum=None if problem.momentum is None else flat(problem.momentum, (n,)),
+        h=problem.h if jnp.ndim(problem.h) == 0 else flat(problem.h, ()),
+    )
+
+
+class Walk(eqx.Module):
+    """Where an active-set walk stands: the unknowns `x`, the component velocities `v`,
+    each component's piece `mode`, and whether the walk has `ended`."""
+
+    x: Array
+    v: Array
+    mode: Array
+    ended: Array
+
+
+def _walk_start(problem: StepProblem, x0, modes0) -> Walk:
+    """The walk from the previous step's impulse `x0`, with the components that were on
+    their middle piece (stuck, or a contact pressing) held there (`modes0` 0) and the others
+    classified by their velocity."""
+    x0, modes0 = jax.lax.stop_gradient((x0, modes0))
+    v0 = problem.velocity(x0)
+    mode0 = jnp.where(modes0 == 0, 0, problem.classify(v0))
+    return Walk(x0, v0, mode0, jnp.zeros(problem.free.shape[1:], bool))
+
+
+def _walk(problem: StepProblem, start: Walk, stick_velocity, iterations) -> Walk:
+    """The active-set walk of `active_set_walk` from `start`, over the whole batch at once,
+    for at most `iterations` more iterations. A rollout whose walk ended sits at the Newton
+    point of its own piece: the minimiser."""
     free = problem.free
     component = jnp.arange(free.shape[0]).reshape((-1,) + (1,) * (free.ndim - 1))
     lo, hi = problem.pieces.lo, problem.pieces.hi
 
     def tolerance(edge):
         if isinstance(edge, float):
-            return 1e-6 * stick_velocity + 1e-12 * abs(edge)
+            return 1e-6 * stick_velocity + 1e-12 * (abs(edge) if math.isfinite(edge) else 0.0)
         return 1e-6 * stick_velocity + 1e-12 * jnp.where(jnp.isfinite(edge), jnp.abs(edge), 0.0)
 
     tol_lo, tol_hi = tolerance(lo), tolerance(hi)
@@ -323,16 +448,9 @@ def active_set_walk(problem: StepProblem, warm_start, stick_velocity, iterations
         i, _, _, _, ended = carry
         return (i < iterations) & ~jnp.all(ended)
 
-    # The walk starts from the previous step's impulse, with the components that were on
-    # their middle piece (stuck, or a contact pressing) held there and the others
-    # classified by their velocity.
-    x0, modes0 = jax.lax.stop_gradient(warm_start)
-    v0 = problem.velocity(x0)
-    mode0 = jnp.where(modes0 == 0, 0, problem.classify(v0))
-    carry = (0, x0, v0, mode0, jnp.zeros(free.shape[1:], bool))
-    # A rollout whose walk ended sits at the Newton point of its own piece: the minimiser.
-    _, x, _, mode, converged = jax.lax.while_loop(running, walk, carry)
-    return x, mode, converged
+    carry = (0, start.x, start.v, start.mode, start.ended)
+    _, x, v, mode, ended = jax.lax.while_loop(running, walk, carry)
+    return Walk(x, v, mode, ended)
 
 
 def at_minimiser(problem: StepProblem, x, mode):

@@ -49,6 +49,8 @@ included. First order in $h$.
 
 from __future__ import annotations
 
+import math
+
 import equinox as eqx
 import jax.numpy as jnp
 
@@ -92,10 +94,12 @@ def torque_pieces(torque, slope, limit, rate) -> Pieces:
     a function of its rate $z$ over the step: affine with slope $s \le 0$ between the
     rates at which it reaches $\pm\tau$, constant beyond (none without a limit)."""
     offset = torque - slope * rate
-    inf = jnp.full_like(offset, jnp.inf)
-    if limit is None:
+    if limit is None:  # one piece: its edges are numbers, so the walk knows it at once
         zero = jnp.zeros_like(offset)
-        return Pieces(lo=-inf, hi=inf, offset=offset, slope=slope, outer_mean=zero, outer_half=zero)
+        return Pieces(
+            lo=-math.inf, hi=math.inf, offset=offset, slope=slope, outer_mean=zero, outer_half=zero
+        )
+    inf = jnp.full_like(offset, jnp.inf)
     limit = limit * jnp.ones_like(offset)
     damping = -slope
     # With no slope the torque is explicit: clipped once, one piece.
