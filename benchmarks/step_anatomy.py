@@ -14,15 +14,20 @@ into
   ground and N - 1 joint components): the Hessian, its Cholesky factorisation and the
   gradient;
 - **the walk's iterations per step**, counted in a run of their own (the count is a host
-  callback, which slows the run it is in). The walk of a batch runs until its slowest
-  rollout has ended, so a batch pays its largest count.
+  callback, which slows the run it is in) with the batch walked at once: that walk runs
+  until its slowest rollout has ended, so a batch pays its largest count;
+- **the step with the batch walked at once** at B = 32 and 256, beside the library's walk,
+  which from `piecewise.COMPACTING_MIN_BATCH` rollouts on walks those still walking after
+  the first iteration in compacted groups, the two programs' scans interleaved; and the
+  seconds each program takes to trace and compile.
 
 ```bash
 python -m benchmarks.step_anatomy
 ```
 
-Writes `results/step-anatomy.*`. The instrumentation patches the walk's loop in this
-process only; the figures are those of the library's own step otherwise.
+Writes `results/step-anatomy.*`. The instrumentation patches the walk's loop, and the walk
+at once sets `COMPACTING_MIN_BATCH` out of reach, in this process only; the figures are
+those of the library's own step otherwise.
 """
 
 from __future__ import annotations
@@ -58,6 +63,7 @@ RESULTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
 STEP = 5e-4  # s, WR's default
 SETTLE, TIMED, REPEATS = 800, 400, 5  # steps before the timed scans, per scan, scans
 BATCHES = (1, 8, 32, 256)
+COMPACTED = (32, 256)  # batches timed walked at once too
 CASES = {
     "WR": lambda: (
         make_robot(friction=jaxsnake.CoulombFriction(0.1, 1.0)),
@@ -79,34 +85,62 @@ def batched_term(case, batch):
     )
 
 
-def step_time(case, batch) -> float:
-    """CPU seconds per step per rollout of `lax.scan` over the step, after settling."""
-    term = batched_term(case, batch)
-    solver = jaxsnake.MoreauTimeStepping()
-    y = jnp.zeros((term.rows, batch))
-    state = solver.init(term, 0.0, 1.0, y, None)
+class SettledScan:
+    """A compiled `lax.scan` of `TIMED` steps of one case's batch, and where it stands:
+    built (traced and compiled, in `compile_seconds`) and settled over `SETTLE` steps."""
 
-    @jax.jit
-    def run(y, state, t0, steps):
-        def body(carry, k):
-            y, state = carry
-            t = t0 + k * STEP
-            y, state, _ = _one_step(solver, term, t, t + STEP, y, state)
-            return (y, state), None
+    def __init__(self, case, batch):
+        term = batched_term(case, batch)
+        solver = jaxsnake.MoreauTimeStepping()
+        y = jnp.zeros((term.rows, batch))
+        state = solver.init(term, 0.0, 1.0, y, None)
 
-        return jax.lax.scan(body, (y, state), steps)[0]
+        def run(y, state, t0, steps):
+            def body(carry, k):
+                y, state = carry
+                t = t0 + k * STEP
+                y, state, _ = _one_step(solver, term, t, t + STEP, y, state)
+                return (y, state), None
 
-    t0 = 0.0
-    for _ in range(SETTLE // TIMED):
-        y, state = jax.block_until_ready(run(y, state, t0, jnp.arange(TIMED)))
-        t0 += TIMED * STEP
-    times = []
-    for _ in range(REPEATS):
+            return jax.lax.scan(body, (y, state), steps)[0]
+
+        self.batch, self.steps = batch, jnp.arange(TIMED)
+        self.y, self.state, self.t0 = y, state, 0.0
+        start = time.perf_counter()
+        self.run = jax.jit(run).lower(y, state, self.t0, self.steps).compile()
+        self.compile_seconds = time.perf_counter() - start
+        for _ in range(SETTLE // TIMED):
+            self.scan()
+
+    def scan(self) -> float:
+        """Run one scan on from where the last ended: its CPU seconds per step per rollout."""
         start = time.process_time()
-        y, state = jax.block_until_ready(run(y, state, t0, jnp.arange(TIMED)))
-        times.append(time.process_time() - start)
-        t0 += TIMED * STEP
-    return min(times) / (TIMED * batch)
+        self.y, self.state = jax.block_until_ready(
+            self.run(self.y, self.state, self.t0, self.steps)
+        )
+        self.t0 += TIMED * STEP
+        return (time.process_time() - start) / (TIMED * self.batch)
+
+
+def step_time(case, batch) -> float:
+    """CPU seconds per step per rollout of `lax.scan` over the step, after settling: the
+    least of `REPEATS` scans."""
+    scan = SettledScan(case, batch)
+    return min(scan.scan() for _ in range(REPEATS))
+
+
+def paired_step_times(case, batch):
+    """`step_time` of the library's walk and of the walk at once, their scans interleaved
+    (the machine's speed drifts), and the seconds each took to compile:
+    `((compacted, at once), (compacted compile, at once compile))`."""
+    compacted = SettledScan(case, batch)
+    with walked_at_once():
+        at_once = SettledScan(case, batch)
+    times = ([], [])
+    for _ in range(REPEATS):
+        times[0].append(compacted.scan())
+        times[1].append(at_once.scan())
+    return (min(times[0]), min(times[1])), (compacted.compile_seconds, at_once.compile_seconds)
 
 
 def without_walk(
@@ -121,18 +155,32 @@ def without_walk(
 
 
 def counting_walk(counts):
-    """`piecewise.active_set_walk` with its loop's count sent to `counts` by a callback."""
-    source = inspect.getsource(piecewise.active_set_walk)
-    line = "_, x, _, mode, converged = jax.lax.while_loop(running, walk, carry)"
+    """`piecewise._walk` with its loop's count sent to `counts` by a callback."""
+    source = inspect.getsource(piecewise._walk)
+    line = "_, x, v, mode, ended = jax.lax.while_loop(running, walk, carry)"
     if line not in source:
         raise RuntimeError("the walk's loop has changed: update benchmarks/step_anatomy.py")
     counted = (
-        "count, x, _, mode, converged = jax.lax.while_loop(running, walk, carry)\n"
+        "count, x, v, mode, ended = jax.lax.while_loop(running, walk, carry)\n"
         "    jax.debug.callback(lambda c: COUNTS.append(int(c)), count)"
     )
     namespace = dict(vars(piecewise), COUNTS=counts)
     exec(source.replace(line, counted), namespace)
-    return namespace["active_set_walk"]
+    return namespace["_walk"]
+
+
+class walked_at_once:
+    """Within it, `active_set_walk` walks every batch at once (no compacted groups); the
+    step's compiled programs (and traces) of the runs before are dropped on entry and exit."""
+
+    def __enter__(self):
+        self.original = piecewise.COMPACTING_MIN_BATCH
+        piecewise.COMPACTING_MIN_BATCH = sys.maxsize
+        jax.clear_caches()
+
+    def __exit__(self, *exc):
+        piecewise.COMPACTING_MIN_BATCH = self.original
+        jax.clear_caches()
 
 
 def newton_step_time(n_unknowns, components, batch) -> float:
@@ -173,10 +221,22 @@ def main(argv=None) -> None:
     out = {"machine": machine_info(), "step": STEP, "cases": {}}
     n = make_robot().n_links
     for case in CASES:
-        entry = {"whole_step_us": {}, "iterations": {}}
+        entry = {"whole_step_us": {}, "at_once_us": {}, "compile_s": {}, "iterations": {}}
         for batch in BATCHES:
-            entry["whole_step_us"][batch] = 1e6 * step_time(case, batch)
-            log(f"{case}, B = {batch}: {entry['whole_step_us'][batch]:.2f} us per step per rollout")
+            if batch in COMPACTED:
+                (step, at_once), compiled = paired_step_times(case, batch)
+                entry["at_once_us"][batch] = 1e6 * at_once
+                entry["compile_s"][batch] = {"compacted": compiled[0], "at_once": compiled[1]}
+            else:
+                step = step_time(case, batch)
+            entry["whole_step_us"][batch] = 1e6 * step
+            log(f"{case}, B = {batch}: {1e6 * step:.2f} us per step per rollout")
+            if batch in COMPACTED:
+                log(
+                    f"{case}, B = {batch}, walked at once: "
+                    f"{entry['at_once_us'][batch]:.2f} us; compiled in "
+                    f"{compiled[0]:.1f} s (compacted) and {compiled[1]:.1f} s (at once)"
+                )
         # Each patched step is traced anew: the step's compiled programs (and traces) of
         # the runs before are dropped first, and again after.
         original = step_terms.piecewise_impulse
@@ -190,14 +250,13 @@ def main(argv=None) -> None:
         log(f"{case}: set-up alone {entry['set_up_us']:.2f} us")
         for batch in (1, 32, 256):
             counts = []
-            original = piecewise.active_set_walk
-            piecewise.active_set_walk = counting_walk(counts)
-            jax.clear_caches()
+            original = piecewise._walk
+            piecewise._walk = counting_walk(counts)
             try:
-                step_time(case, batch)
+                with walked_at_once():
+                    step_time(case, batch)
             finally:
-                piecewise.active_set_walk = original
-                jax.clear_caches()
+                piecewise._walk = original
             if not counts:
                 raise RuntimeError("the walk's iterations were not counted")
             timed = np.asarray(counts[-REPEATS * TIMED :])
@@ -229,13 +288,18 @@ def report(out) -> str:
         "outside Diffrax's loop, from a state the gaits have moved for 0.4 s; CPU "
         "microseconds per step per rollout, the least of five scans of 400 steps. "
         "'Set-up alone' is the step with the walk replaced by its warm start; the walk "
-        "costs the rest. The iterations are those of the walk per step over the timed "
-        "scans, counted in a run of their own; a batch's walk runs until its slowest "
-        "rollout has ended.",
+        "costs the rest. 'At once' walks the whole batch in one loop, which runs until "
+        "its slowest rollout has ended; the library's walk (the B columns) does so below "
+        "`COMPACTING_MIN_BATCH` rollouts and above it walks those still walking after the "
+        "first iteration in compacted groups, the scans of the two programs interleaved. "
+        "The iterations are those of the walk at once "
+        "per step over the timed scans, counted in a run of their own.",
         "",
     ]
-    headers = ["case", *(f"B = {b}" for b in BATCHES), "set-up alone (B = 256)"]
-    headers += [f"iterations, B = {b} (mean / max)" for b in (1, 32, 256)]
+    headers = ["case", *(f"B = {b}" for b in BATCHES)]
+    headers += [f"B = {b}, at once" for b in COMPACTED]
+    headers += ["set-up alone (B = 256)"]
+    headers += [f"iterations at once, B = {b} (mean / max)" for b in (1, 32, 256)]
     rows = []
     for case, entry in out["cases"].items():
         steps = entry["whole_step_us"]
@@ -244,11 +308,30 @@ def report(out) -> str:
             [
                 case,
                 *(f"{steps[b]:.2f}" for b in BATCHES),
+                *(f"{entry['at_once_us'][b]:.2f}" for b in COMPACTED),
                 f"{entry['set_up_us']:.2f}",
                 *(f"{iterations[b]['mean']:.2f} / {iterations[b]['max']}" for b in (1, 32, 256)),
             ]
         )
     lines.append(markdown_table(headers, rows))
+    lines += [
+        "",
+        "Seconds to compile the scan of steps, walked in compacted groups and at once:",
+        "",
+        markdown_table(
+            ["case", *(f"B = {b}: compacted / at once" for b in COMPACTED)],
+            [
+                [
+                    case,
+                    *(
+                        "{compacted:.1f} / {at_once:.1f}".format(**entry["compile_s"][b])
+                        for b in COMPACTED
+                    ),
+                ]
+                for case, entry in out["cases"].items()
+            ],
+        ),
+    ]
     lines += [
         "",
         f"One Newton step of the walk (Hessian, Cholesky factorisation, gradient) on a "
