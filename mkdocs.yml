@@ -125,6 +125,7 @@ nav:
       - Torque control in the implicit step: benchmarks/torque-stepping.md
       - Convergence among pegs: benchmarks/peg-convergence.md
       - Where a step spends its time: benchmarks/step-anatomy.md
+      - Walking a batch in compacted groups: benchmarks/walk-compaction.md
       - Smoothed friction in the implicit step: benchmarks/smoothed-stepping.md
       - Large robots: benchmarks/large-robots.md
       - Slopes and obstacles: benchmarks/environments.md
