@@ -165,8 +165,10 @@ class MoreauTimeStepping(diffrax.AbstractSolver):
         joint torques (the closed loop's at the start), which its step sets and
         `Trajectory.u` reads; it steps at a constant `dt0`, `DEFAULT_STEP` unless the
         case has its own (`jaxsnake._solver_rules.DEFAULT_STEPS`), with the budget the
-        horizon needs; and a chunk of a batch pays for its slowest rollout's active-set
-        walk, so chunks are smaller (measured in `benchmarks/results/throughput.md`)."""
+        horizon needs; and chunks of 32 rollouts, since a chunk's walk pays for the
+        rollouts it walks in groups (`piecewise.active_set_walk`) and some chunk widths
+        run slower per rollout than 32 does (measured in
+        `benchmarks/results/walk-compaction.md`)."""
         return EngineLayout(carries_torques=True, constant_step=DEFAULT_STEP, default_chunk_size=32)
 
     def order(self, terms):
