@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import os
+from contextlib import nullcontext
 
 import jax
 
@@ -67,18 +68,6 @@ CASES = {
 }
 
 
-class as_the_library_walks:
-    """The library's own walk (compacted groups from `COMPACTING_MIN_BATCH` rollouts on); the
-    compiled programs of the runs before are dropped on entry and exit, as with
-    `walked_at_once`."""
-
-    def __enter__(self):
-        jax.clear_caches()
-
-    def __exit__(self, *exc):
-        jax.clear_caches()
-
-
 def run(cfg) -> dict:
     params = draw_parameters(cfg["batch"])
     t1 = cfg["t1"]
@@ -88,7 +77,9 @@ def run(cfg) -> dict:
         robot, ctrl = make()
         rows, reference = [], None
         for chunk in cfg["chunks"]:
-            for walk, context in (("at once", walked_at_once), ("compacted", as_the_library_walks)):
+            # The library's own walk runs right after `walked_at_once`, whose exit has
+            # dropped the compiled programs, so each run compiles its own.
+            for walk, context in (("at once", walked_at_once), ("compacted", nullcontext)):
                 with context():
                     timing, trajectory = timed_sweep(
                         robot, make_gait(params), ctrl, t1, ts=ts, repeats=cfg["repeats"],

@@ -255,7 +255,7 @@ def gradient_and_central_differences(measure, point, step, *, mode="reverse"):
     elif mode == "forward":
 
         def value_and_jacobian(p):
-            jacobian, value = jax.jacfwd(lambda q: (lambda v: (v, v))(measure(q)), has_aux=True)(p)
+            jacobian, value = jax.jacfwd(lambda q: 2 * (measure(q),), has_aux=True)(p)
             return value, jacobian
 
         program = jax.jit(value_and_jacobian)

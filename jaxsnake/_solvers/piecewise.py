@@ -327,7 +327,7 @@ def active_set_walk(problem: StepProblem, warm_start, stick_velocity, iterations
         walk = jax.tree_util.tree_map(lambda a, b: a.at[..., index].set(b), walk, walked)
         return walk, done.at[index].set(True)
 
-    def waiting(carry):
+    def any_waiting(carry):
         walk, done = carry
         return jnp.any(~walk.ended & ~done)
 
@@ -335,7 +335,7 @@ def active_set_walk(problem: StepProblem, warm_start, stick_velocity, iterations
     # rest of its iterations, from where it was: it ends then, or runs out of iterations
     # (not converged).
     carry = (walked, jnp.zeros_like(walked.ended))
-    walked, _ = jax.lax.while_loop(waiting, walk_a_group, carry)
+    walked, _ = jax.lax.while_loop(any_waiting, walk_a_group, carry)
     return (
         walked.x.reshape(-1, *batch_shape),
         walked.mode.reshape(problem.free.shape),
